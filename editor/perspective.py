@@ -1,0 +1,95 @@
+"""Pinhole views of an equirectangular panorama (the CPU path of the 360° viewer).
+
+A view's rays depend on its pitch, field of view and size; its yaw only adds a
+constant to the source longitude. So the source coordinates at yaw 0 are
+cached and a change of yaw costs one add and one wrap per pixel.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from .equirect import check_panorama
+
+
+def _check_view(hfov_deg: float, width: int, height: int) -> None:
+    if not (0.0 < hfov_deg < 180.0):
+        raise ValueError(f"horizontal field of view must be in (0, 180) degrees, got {hfov_deg}")
+    if width < 1 or height < 1:
+        raise ValueError(f"view size must be positive, got {width}×{height}")
+
+
+def view_directions(yaw_deg: float, pitch_deg: float, hfov_deg: float,
+                    width: int, height: int) -> np.ndarray:
+    """Unit ray directions (height, width, 3) of a pinhole view, world frame."""
+    _check_view(hfov_deg, width, height)
+    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    right = ((np.arange(width, dtype=np.float32) + 0.5 - width / 2.0) / focal)[None, :]
+    up = ((height / 2.0 - np.arange(height, dtype=np.float32) - 0.5) / focal)[:, None]
+    p, y = math.radians(pitch_deg), math.radians(yaw_deg)
+    # Camera basis at yaw 0: forward (cos p, 0, sin p), right (0, 1, 0), up (-sin p, 0, cos p).
+    fx = math.cos(p) - up * math.sin(p)
+    fz = math.sin(p) + up * math.cos(p)
+    fx, fy, fz = np.broadcast_arrays(fx, right, fz)
+    x = fx * math.cos(y) - fy * math.sin(y)
+    yy = fx * math.sin(y) + fy * math.cos(y)
+    d = np.stack([x, yy, fz], -1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+BAND = 64  # rows per band, so temporaries stay small and are reused
+
+
+@lru_cache(maxsize=8)
+def _yaw0_coords(pitch_deg: float, hfov_deg: float, width: int, height: int,
+                 pano_w: int, pano_h: int):
+    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    right = ((np.arange(width, dtype=np.float32) + 0.5 - width / 2.0) / focal)[None, :]
+    right2 = right * right
+    up = ((height / 2.0 - np.arange(height, dtype=np.float32) - 0.5) / focal)[:, None]
+    p = math.radians(pitch_deg)
+    fwd = np.float32(math.cos(p)) - up * np.float32(math.sin(p))        # (h, 1)
+    vert = np.float32(math.sin(p)) + up * np.float32(math.cos(p))       # (h, 1)
+    u = np.empty((height, width), np.float32)
+    v = np.empty((height, width), np.float32)
+    u_scale, u_zero = np.float32(pano_w / (2 * math.pi)), np.float32(pano_w / 2.0 - 0.5)
+    v_scale, v_zero = np.float32(pano_h / math.pi), np.float32(pano_h / 2.0 - 0.5)
+    for r0 in range(0, height, BAND):
+        rows = slice(r0, min(r0 + BAND, height))
+        f = fwd[rows]
+        u[rows] = np.arctan2(right, f) * u_scale + u_zero
+        v[rows] = v_zero - np.arctan2(vert[rows], np.sqrt(f * f + right2)) * v_scale
+    np.clip(v, 0.0, np.float32(pano_h - 1), out=v)
+    u.flags.writeable = False
+    v.flags.writeable = False
+    return u, v
+
+
+def perspective_coords(pano_shape, yaw_deg: float, pitch_deg: float, hfov_deg: float,
+                       width: int, height: int):
+    """Source pixel coordinates (u in [0, W), v) of a view into a panorama of `pano_shape`."""
+    _check_view(hfov_deg, width, height)
+    pano_h, pano_w = pano_shape[:2]
+    pitch_deg = float(np.clip(pitch_deg, -90.0, 90.0))
+    u0, v = _yaw0_coords(round(pitch_deg, 4), round(float(hfov_deg), 4), int(width), int(height),
+                         pano_w, pano_h)
+    u = u0 + np.float32((yaw_deg % 360.0) * pano_w / 360.0)   # in [0, 2W)
+    w = np.float32(pano_w)
+    np.subtract(u, w, out=u, where=u >= w)
+    return u, v
+
+
+def perspective_view(pano: np.ndarray, yaw_deg: float, pitch_deg: float, hfov_deg: float,
+                     width: int, height: int) -> np.ndarray:
+    """A width×height pinhole view looking at (yaw, pitch) with horizontal FOV `hfov_deg`."""
+    check_panorama(pano)
+    u, v = perspective_coords(pano.shape, yaw_deg, pitch_deg, hfov_deg, width, height)
+    # Longitude wraps through BORDER_WRAP; v is clamped, so rows never wrap pole to pole.
+    out = cv2.remap(pano, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    if pano.ndim == 3 and out.ndim == 2:
+        out = out[:, :, None]
+    return out

@@ -1,0 +1,286 @@
+"""The viewpoint warp: the panorama seen after moving the viewer.
+
+The scene is modelled by a proxy surface around the old viewpoint (the
+origin): ``"sphere"`` is the unit sphere (the paper's model); ``"floor"`` is
+the unit sphere cut by a flat floor at z = −camera_height. For each output
+pixel we cast the ray from the new viewpoint, intersect the proxy exactly and
+look up the old panorama in the direction of the hit point.
+
+Speed comes from structure, not approximation: the geometry depends on yaw
+only through the angle relative to the motion, so one map per (size, step,
+proxy) serves every yaw that is a whole number of pixel columns (a roll), the
+map is mirror-symmetric about the direction of motion (half is computed), and
+sampling is OpenCV's fixed-point ``remap``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+from threading import Lock
+
+import cv2
+import numpy as np
+
+from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample)
+from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
+
+PROXIES = ("sphere", "floor")
+DEFAULT_CAMERA_HEIGHT = 0.3
+
+
+class WarpParameterError(ValueError):
+    """A step, proxy or camera height outside what the geometry allows."""
+
+
+@dataclass(frozen=True)
+class Proxy:
+    """The proxy surface: a unit sphere, optionally with a floor at z = −camera_height."""
+
+    kind: str = "sphere"
+    camera_height: float | None = None
+
+    @classmethod
+    def make(cls, kind: str = "sphere", camera_height: float | None = None) -> "Proxy":
+        if kind not in PROXIES:
+            raise WarpParameterError(f"proxy must be one of {', '.join(PROXIES)}, got {kind!r}")
+        if kind == "sphere":
+            return cls("sphere", None)
+        h = DEFAULT_CAMERA_HEIGHT if camera_height is None else float(camera_height)
+        if not (0.0 < h < 1.0) or not math.isfinite(h):
+            raise WarpParameterError(f"camera height must be in (0, 1), got {camera_height}")
+        return cls("floor", h)
+
+
+def check_step(step: float) -> float:
+    step = float(step)
+    if not (0.0 <= step < 1.0) or not math.isfinite(step):
+        raise WarpParameterError(f"step must be in [0, 1) of the sphere radius, got {step}")
+    return step
+
+
+def trace(dx, dy, dz, cx, cy, proxy: Proxy):
+    """Hit points on the proxy of rays from viewpoint (cx, cy, 0) in directions d.
+
+    `d` must be unit vectors (arrays broadcast). Returns (px, py, pz, stretch):
+    the hit point, whose direction from the origin is where the old panorama is
+    looked up, and the ratio of the solid angle the surface patch subtends at
+    the old viewpoint to the one it subtends at the new viewpoint (< 1: the warp
+    magnifies there and detail is missing).
+    """
+    # Sphere: |c + t d| = 1 with |d| = 1 -> t = -c·d + sqrt((c·d)^2 - |c|^2 + 1).
+    b = cx * dx + cy * dy
+    root = np.sqrt(b * b - (cx * cx + cy * cy) + 1.0)
+    t = root - b
+    px, py, pz = cx + t * dx, cy + t * dy, t * dz
+    # dΩ = dA·cos(incidence)/r²: at the origin r = 1 and cos = 1, at c cos = p·d = root.
+    stretch = t * t / root
+    if proxy.kind == "floor":
+        h = proxy.camera_height
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tf = np.where(dz < 0, h / np.maximum(-dz, 1e-12), np.inf)
+            fx, fy = cx + tf * dx, cy + tf * dy
+            r2 = fx * fx + fy * fy + h * h
+            on_floor = (dz < 0) & (r2 <= 1.0)
+            rq = np.sqrt(np.where(on_floor, r2, 1.0))
+            floor_stretch = (tf / rq) ** 3  # (h/|q|^3) / (h/tf^3)
+        px = np.where(on_floor, fx, px)
+        py = np.where(on_floor, fy, py)
+        pz = np.where(on_floor, -h, pz)
+        stretch = np.where(on_floor, floor_stretch, stretch)
+    return px, py, pz, stretch
+
+
+BAND = 32  # rows per band: small temporaries are reused instead of page-faulted anew
+
+
+def _wrap_degrees(a):
+    """Wrap to [-180, 180) without the (slow) float modulo."""
+    a = np.where(a >= 180.0, a - np.float32(360.0), a)
+    return np.where(a < -180.0, a + np.float32(360.0), a)
+
+
+def _relative_maps(height: int, width: int, step: float, proxy: Proxy, shift: float):
+    """Source yaw offset (degrees), source pitch and stretch for motion along yaw 0.
+
+    Columns are at yaw (x + 0.5 - shift)·Δ - 180. With shift 0 the columns are
+    symmetric about yaw 0 and only the eastern half is traced.
+    """
+    pitches = np.radians(row_pitches(height)).astype(np.float32)[:, None]
+    yaws = column_yaws(width, shift)
+    symmetric = shift == 0.0 and width % 2 == 0
+    half = width // 2
+    if symmetric:
+        yaws = yaws[half:]
+    yaw_deg = yaws.astype(np.float32)[None, :]
+    yaw = np.radians(yaws).astype(np.float32)[None, :]
+    cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
+    cx, cy = np.float32(step), np.float32(0.0)
+    offset = np.empty((height, width), np.float32)
+    src_pitch = np.empty((height, width), np.float32)
+    stretch = np.empty((height, width), np.float32)
+    for r0 in range(0, height, BAND):
+        rows = slice(r0, min(r0 + BAND, height))
+        cp, sp = np.cos(pitches[rows]), np.sin(pitches[rows])
+        dz = np.broadcast_to(sp, (sp.shape[0], yaw.shape[1]))
+        px, py, pz, st = trace(cp * cos_yaw, cp * sin_yaw, dz, cx, cy, proxy)
+        off = _wrap_degrees(np.degrees(np.arctan2(py, px)) - yaw_deg)
+        pit = np.degrees(np.arctan2(pz, np.hypot(px, py)))
+        if symmetric:
+            offset[rows, half:] = off
+            offset[rows, :half] = -off[:, ::-1]
+            src_pitch[rows, half:] = pit
+            src_pitch[rows, :half] = pit[:, ::-1]
+            stretch[rows, half:] = st
+            stretch[rows, :half] = st[:, ::-1]
+        else:
+            offset[rows], src_pitch[rows], stretch[rows] = off, pit, st
+    return offset, src_pitch, stretch
+
+
+def _sampling_map(offset, src_pitch, roll: int) -> SamplingMap:
+    """Fixed-point remap tables for the relative maps rolled by `roll` columns."""
+    height, width = offset.shape
+    map1 = np.empty((height, width, 2), np.int16)
+    map2 = np.empty((height, width), np.uint16)
+    columns = np.arange(width, dtype=np.float32)[None, :]
+    px_per_deg = np.float32(width / 360.0)
+    rows_per_deg = np.float32(height / 180.0)
+    w = np.float32(width)
+    for r0 in range(0, height, BAND):
+        rows = slice(r0, min(r0 + BAND, height))
+        u = columns + np.roll(offset[rows], roll, axis=1) * px_per_deg
+        u = np.where(u < 0, u + w, u)
+        u = np.where(u >= w, u - w, u) + np.float32(PAD)
+        v = (np.float32(90.0) - np.roll(src_pitch[rows], roll, axis=1)) * rows_per_deg \
+            + np.float32(PAD - 0.5)
+        map1[rows], map2[rows] = cv2.convertMaps(u, v, cv2.CV_16SC2)
+    return SamplingMap(map1, map2, (height, width))
+
+
+class _LRU:
+    """A small thread-safe LRU bounded by total bytes."""
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = max_bytes
+        self._items: OrderedDict = OrderedDict()
+        self._lock = Lock()
+
+    def get(self, key):
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key][0]
+        return None
+
+    def put(self, key, value, nbytes: int):
+        with self._lock:
+            self._items[key] = (value, nbytes)
+            self._items.move_to_end(key)
+            while len(self._items) > 1 and sum(n for _, n in self._items.values()) > self.max_bytes:
+                self._items.popitem(last=False)
+
+    def clear(self):
+        with self._lock:
+            self._items.clear()
+
+
+_relative_cache = _LRU(400 * 2**20)
+_sampling_cache = _LRU(300 * 2**20)
+
+
+def clear_caches() -> None:
+    """Forget every cached map (benchmarks use this to time a cold warp)."""
+    _relative_cache.clear()
+    _sampling_cache.clear()
+
+
+def _split_yaw(yaw_deg: float, width: int) -> tuple[int, float]:
+    """Yaw in pixel columns as an integer roll plus a fractional shift in [0, 1)."""
+    columns = (float(yaw_deg) % 360.0) * width / 360.0
+    whole = math.floor(columns + 1e-6)
+    frac = columns - whole
+    if frac < 1e-6:
+        frac = 0.0
+    return whole % width, round(frac, 6)
+
+
+def _relative(height, width, step, proxy, frac):
+    key = (height, width, step, proxy, frac)
+    maps = _relative_cache.get(key)
+    if maps is None:
+        maps = _relative_maps(height, width, step, proxy, frac)
+        _relative_cache.put(key, maps, sum(m.nbytes for m in maps))
+    return maps
+
+
+def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
+                      camera_height: float | None = None) -> SamplingMap:
+    """The cached remap tables of a warp for panoramas of `shape`."""
+    height, width = shape[:2]
+    prox = Proxy.make(proxy, camera_height)
+    step = check_step(step)
+    roll, frac = _split_yaw(yaw_deg, width)
+    key = (height, width, step, prox, frac, roll)
+    smap = _sampling_cache.get(key)
+    if smap is None:
+        offset, src_pitch, _ = _relative(height, width, step, prox, frac)
+        smap = _sampling_map(offset, src_pitch, roll)
+        _sampling_cache.put(key, smap, smap.nbytes)
+    return smap
+
+
+def source_directions(shape, yaw_deg: float, step: float, proxy: str = "sphere",
+                      camera_height: float | None = None):
+    """Source (yaw, pitch) in degrees that each output pixel of a warp looks up."""
+    height, width = shape[:2]
+    prox = Proxy.make(proxy, camera_height)
+    roll, frac = _split_yaw(yaw_deg, width)
+    offset, src_pitch, _ = _relative(height, width, check_step(step), prox, frac)
+    out_yaw = column_yaws(width)[None, :].astype(np.float32)
+    return _wrap_degrees(out_yaw + np.roll(offset, roll, axis=1)), np.roll(src_pitch, roll, axis=1)
+
+
+def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "sphere",
+                  camera_height: float | None = None) -> np.ndarray:
+    """The panorama seen from the viewpoint moved by `step` towards `yaw_deg`.
+
+    Same shape and dtype as `image` (uint8, uint16 or float32; 1, 3 or 4 channels).
+    """
+    check_panorama(image)
+    if float(step) == 0.0:
+        check_step(step)
+        Proxy.make(proxy, camera_height)
+        return image.copy()
+    smap = warp_sampling_map(image.shape, yaw_deg, step, proxy, camera_height)
+    return sample(image, smap)
+
+
+def stretch_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
+                camera_height: float | None = None) -> np.ndarray:
+    """Per output pixel, source solid angle / output solid angle (float32, H×W).
+
+    1 where the warp keeps the sampling density, < 1 where it magnifies (detail
+    is missing there), > 1 where it squeezes.
+    """
+    height, width = shape[:2]
+    prox = Proxy.make(proxy, camera_height)
+    step = check_step(step)
+    roll, frac = _split_yaw(yaw_deg, width)
+    _, _, stretch = _relative(height, width, step, prox, frac)
+    return np.roll(stretch, roll, axis=1)
+
+
+def stretch_to_image(stretch: np.ndarray) -> np.ndarray:
+    """An 8-bit visualisation: 128 = unchanged, darker = magnified, brighter = squeezed.
+
+    Grey level 128 + 64·log2(stretch), so each halving of the solid angle is 64 levels.
+    """
+    level = 128.0 + 64.0 * np.log2(np.clip(stretch, 1e-3, 1e3))
+    return np.clip(np.rint(level), 0, 255).astype(np.uint8)
+
+
+def stretch_from_image(image: np.ndarray) -> np.ndarray:
+    """Inverse of stretch_to_image (to 1/64 octave)."""
+    return np.exp2((image.astype(np.float32) - 128.0) / 64.0)
