@@ -1,0 +1,252 @@
+"""Geometry of the viewpoint warp: properties, closed forms, brute force and ground truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from editor import equirect, synth, warp
+from editor.equirect import PanoramaFormatError
+from editor.warp import Proxy, WarpParameterError
+
+
+def gradient_pano(h=64, dtype=np.uint8, channels=3):
+    """A pano that is smooth everywhere, including across the seam and the poles."""
+    d = equirect.directions(equirect.column_yaws(2 * h)[None, :], equirect.row_pitches(h)[:, None])
+    img = 0.5 + 0.4 * np.stack([d[..., 0], d[..., 1], d[..., 2]], -1)
+    img = np.concatenate([img, img[..., :1]], -1)[..., :channels]
+    if dtype == np.float32:
+        return img.astype(np.float32)
+    scale = 255 if dtype == np.uint8 else 65535
+    return np.rint(img * scale).astype(dtype)
+
+
+def brute_force_source(d, c, camera_height=None):
+    """March a ray from c along d and bisect the first crossing of the proxy."""
+    def inside(t):
+        p = c + t * d
+        if camera_height is not None and p[2] < -camera_height:
+            return False
+        return p @ p < 1.0
+    lo, hi = 0.0, 4.0
+    ts = np.linspace(lo, hi, 4001)
+    for a, b in zip(ts[:-1], ts[1:]):
+        if inside(a) and not inside(b):
+            lo, hi = a, b
+            break
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if inside(mid) else (lo, mid)
+    return c + lo * d
+
+
+def test_step_zero_is_identity():
+    img = gradient_pano()
+    assert np.array_equal(warp.warp_panorama(img, 37.0, 0.0), img)
+    assert np.array_equal(warp.warp_panorama(img, 0.0, 0.0, "floor", 0.3), img)
+
+
+def test_tiny_step_is_nearly_identity_and_maps_are_exact_at_small_steps():
+    img = gradient_pano(128)
+    out = warp.warp_panorama(img, 10.0, 1e-4)
+    assert np.abs(out.astype(int) - img).max() <= 1
+
+
+@pytest.mark.parametrize("proxy", ["sphere", "floor"])
+def test_yaw_360_equals_yaw_0_and_negative_yaws_wrap(proxy):
+    img = gradient_pano(128)
+    assert np.array_equal(warp.warp_panorama(img, 360.0, 0.3, proxy),
+                          warp.warp_panorama(img, 0.0, 0.3, proxy))
+    assert np.array_equal(warp.warp_panorama(img, -90.0, 0.3, proxy),
+                          warp.warp_panorama(img, 270.0, 0.3, proxy))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 90.0, 33.3, -141.7])
+def test_point_straight_ahead_and_behind_keep_their_direction(yaw):
+    # Rays along the motion hit the sphere on the line of motion: same direction.
+    d = equirect.directions(np.array([yaw, yaw + 180.0]), 0.0)
+    c = 0.6 * np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw)), 0.0])
+    px, py, pz, _ = warp.trace(d[:, 0], d[:, 1], d[:, 2], c[0], c[1], Proxy.make())
+    src_yaw, src_pitch = equirect.angles(np.stack([px, py, pz], -1))
+    assert np.allclose((src_yaw - [yaw, yaw + 180.0] + 180) % 360 - 180, 0, atol=1e-9)
+    assert np.allclose(src_pitch, 0, atol=1e-9)
+
+
+def test_equator_closed_form_law_of_sines():
+    # On the equator, the source angle α of output angle θ satisfies sin(θ - α) = s·sin θ.
+    s = 0.7
+    theta = np.radians(np.linspace(-179, 179, 359))
+    px, py, _, _ = warp.trace(np.cos(theta), np.sin(theta), np.zeros_like(theta), s, 0.0,
+                              Proxy.make())
+    alpha = np.arctan2(py, px)
+    assert np.allclose(alpha, theta - np.arcsin(s * np.sin(theta)), atol=1e-12)
+
+
+@pytest.mark.parametrize("proxy,height", [("sphere", None), ("floor", 0.3), ("floor", 0.6)])
+def test_maps_agree_with_brute_force_ray_cast(proxy, height):
+    shape = (256, 512)
+    yaw, step = 57.0, 0.45
+    src_yaw, src_pitch = warp.source_directions(shape, yaw, step, proxy, height)
+    rng = np.random.default_rng(1)
+    c = step * np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw)), 0.0])
+    out_yaws, out_pitches = equirect.column_yaws(shape[1]), equirect.row_pitches(shape[0])
+    for _ in range(40):
+        y, x = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        d = equirect.directions(out_yaws[x], out_pitches[y])
+        p = brute_force_source(d, c, height)
+        yaw_bf, pitch_bf = equirect.angles(p)
+        dyaw = (src_yaw[y, x] - yaw_bf + 180) % 360 - 180
+        assert abs(dyaw) * math.cos(math.radians(pitch_bf)) < 2e-3, (y, x)
+        assert abs(src_pitch[y, x] - pitch_bf) < 2e-3, (y, x)
+
+
+@pytest.mark.parametrize("proxy,height", [("sphere", None), ("floor", 0.3)])
+@pytest.mark.parametrize("yaw,step", [(0.0, 0.4), (90.0, 0.3), (-123.4, 0.6)])
+def test_ground_truth_on_the_proxy_world(proxy, height, yaw, step):
+    """Warping the proxy world's render at the origin gives its render at the new point."""
+    width = 512
+    src = synth.render_proxy_world(0, 0, width, height).image
+    x, y = step * math.cos(math.radians(yaw)), step * math.sin(math.radians(yaw))
+    truth = synth.render_proxy_world(x, y, width, height)
+    out = warp.warp_panorama(src, yaw, step, proxy, height)
+    err = np.abs(out.astype(float) - truth.image)
+    # Exact up to bilinear sampling; the floor disk rim is a hard edge, skip a band there.
+    interior = np.ones(err.shape[:2], bool)
+    if height is not None:
+        import cv2
+        edge = cv2.morphologyEx((truth.label == synth.FLOOR).astype(np.uint8),
+                                cv2.MORPH_GRADIENT, np.ones((5, 5), np.uint8))
+        interior = edge == 0
+    assert err[interior].mean() < 1.5
+    assert np.percentile(err[interior], 99) < 8
+    # And the unwarped source is far worse: the test has teeth.
+    assert np.abs(src.astype(float) - truth.image)[interior].mean() > 4 * err[interior].mean()
+
+
+def test_floor_proxy_beats_sphere_on_the_floor_of_the_demo_world():
+    width, step = 512, 0.35
+    src = synth.render_demo(0, 0, width, supersample=2).image
+    truth = synth.render_demo(step, 0, width, supersample=2)
+    floor = truth.label == synth.FLOOR
+    errs = {}
+    for proxy in ("sphere", "floor"):
+        out = warp.warp_panorama(src, 0.0, step, proxy, 0.3)
+        errs[proxy] = np.abs(out.astype(float) - truth.image)[floor].mean()
+    unwarped = np.abs(src.astype(float) - truth.image)[floor].mean()
+    assert errs["floor"] < 0.7 * errs["sphere"], errs
+    assert errs["sphere"] < unwarped
+
+
+@pytest.mark.parametrize("proxy", ["sphere", "floor"])
+def test_seam_and_poles_are_clean(proxy):
+    img = gradient_pano(128)
+    out = warp.warp_panorama(img, 12.0, 0.5, proxy).astype(float)
+    across = np.abs(out[:, 0] - out[:, -1]).mean()
+    inside = np.abs(np.diff(out, axis=1)).mean()
+    assert across < 3 * inside + 0.5
+    u, v, = warp.source_directions(img.shape, 12.0, 0.5, proxy)
+    assert np.isfinite(u).all() and np.isfinite(v).all()
+    # The pole of this pano is one colour, so the warped pole rows must be too.
+    assert out[0].std(axis=0).max() < 2.0 and out[-1].std(axis=0).max() < 2.0
+
+
+@pytest.mark.parametrize("proxy", ["sphere", "floor"])
+def test_stretch_map_conserves_solid_angle(proxy):
+    """The warp is a bijection of the sphere of directions: ∫ stretch dΩ = 4π."""
+    shape = (512, 1024)
+    s = warp.stretch_map(shape, 40.0, 0.5, proxy)
+    pitch = np.radians(equirect.row_pitches(shape[0]))[:, None]
+    d_omega = np.cos(pitch) * (2 * math.pi / shape[1]) * (math.pi / shape[0])
+    assert abs((s * d_omega).sum() - 4 * math.pi) < 0.01 * 4 * math.pi
+
+
+def test_stretch_magnifies_ahead_and_squeezes_behind():
+    shape = (256, 512)
+    s = warp.stretch_map(shape, 90.0, 0.5)
+    row = shape[0] // 2
+    yaws = equirect.column_yaws(shape[1])
+    ahead, behind = np.argmin(abs(yaws - 90)), np.argmin(abs(yaws + 90))
+    assert s[row, ahead] == pytest.approx(0.25, rel=0.01)   # (1 - s)^2
+    assert s[row, behind] == pytest.approx(2.25, rel=0.01)  # (1 + s)^2
+    assert np.allclose(warp.stretch_map(shape, 0, 0.0), 1.0)
+
+
+def test_stretch_matches_numerical_jacobian():
+    # Source solid angle of a tiny output patch, measured from the hit points.
+    s, eps = 0.5, 1e-4
+    for yaw_o, pitch_o in [(20.0, 10.0), (150.0, -40.0), (-70.0, 60.0)]:
+        for proxy in (Proxy.make(), Proxy.make("floor", 0.3)):
+            corners = equirect.directions(np.array([yaw_o, yaw_o + eps, yaw_o]),
+                                          np.array([pitch_o, pitch_o, pitch_o + eps]))
+            px, py, pz, st = warp.trace(corners[:, 0], corners[:, 1], corners[:, 2], s, 0.0, proxy)
+            src = np.stack([px, py, pz], -1)
+            src /= np.linalg.norm(src, axis=1, keepdims=True)
+            area_src = np.linalg.norm(np.cross(src[1] - src[0], src[2] - src[0]))
+            area_out = np.linalg.norm(np.cross(corners[1] - corners[0], corners[2] - corners[0]))
+            assert st[0] == pytest.approx(area_src / area_out, rel=1e-3)
+
+
+@pytest.mark.parametrize("dtype,channels", [(np.uint8, 1), (np.uint8, 4), (np.uint16, 3),
+                                            (np.float32, 3)])
+def test_dtype_and_channels_are_kept(dtype, channels):
+    img = gradient_pano(64, dtype, channels)
+    out = warp.warp_panorama(img, 45.0, 0.3)
+    assert out.dtype == img.dtype and out.shape == img.shape
+    ref = warp.warp_panorama(gradient_pano(64, np.float32, channels), 45.0, 0.3)
+    scale = {np.uint8: 255, np.uint16: 65535, np.float32: 1}[dtype]
+    assert np.abs(out / scale - ref).max() < 2 / 255
+
+
+def test_grayscale_2d_is_kept():
+    img = gradient_pano(64)[..., 0]
+    assert warp.warp_panorama(img, 0, 0.2).shape == img.shape
+
+
+@pytest.mark.parametrize("bad", [np.zeros((64, 100, 3), np.uint8), np.zeros((64, 128, 3)),
+                                 np.zeros((64, 128, 2), np.uint8), np.zeros((1, 2), np.uint8)])
+def test_bad_images_are_rejected(bad):
+    with pytest.raises(PanoramaFormatError):
+        warp.warp_panorama(bad, 0, 0.3)
+
+
+@pytest.mark.parametrize("kwargs", [dict(step=1.0), dict(step=-0.1), dict(step=float("nan")),
+                                    dict(step=0.3, proxy="cube"),
+                                    dict(step=0.3, proxy="floor", camera_height=1.2),
+                                    dict(step=0.3, proxy="floor", camera_height=0.0)])
+def test_bad_parameters_are_rejected(kwargs):
+    with pytest.raises(WarpParameterError):
+        warp.warp_panorama(gradient_pano(), 0, **kwargs)
+
+
+def test_cached_and_cold_warps_are_identical():
+    img = gradient_pano(128)
+    warp.clear_caches()
+    cold = warp.warp_panorama(img, 90.0, 0.4, "floor")
+    assert np.array_equal(warp.warp_panorama(img, 90.0, 0.4, "floor"), cold)
+    # A yaw reached by rolling the yaw-0 map equals one traced from scratch.
+    rolled = warp.warp_panorama(img, 180.0, 0.4, "floor")
+    warp.clear_caches()
+    assert np.array_equal(warp.warp_panorama(img, 180.0, 0.4, "floor"), rolled)
+    fractional = warp.warp_panorama(img, 180.7, 0.4, "floor")
+    assert np.abs(fractional.astype(int) - rolled).mean() < 2
+
+
+def test_perspective_view_matches_direction_lookup():
+    pano = gradient_pano(256, np.float32)
+    view = warp.perspective_view(pano, 30.0, 20.0, 90.0, 64, 48)
+    assert view.shape == (48, 64, 3)
+    d = warp.view_directions(30.0, 20.0, 90.0, 64, 48)
+    expected = 0.5 + 0.4 * d  # the gradient pano stores the direction itself
+    assert np.abs(view - expected).max() < 0.01
+    # The centre of the view looks at (yaw, pitch).
+    centre = warp.view_directions(30.0, 20.0, 90.0, 2, 2).mean(axis=(0, 1))
+    yaw, pitch = equirect.angles(centre)
+    assert yaw == pytest.approx(30.0, abs=1e-4) and pitch == pytest.approx(20.0, abs=1e-4)
+
+
+def test_perspective_view_across_seam_and_pole():
+    pano = gradient_pano(256, np.float32)
+    for yaw, pitch in [(180.0, 0.0), (-179.0, 85.0), (0.0, -90.0)]:
+        view = warp.perspective_view(pano, yaw, pitch, 100.0, 64, 48)
+        d = warp.view_directions(yaw, pitch, 100.0, 64, 48)
+        assert np.abs(view - (0.5 + 0.4 * d)).max() < 0.02
