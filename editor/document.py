@@ -1,0 +1,444 @@
+"""The world document: one SQLite file, `NAME.world`.
+
+SQLite as an application file format: a save is one transaction with the
+rollback journal (synchronous=FULL), so a crash or kill -9 at any moment leaves
+the old world or the new one. Saves are incremental: only scenes and images
+that changed since the last save are written. A new file (first save, Save As)
+is built next to the target under a temporary name and renamed over it.
+
+Reading parses rows into plain records per schema version, validates them, and
+only then builds the model; images stay in the file until something asks for
+them. Opening never writes: a file that is not a world, is damaged or comes
+from a newer Unroll raises WorldFileError naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sqlite3
+import threading
+import time
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import images
+from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World
+
+SCHEMA_VERSION = 1
+APPLICATION_ID = 0x556E526C  # "UnRl" in the SQLite header, so `file` and we can tell
+SCHEMA_V1 = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE scenes (
+    id TEXT PRIMARY KEY, ord INTEGER NOT NULL, title TEXT NOT NULL, prompt TEXT NOT NULL,
+    x REAL NOT NULL, y REAL NOT NULL, col INTEGER, row INTEGER,
+    width INTEGER NOT NULL, height INTEGER NOT NULL, lineage TEXT NOT NULL);
+CREATE TABLE images (
+    scene TEXT NOT NULL, kind TEXT NOT NULL, format TEXT NOT NULL,
+    width INTEGER NOT NULL, height INTEGER NOT NULL, data BLOB NOT NULL,
+    PRIMARY KEY (scene, kind));
+CREATE TABLE links (
+    source TEXT NOT NULL, target TEXT NOT NULL, yaw REAL NOT NULL, distance REAL NOT NULL,
+    PRIMARY KEY (source, target));
+"""
+# Each entry upgrades a file from version k to k + 1 inside the saving transaction;
+# version 1 is the first, so there is nothing to upgrade yet.
+MIGRATIONS: dict[int, list[str]] = {}
+MAX_TEXT = 1 << 20
+
+
+class WorldFileError(Exception):
+    """A world file cannot be opened or saved; the message names the file and the problem."""
+
+    def __init__(self, path, problem: str):
+        super().__init__(f"{path}: {problem}")
+        self.path, self.problem = Path(path), problem
+
+
+@dataclass(frozen=True)
+class SceneRecord:
+    id: str
+    title: str
+    prompt: str
+    position: tuple[float, float]
+    cell: tuple[int, int] | None
+    size: tuple[int, int]
+    lineage: Lineage
+
+
+def _strict_json(text: str):
+    def no_constants(name):
+        raise ValueError(f"{name} is not allowed")
+    return json.loads(text, parse_constant=no_constants)
+
+
+def _finite(value, what) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{what} is not a finite number")
+    return float(value)
+
+
+def _text(value, what) -> str:
+    if not isinstance(value, str) or len(value) > MAX_TEXT:
+        raise ValueError(f"{what} is not text")
+    return value
+
+
+def _connect(path: Path, mode: str) -> sqlite3.Connection:
+    uri = f"file:{path.resolve().as_posix()}?mode={mode}"
+    conn = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False,
+                           timeout=10)
+    conn.execute("PRAGMA synchronous = FULL")  # a per-connection setting; writes nothing
+    return conn
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class Document:
+    """An open world file and what was last saved to it."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection):
+        self.path = Path(path)
+        self._conn = conn
+        self._lock = threading.RLock()
+        self._saved_rows: dict[str, tuple] = {}
+        self._saved_tokens: dict[tuple[str, str], int] = {}
+        self._saved_links: dict | None = None
+        self._saved_meta: dict | None = None
+        self._lazy: dict[tuple[str, str], weakref.ref] = {}
+
+    # -- opening -----------------------------------------------------------------------------
+    @classmethod
+    def open(cls, path) -> tuple[World, "Document"]:
+        path = Path(path)
+        if not path.is_file():
+            raise WorldFileError(path, "no such file")
+        try:
+            conn = _connect(path, "rw" if os.access(path, os.W_OK) else "ro")
+        except sqlite3.Error as exc:
+            raise WorldFileError(path, f"cannot open ({exc})") from None
+        doc = cls(path, conn)
+        try:
+            world = doc._read()
+        except WorldFileError:
+            conn.close()
+            raise
+        except (sqlite3.Error, ValueError, TypeError, KeyError) as exc:
+            conn.close()
+            raise WorldFileError(path, f"the world file is damaged ({exc})") from None
+        return world, doc
+
+    def _read(self) -> World:
+        conn = self._conn
+        try:
+            app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+        except sqlite3.DatabaseError as exc:
+            raise WorldFileError(self.path, f"not an Unroll world ({exc})") from None
+        if app_id != APPLICATION_ID:
+            raise WorldFileError(self.path, "not an Unroll world (an SQLite file of another kind)"
+                                 if app_id or self._has_tables() else "not an Unroll world")
+        if version > SCHEMA_VERSION:
+            raise WorldFileError(self.path, f"made by a newer Unroll (file format {version}, "
+                                 f"this version reads up to {SCHEMA_VERSION})")
+        if version < 1:
+            raise WorldFileError(self.path, f"unknown file format version {version}")
+        readers = {1: self._read_v1}
+        meta, scenes, links = readers[version]()
+        self._schema_version = version
+        world = World(_text(meta.get("title", "Untitled world"), "title"),
+                      _text(meta.get("prompt", ""), "prompt"),
+                      _finite(float(meta.get("camera_height", 0.3)), "camera height"))
+        for rec in scenes:
+            scene = Scene(rec.id, rec.title, rec.position, rec.cell, rec.prompt, rec.lineage)
+            for kind, fmt, w, h in self._image_index(rec.id):
+                shape = (h, w) if kind == "stretch" else (h, w, 3)
+                setattr(scene, kind, self._lazy_ref(rec.id, kind, shape))
+            world.scenes[rec.id] = scene
+        for source, target, yaw, distance in links:
+            if source not in world.scenes or target not in world.scenes:
+                raise ValueError(f"link {source} → {target} names a missing scene")
+            world.links[(source, target)] = Link(source, target, yaw, distance)
+        start = meta.get("start")
+        world.start = start if start in world.scenes else next(iter(world.scenes), None)
+        self._remember(world)
+        return world
+
+    def _has_tables(self) -> bool:
+        return bool(self._conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0])
+
+    def _read_v1(self):
+        conn = self._conn
+        meta = {}
+        for key, value in conn.execute("SELECT key, value FROM meta"):
+            meta[_text(key, "meta key")] = _text(value, f"meta {key}")
+        scenes = []
+        rows = conn.execute("SELECT id, title, prompt, x, y, col, row, width, height, lineage "
+                            "FROM scenes ORDER BY ord")
+        for sid, title, prompt, x, y, col, row, w, h, lineage in rows:
+            sid = _text(sid, "scene id")
+            cell = None
+            if col is not None and row is not None:
+                cell = (int(col), int(row))
+            lin = _strict_json(_text(lineage, f"lineage of {sid}"))
+            if not isinstance(lin, dict):
+                raise ValueError(f"lineage of {sid} is not an object")
+            scenes.append(SceneRecord(sid, _text(title, "title"), _text(prompt, "prompt"),
+                                      (_finite(x, "x"), _finite(y, "y")), cell,
+                                      (int(w), int(h)), Lineage.from_dict(lin)))
+        links = [(_text(a, "link"), _text(b, "link"), _finite(yaw, "yaw"), _finite(d, "distance"))
+                 for a, b, yaw, d in conn.execute("SELECT source, target, yaw, distance FROM links")]
+        return meta, scenes, links
+
+    def _image_index(self, scene_id: str):
+        return [(k, f, w, h) for k, f, w, h in self._conn.execute(
+            "SELECT kind, format, width, height FROM images WHERE scene = ?", (scene_id,))
+            if k in IMAGE_KINDS]
+
+    def _lazy_ref(self, scene_id: str, kind: str, shape) -> ImageRef:
+        ref = ImageRef(loader=lambda: self.read_image(scene_id, kind), shape=shape)
+        self._lazy[(scene_id, kind)] = weakref.ref(ref)
+        return ref
+
+    def read_image(self, scene_id: str, kind: str) -> np.ndarray:
+        with self._lock:
+            row = self._conn.execute("SELECT format, data FROM images WHERE scene = ? AND kind = ?",
+                                     (scene_id, kind)).fetchone()
+        if row is None:
+            raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is missing")
+        fmt, data = row
+        array = images.decode_stretch(data) if kind == "stretch" else images.decode(data)
+        if array is None:
+            raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is damaged")
+        return array
+
+    # -- saving ------------------------------------------------------------------------------
+    def _remember(self, world: World) -> None:
+        """Record the world as saved (after reading or a committed save)."""
+        self._saved_rows = {sid: self._scene_row(i, s) for i, (sid, s) in
+                            enumerate(world.scenes.items())}
+        self._saved_tokens = {(sid, k): ref.token for sid, s in world.scenes.items()
+                              for k in IMAGE_KINDS if (ref := s.image(k)) is not None}
+        self._saved_links = dict(world.links)
+        self._saved_meta = self._meta(world)
+
+    @staticmethod
+    def _meta(world: World) -> dict:
+        return {"title": world.title, "prompt": world.prompt, "start": world.start or "",
+                "camera_height": repr(float(world.camera_height))}
+
+    @staticmethod
+    def _scene_row(order: int, s: Scene) -> tuple:
+        w, h = s.size
+        col, row = s.cell if s.cell is not None else (None, None)
+        return (s.id, order, s.title, s.prompt, float(s.position[0]), float(s.position[1]),
+                col, row, w, h, json.dumps(s.lineage.to_dict(), allow_nan=False, sort_keys=True))
+
+    def is_saved(self, world: World) -> bool:
+        return not self._changes(world)[0] and self._saved_links == world.links \
+            and self._saved_meta == self._meta(world)
+
+    def _changes(self, world: World):
+        rows = {sid: self._scene_row(i, s) for i, (sid, s) in enumerate(world.scenes.items())}
+        changed_rows = [r for sid, r in rows.items() if self._saved_rows.get(sid) != r]
+        removed = [sid for sid in self._saved_rows if sid not in world.scenes]
+        return changed_rows, removed, rows
+
+    def save(self, world: World, progress=None) -> None:
+        """Write what changed since the last save, in one transaction."""
+        with self._lock:
+            self._save_into(self._conn, world, progress)
+
+    def _encode(self, kind: str, array: np.ndarray) -> tuple[str, bytes]:
+        if kind == "stretch":
+            return "png16log2", images.encode_stretch(array)
+        if kind == "thumbnail":
+            return "jpeg", images.encode_jpeg(array)
+        return "png", images.encode_png(array)
+
+    def _save_into(self, conn: sqlite3.Connection, world: World, progress=None) -> None:
+        for s in world.scenes.values():
+            if s.thumbnail is None and s.panorama is not None:
+                s.thumbnail = ImageRef(images.thumbnail(s.panorama.get()))
+        changed_rows, removed, rows = self._changes(world)
+        writes, deletes = [], []
+        wanted = {}
+        for sid, s in world.scenes.items():
+            for kind in IMAGE_KINDS:
+                ref = s.image(kind)
+                if ref is not None:
+                    wanted[(sid, kind)] = ref
+        for key, ref in wanted.items():
+            if self._saved_tokens.get(key) != ref.token:
+                writes.append((key, ref))
+        for key in self._saved_tokens:
+            if key not in wanted:
+                deletes.append(key)
+        # Encode before taking the write lock; keep lazy refs whose blob is replaced alive.
+        encoded = []
+        for n, ((sid, kind), ref) in enumerate(writes):
+            array = ref.get()
+            fmt, data = self._encode(kind, array)
+            encoded.append((sid, kind, fmt, array.shape[1], array.shape[0], data))
+            if progress:
+                progress(n + 1, len(writes))
+        for key in [k for k, _ in writes] + deletes:
+            old = self._lazy.get(key)
+            ref = old() if old else None
+            if ref is not None and wanted.get(key) is not ref:
+                ref.materialize()
+        meta = self._meta(world)
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            self._upgrade_schema(conn)
+            conn.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
+                             list(meta.items()))
+            for sid in removed:
+                conn.execute("DELETE FROM scenes WHERE id = ?", (sid,))
+                conn.execute("DELETE FROM images WHERE scene = ?", (sid,))
+            conn.executemany("INSERT OR REPLACE INTO scenes (id, ord, title, prompt, x, y, col, "
+                             "row, width, height, lineage) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                             changed_rows)
+            conn.executemany("DELETE FROM images WHERE scene = ? AND kind = ?",
+                             [k for k in deletes if k[0] not in removed])
+            conn.executemany("INSERT OR REPLACE INTO images (scene, kind, format, width, height, "
+                             "data) VALUES (?,?,?,?,?,?)", encoded)
+            if self._saved_links != world.links:
+                conn.execute("DELETE FROM links")
+                conn.executemany("INSERT INTO links (source, target, yaw, distance) "
+                                 "VALUES (?,?,?,?)",
+                                 [(l.source, l.target, l.yaw, l.distance)
+                                  for l in world.links.values()])
+            conn.execute("COMMIT")
+        except BaseException:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
+        # Saved images can now be dropped from memory and read back from the file.
+        for (sid, kind), ref in writes:
+            ref.back_with(lambda sid=sid, kind=kind: self.read_image(sid, kind))
+            self._lazy[(sid, kind)] = weakref.ref(ref)
+        self._remember(world)
+
+    def _upgrade_schema(self, conn: sqlite3.Connection) -> None:
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        while version < SCHEMA_VERSION:
+            for statement in MIGRATIONS[version]:
+                conn.execute(statement)
+            version += 1
+            conn.execute(f"PRAGMA user_version = {version}")
+
+    def save_as(self, world: World, path) -> None:
+        """Write a consistent copy to `path` (atomically) and continue editing that file."""
+        path = Path(path)
+        with self._lock:
+            tmp = _temp_path(path)
+            try:
+                new = _connect(tmp, "rwc")
+                try:
+                    self._conn.backup(new)
+                    saved = (self._saved_rows, self._saved_tokens, self._saved_links,
+                             self._saved_meta)
+                    try:
+                        self._save_into(new, world)
+                    except BaseException:
+                        (self._saved_rows, self._saved_tokens, self._saved_links,
+                         self._saved_meta) = saved
+                        raise
+                finally:
+                    new.close()
+                _commit_file(tmp, path)
+            finally:
+                if tmp.exists():
+                    tmp.unlink()
+            self._conn.close()
+            self._conn = _connect(path, "rw")
+            self.path = path
+
+    @classmethod
+    def create(cls, world: World, path, progress=None) -> "Document":
+        """Save a world that has no file yet (atomically) and return its document."""
+        path = Path(path)
+        tmp = _temp_path(path)
+        try:
+            conn = _connect(tmp, "rwc")
+            try:
+                conn.execute("PRAGMA journal_mode = DELETE")  # a rollback journal, never WAL
+                conn.execute("PRAGMA page_size = 16384")
+                conn.execute("BEGIN")
+                for statement in SCHEMA_V1.split(";"):
+                    if statement.strip():
+                        conn.execute(statement)
+                conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                conn.execute("COMMIT")
+                doc = cls(tmp, conn)
+                doc._save_into(conn, world, progress)
+            finally:
+                conn.close()
+            _commit_file(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        doc.path = path
+        doc._conn = _connect(path, "rw")
+        return doc
+
+    def close(self) -> None:
+        with self._lock:
+            self._conn.close()
+
+
+def _temp_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{time.monotonic_ns()}")
+
+
+def _commit_file(tmp: Path, path: Path) -> None:
+    """fsync `tmp`, then rename it over `path` so readers see old or new, never a mix."""
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    journal = path.with_name(path.name + "-journal")
+    if journal.exists():
+        # A hot journal belongs to the file being replaced; let SQLite roll it back first,
+        # or it would be played into the new file.
+        try:
+            c = sqlite3.connect(path)
+            c.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            c.close()
+        except sqlite3.Error:
+            pass
+        if journal.exists():
+            raise WorldFileError(path, "a crashed save left a journal that SQLite cannot roll back")
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def open_world(path) -> tuple[World, Document]:
+    return Document.open(path)
+
+
+def save_world(world: World, path, document: Document | None = None, progress=None) -> Document:
+    """Save to `path`: incrementally if `document` is that file, else as a new file."""
+    path = Path(path)
+    if document is not None and document.path.resolve() == path.resolve():
+        document.save(world, progress)
+        return document
+    if document is not None:
+        document.save_as(world, path)
+        return document
+    return Document.create(world, path, progress)
