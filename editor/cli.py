@@ -1,0 +1,302 @@
+"""The headless command line: `unroll SUBCOMMAND …` (same as `python -m editor …`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from . import __version__
+
+SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info")
+
+
+class CliError(Exception):
+    """Bad input from the command line, reported as one line and exit status 1."""
+
+
+def _known_errors():
+    from .document import WorldFileError
+    from .equirect import PanoramaFormatError
+    from .images import ImageLoadError
+    from .model import WorldError
+    from .restore import RestoreError
+    from .warp import WarpParameterError
+    return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError,
+            RestoreError, WarpParameterError)
+
+
+def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True) -> None:
+    if need_step:
+        p.add_argument("--yaw", type=float, required=True, help="direction of the move, degrees")
+        p.add_argument("--step", type=float, required=True,
+                       help="length of the move, fraction of the sphere radius, in [0, 1)")
+    p.add_argument("--proxy", choices=("sphere", "floor"), default="sphere",
+                   help="scene model: the unit sphere (the paper's) or sphere with a floor")
+    p.add_argument("--camera-height", type=float, default=None,
+                   help="floor proxy: camera height above the floor (0..1, default 0.3)")
+
+
+def _add_restore_options(p: argparse.ArgumentParser) -> None:
+    from .restore import backend_names
+    p.add_argument("--backend", choices=backend_names(), default="auto",
+                   help="restoration backend (auto picks the best available)")
+    p.add_argument("--prompt", default=None, help="prompt for prompt-driven backends")
+    p.add_argument("--strength", type=float, default=0.5, help="restoration strength, 0..1")
+    p.add_argument("--seed", type=int, default=0, help="seed of stochastic backends")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="unroll", description="Grow navigable 360° worlds from one panorama. Without a "
+        "subcommand, opens the editor (on FILE.world, or on the built-in demo world).")
+    parser.add_argument("--version", action="version", version=f"unroll {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("warp", help="reproject a panorama to a moved viewpoint",
+                       description="Write the panorama seen after moving by STEP towards YAW.")
+    p.add_argument("src", help="equirectangular panorama (2:1)")
+    p.add_argument("out", help="output image (format from the suffix)")
+    _add_warp_options(p)
+    p.add_argument("--stretch", metavar="MAP.png", default=None,
+                   help="also write the stretch map (128 = unchanged, darker = magnified, "
+                        "64 grey levels per octave of solid angle)")
+
+    p = sub.add_parser("demo", help="render the procedural demo world from a position")
+    p.add_argument("out")
+    p.add_argument("--x", type=float, default=0.0, help="north coordinate (sphere radii)")
+    p.add_argument("--y", type=float, default=0.0, help="east coordinate (sphere radii)")
+    p.add_argument("--width", type=int, default=2048)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--supersample", type=int, default=1, help="rays per pixel side (1-4)")
+
+    p = sub.add_parser("new", help="create a world file")
+    p.add_argument("world", help="NAME.world to create")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--image", metavar="PANO", help="start from this panorama")
+    src.add_argument("--demo", action="store_true", help="start from the demo world (default)")
+    p.add_argument("--title", default=None)
+    p.add_argument("--prompt", default=None)
+    p.add_argument("--width", type=int, default=2048, help="demo panorama width")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+
+    p = sub.add_parser("spawn", help="warp + restore + add a linked neighbour; prints its id")
+    p.add_argument("world")
+    p.add_argument("--from", dest="source", required=True, metavar="SCENE")
+    _add_warp_options(p)
+    _add_restore_options(p)
+    p.add_argument("--title", default=None)
+
+    p = sub.add_parser("grow", help="grow the grid breadth-first around a scene (resumable)")
+    p.add_argument("world")
+    p.add_argument("--from", dest="source", default=None, metavar="SCENE",
+                   help="centre scene (default: the start scene)")
+    p.add_argument("--rings", type=int, required=True, help="4-neighbour moves from the centre")
+    p.add_argument("--step", type=float, default=0.35)
+    _add_warp_options(p, need_step=False)
+    _add_restore_options(p)
+
+    p = sub.add_parser("info", help="scenes, links, grid and lineage of a world")
+    p.add_argument("world")
+    p.add_argument("--json", action="store_true", help="machine-readable (stable keys)")
+    return parser
+
+
+def run(argv: list[str]) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return globals()[f"cmd_{args.command}"](args)
+    except _known_errors() as exc:
+        print(f"unroll {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"unroll {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # The reader (e.g. `head`) went away: stop quietly, as Unix tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+
+
+def cmd_warp(args) -> int:
+    from . import images, warp
+    pano = images.load_panorama(args.src)
+    height = args.camera_height if args.proxy == "floor" else None
+    out = warp.warp_panorama(pano, args.yaw, args.step, args.proxy, height)
+    _write_image(args.out, out)
+    if args.stretch:
+        s = warp.stretch_map(pano.shape, args.yaw, args.step, args.proxy, height)
+        _write_image(args.stretch, warp.stretch_to_image(s))
+    return 0
+
+
+def _write_image(path, image) -> None:
+    from . import images
+    try:
+        images.save_image(path, image)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"{path}: cannot write ({exc})") from None
+
+
+def cmd_demo(args) -> int:
+    from . import synth
+    if not 4 <= args.width <= 16384 or args.width % 2:
+        raise CliError(f"--width must be even and between 4 and 16384, got {args.width}")
+    if not 1 <= args.supersample <= 4:
+        raise CliError("--supersample must be 1 to 4")
+    render = synth.render_demo(args.x, args.y, args.width, args.seed,
+                               supersample=args.supersample)
+    _write_image(args.out, render.image)
+    return 0
+
+
+def cmd_new(args) -> int:
+    from . import document, spawn
+    path = Path(args.world)
+    if path.exists() and not args.force:
+        raise CliError(f"{path}: already exists (use --force to replace it)")
+    if args.image:
+        world = spawn.world_from_image(args.image, args.title, args.prompt or "")
+    else:
+        world = spawn.demo_world(args.width, title=args.title or "Demo world")
+        if args.prompt is not None:
+            world.prompt = args.prompt
+    _saved(document.save_world, world, path).close()
+    print(f"created {path} with scene {world.start}")
+    return 0
+
+
+def _saved(save, world, path, document=None):
+    from .document import WorldFileError
+    try:
+        return save(world, path, document)
+    except OSError as exc:
+        raise WorldFileError(path, f"cannot save ({exc})") from None
+
+
+def _spawn_settings(args, world):
+    from .restore import RestoreSettings
+    return RestoreSettings(backend=args.backend, prompt=args.prompt or world.prompt,
+                           strength=args.strength, seed=args.seed)
+
+
+def cmd_spawn(args) -> int:
+    from . import document, spawn, warp
+    world, doc = document.open_world(args.world)
+    try:
+        parent = world.scene(args.source)
+        warp.check_step(args.step)
+        warp.Proxy.make(args.proxy, args.camera_height)
+        request = spawn.SpawnRequest(args.source, args.yaw, args.step, args.proxy,
+                                     _height(args, world), _spawn_settings(args, world),
+                                     title=args.title)
+        result = spawn.spawn_scene(parent.panorama.get(), request)
+        scene = spawn.apply_spawn(world, result)
+        _saved(document.save_world, world, doc.path, doc)
+    finally:
+        doc.close()
+    print(scene.id)
+    return 0
+
+
+def _height(args, world):
+    if args.proxy != "floor":
+        return None
+    return args.camera_height if args.camera_height is not None else world.camera_height
+
+
+def cmd_grow(args) -> int:
+    from tqdm import tqdm
+
+    from . import document, spawn, warp
+    if args.rings < 0:
+        raise CliError("--rings must be ≥ 0")
+    warp.check_step(args.step)
+    warp.Proxy.make(args.proxy, args.camera_height)
+    world, doc = document.open_world(args.world)
+    try:
+        centre = args.source or world.start
+        if centre is None:
+            raise CliError(f"{args.world}: the world has no scenes to grow from")
+        plan = spawn.plan_grow(world, centre, args.rings)
+        settings = _spawn_settings(args, world)
+        bar = tqdm(plan, desc="growing", unit="scene", file=sys.stderr, disable=not plan)
+        for step in bar:
+            parent = world.scene_at(step.parent_cell)
+            request = spawn.SpawnRequest(parent.id, step.yaw, args.step, args.proxy,
+                                         _height(args, world), settings, cell=step.cell)
+            result = spawn.spawn_scene(parent.panorama.get(), request)
+            scene = spawn.apply_spawn(world, result, grid_neighbours=True)
+            # Save after every scene: an interrupted grow resumes where it stopped.
+            _saved(document.save_world, world, doc.path, doc)
+            parent.panorama.release()
+            bar.set_postfix_str(scene.id)
+        bar.close()
+    finally:
+        doc.close()
+    print(f"{len(plan)} new scene(s); the world has {len(world.scenes)}")
+    return 0
+
+
+def world_info(world) -> dict:
+    """The stable JSON description of a world (`unroll info --json`)."""
+    scenes = []
+    for s in world.scenes.values():
+        w, h = s.size
+        lin = s.lineage
+        scenes.append({
+            "id": s.id, "title": s.title, "prompt": s.prompt,
+            "position": [s.position[0], s.position[1]],
+            "cell": list(s.cell) if s.cell is not None else None,
+            "width": w, "height": h, "parent": lin.parent, "yaw": lin.yaw, "step": lin.step,
+            "proxy": lin.proxy, "camera_height": lin.camera_height, "backend": lin.backend,
+            "settings": lin.settings, "seed": lin.seed, "seconds": lin.seconds,
+            "source": lin.source, "has_distorted": s.distorted is not None,
+        })
+    links = [{"from": l.source, "to": l.target, "yaw": l.yaw, "distance": l.distance}
+             for l in world.links.values()]
+    return {"title": world.title, "prompt": world.prompt, "start": world.start,
+            "camera_height": world.camera_height, "scenes": scenes, "links": links}
+
+
+def cmd_info(args) -> int:
+    from . import document
+    world, doc = document.open_world(args.world)
+    doc.close()
+    info = world_info(world)
+    if args.json:
+        print(json.dumps(info, indent=2, ensure_ascii=False))
+        return 0
+    print(f"{info['title']} — {len(info['scenes'])} scene(s), {len(info['links'])} link(s), "
+          f"start {info['start']}")
+    if info["prompt"]:
+        print(f"prompt: {info['prompt']}")
+    for s in info["scenes"]:
+        cell = f"cell {s['cell'][0]:+d},{s['cell'][1]:+d}" if s["cell"] else "off-grid"
+        made = "root" if s["parent"] is None else (
+            f"from {s['parent']} yaw {s['yaw']:.1f} step {s['step']:.2f} {s['proxy']}"
+            f" / {s['backend']}")
+        print(f"  {s['id']:>5}  {s['title'][:32]:32}  {cell:14} "
+              f"({s['position'][0]:+.2f}, {s['position'][1]:+.2f})  {s['width']}×{s['height']}"
+              f"  {made}")
+    for l in info["links"]:
+        print(f"  link {l['from']} → {l['to']}  yaw {l['yaw']:.1f}  distance {l['distance']:.2f}")
+    _print_grid(info["scenes"])
+    return 0
+
+
+def _print_grid(scenes) -> None:
+    cells = {tuple(s["cell"]): s["id"] for s in scenes if s["cell"]}
+    if not cells or len(cells) > 400:
+        return
+    cols = [c for c, _ in cells]
+    rows = [r for _, r in cells]
+    print("grid (north up):")
+    for r in range(min(rows), max(rows) + 1):
+        print("   " + " ".join(f"{cells.get((c, r), '·'):>4}" for c in range(min(cols), max(cols) + 1)))

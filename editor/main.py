@@ -1,0 +1,29 @@
+"""Entry point: `unroll` (and `python -m editor`).
+
+With a subcommand it runs headless (see `editor.cli`); otherwise it opens the
+editor window on FILE.world, or on the built-in demo world.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from .cli import SUBCOMMANDS, run
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and (argv[0] in SUBCOMMANDS or argv[0].startswith("-")):
+        return run(argv)
+    if len(argv) > 1:
+        return run(argv)  # let argparse explain the mistake
+    try:
+        from .app import run_editor
+    except ImportError as exc:
+        print(f"unroll: the editor window needs PySide6 ({exc})", file=sys.stderr)
+        return 1
+    return run_editor(argv[0] if argv else None)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

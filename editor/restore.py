@@ -1,0 +1,154 @@
+"""Restoration: heal a warped panorama where the warp lost detail.
+
+One interface, several backends. A backend takes the warped panorama, its
+stretch map (< 1 where the warp magnified) and `RestoreSettings`, reports
+progress in steps, checks `cancel()` between steps (raising `Cancelled`), and
+returns a panorama of the same size. `auto` picks the best available one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, asdict
+from typing import Callable, Protocol
+
+import cv2
+import numpy as np
+
+Progress = Callable[[int, int], None]
+CancelCheck = Callable[[], bool]
+
+
+class Cancelled(Exception):
+    """The caller asked a job to stop; nothing it would have produced exists."""
+
+
+class RestoreError(RuntimeError):
+    """A backend could not run (missing model, bad model, ...)."""
+
+
+@dataclass(frozen=True)
+class RestoreSettings:
+    backend: str = "auto"
+    prompt: str = ""
+    strength: float = 0.5
+    seed: int = 0
+    steps: int = 20
+    model: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["extra"] = dict(self.extra)
+        return d
+
+
+class Restorer(Protocol):
+    name: str
+
+    def restore(self, image: np.ndarray, stretch: np.ndarray, settings: RestoreSettings,
+                progress: Progress | None = None, cancel: CancelCheck | None = None) -> np.ndarray:
+        ...
+
+
+def check_cancel(cancel: CancelCheck | None) -> None:
+    if cancel is not None and cancel():
+        raise Cancelled()
+
+
+def missing_detail(stretch: np.ndarray, full_at: float = 0.25) -> np.ndarray:
+    """Weight in [0, 1]: 0 where the warp kept the sampling density, 1 at ≤ `full_at`.
+
+    Measured in octaves of lost solid angle, so a 2× magnification (stretch 0.5)
+    is half way when `full_at` is 0.25.
+    """
+    octaves = -np.log2(np.clip(stretch, 1e-6, None))
+    return np.clip(octaves / -np.log2(full_at), 0.0, 1.0).astype(np.float32)
+
+
+class IdentityRestorer:
+    """Leaves the warp as it is (useful for inspecting the geometry alone)."""
+
+    name = "none"
+
+    def restore(self, image, stretch, settings, progress=None, cancel=None):
+        check_cancel(cancel)
+        if progress:
+            progress(1, 1)
+        return image.copy()
+
+
+class ClassicalRestorer:
+    """OpenCV only: edge-aware detail recovery where the stretch map says detail is missing.
+
+    Magnified regions are bilinear upsamplings: soft, with no high frequencies.
+    We boost the detail layer (image minus its guided-filter base) in proportion
+    to how much was lost; well-sampled regions are returned bit for bit.
+    Processing wraps horizontally (the panorama is padded with its own other side).
+    """
+
+    name = "classical"
+
+    def restore(self, image, stretch, settings, progress=None, cancel=None):
+        check_cancel(cancel)
+        weight = missing_detail(stretch)
+        if not weight.any():
+            if progress:
+                progress(3, 3)
+            return image.copy()
+        h, w = image.shape[:2]
+        pad = max(8, w // 64)
+        wrapped = cv2.copyMakeBorder(image, 0, 0, pad, pad, cv2.BORDER_WRAP)
+        src = wrapped.astype(np.float32) / 255.0
+        if progress:
+            progress(1, 3)
+        check_cancel(cancel)
+        radius = max(2, w // 512)
+        base = cv2.ximgproc.guidedFilter(src, src, radius, 1e-3)
+        detail = src - base
+        if progress:
+            progress(2, 3)
+        check_cancel(cancel)
+        wpad = cv2.copyMakeBorder(weight, 0, 0, pad, pad, cv2.BORDER_WRAP)[..., None]
+        gain = 1.0 + 1.5 * float(np.clip(settings.strength, 0.0, 1.0) * 2) * wpad
+        out = np.clip(base + detail * gain, 0.0, 1.0)[:, pad:pad + w]
+        result = np.rint(out * 255.0).astype(np.uint8)
+        untouched = weight == 0
+        result[untouched] = image[untouched]
+        if progress:
+            progress(3, 3)
+        return result
+
+
+_BACKENDS: dict[str, Callable[[], Restorer]] = {
+    "classical": ClassicalRestorer,
+    "none": IdentityRestorer,
+}
+# Backends by preference for `auto`; later ones are fallbacks.
+AUTO_ORDER = ["classical"]
+
+
+def register_backend(name: str, factory: Callable[[], Restorer], preferred: bool = False) -> None:
+    _BACKENDS[name] = factory
+    if preferred and name not in AUTO_ORDER:
+        AUTO_ORDER.insert(0, name)
+
+
+def backend_names() -> list[str]:
+    return ["auto", *_BACKENDS]
+
+
+def resolve_backend(name: str) -> str:
+    """The concrete backend `name` stands for (auto → the best available)."""
+    if name == "auto":
+        for candidate in AUTO_ORDER:
+            if candidate in _BACKENDS:
+                return candidate
+        return "none"
+    if name not in _BACKENDS:
+        raise RestoreError(f"unknown restoration backend {name!r} "
+                           f"(choose from {', '.join(backend_names())})")
+    return name
+
+
+def get_restorer(name: str) -> Restorer:
+    return _BACKENDS[resolve_backend(name)]()

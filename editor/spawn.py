@@ -1,0 +1,186 @@
+"""Growing a world: spawn a neighbour (warp + restore), plan breadth-first growth.
+
+`spawn_scene` is the worker half: a frozen request and the parent's pixels in,
+a finished `SpawnResult` out; it touches no world. `apply_spawn` is the model
+half, run on the owner's side (the CLI, or an undo command in the editor).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import images, synth, warp
+from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, cell_towards,
+                    offset)
+from .restore import RestoreSettings, check_cancel, get_restorer, resolve_backend
+
+DEMO_PROMPT = "a sunlit stone plaza with pillars, boxes and rocks under a clear sky"
+
+
+@dataclass(frozen=True)
+class SpawnRequest:
+    parent: str
+    yaw: float
+    step: float
+    proxy: str = "sphere"
+    camera_height: float | None = None
+    settings: RestoreSettings = field(default_factory=RestoreSettings)
+    cell: tuple[int, int] | None = None      # None: the cardinal neighbour cell, if free
+    title: str | None = None
+
+
+@dataclass(frozen=True)
+class SpawnResult:
+    request: SpawnRequest
+    panorama: np.ndarray
+    distorted: np.ndarray
+    stretch: np.ndarray
+    backend: str
+    seconds: float
+
+
+def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=None,
+                cancel=None) -> SpawnResult:
+    """Warp the parent's panorama to the new viewpoint and restore it."""
+    t0 = time.perf_counter()
+    check_cancel(cancel)
+    height = request.camera_height if request.proxy == "floor" else None
+    distorted = warp.warp_panorama(parent_panorama, request.yaw, request.step,
+                                   request.proxy, height)
+    stretch = warp.stretch_map(parent_panorama.shape, request.yaw, request.step,
+                               request.proxy, height)
+    check_cancel(cancel)
+    backend = resolve_backend(request.settings.backend)
+    restorer = get_restorer(backend)
+
+    def restore_progress(done, total):
+        if progress:
+            progress(1 + done, 1 + total)
+
+    if progress:
+        progress(1, 2)
+    restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel)
+    return SpawnResult(request, restored, distorted, stretch, backend,
+                       time.perf_counter() - t0)
+
+
+def target_cell(world: World, parent: Scene, request: SpawnRequest):
+    """The grid cell a spawn lands in: the requested one, the cardinal neighbour, or off-grid."""
+    if request.cell is not None:
+        cell = tuple(request.cell)
+    else:
+        cell = cell_towards(parent.cell, request.yaw)
+    if cell is not None and world.scene_at(cell) is not None:
+        return None
+    return cell
+
+
+def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None = None) -> Scene:
+    """Build (not add) the scene a finished spawn describes."""
+    req = result.request
+    parent = world.scene(req.parent)
+    sid = scene_id or world.new_scene_id()
+    lineage = Lineage(parent=req.parent, yaw=float(req.yaw) % 360.0, step=float(req.step),
+                      proxy=req.proxy,
+                      camera_height=req.camera_height if req.proxy == "floor" else None,
+                      backend=result.backend, settings=req.settings.to_dict(),
+                      seed=req.settings.seed, seconds=round(result.seconds, 3), source="spawn")
+    return Scene(
+        id=sid, title=req.title or f"{parent.title} → {_compass(req.yaw)}",
+        position=offset(parent.position, req.yaw, req.step),
+        cell=target_cell(world, parent, req), prompt=req.settings.prompt or parent.prompt,
+        lineage=lineage, panorama=ImageRef(result.panorama),
+        thumbnail=ImageRef(images.thumbnail(result.panorama)),
+        distorted=ImageRef(result.distorted), stretch=ImageRef(result.stretch))
+
+
+def links_for(world: World, scene: Scene, parent: str, grid_neighbours: bool = False):
+    """The (a, b) pairs to link a new scene with: its parent, and optionally grid neighbours."""
+    pairs = [(parent, scene.id), (scene.id, parent)]
+    if grid_neighbours and scene.cell is not None:
+        for dc, dr in CARDINALS.values():
+            other = world.scene_at((scene.cell[0] + dc, scene.cell[1] + dr))
+            if other is not None and other.id not in (parent, scene.id):
+                pairs += [(scene.id, other.id), (other.id, scene.id)]
+    return pairs
+
+
+def apply_spawn(world: World, result: SpawnResult, grid_neighbours: bool = False) -> Scene:
+    """Add the spawned scene and its links to the world."""
+    scene = make_spawned_scene(world, result)
+    world.add_scene(scene)
+    for a, b in links_for(world, scene, result.request.parent, grid_neighbours):
+        world.add_link(a, b)
+    return scene
+
+
+def _compass(yaw: float) -> str:
+    names = ["N", "NE", "E", "SE", "S", "SW", "W", "NW"]
+    return names[int(((yaw % 360) + 22.5) // 45) % 8]
+
+
+# -- growing ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GrowStep:
+    parent_cell: tuple[int, int]
+    cell: tuple[int, int]
+    yaw: float
+
+
+def plan_grow(world: World, start: str, rings: int) -> list[GrowStep]:
+    """Missing cells within `rings` 4-neighbour moves of `start`, breadth first.
+
+    Each step names the cell it grows from, which exists by the time it runs
+    (either already, or made by an earlier step). Existing scenes are walked
+    through, never replaced, so a plan made after an interruption resumes.
+    """
+    origin = world.scene(start)
+    if origin.cell is None:
+        raise WorldError(f"scene {start!r} is not on the grid; growing needs a grid cell")
+    seen = {origin.cell}
+    filled = {s.cell for s in world.scenes.values() if s.cell is not None}
+    queue = deque([(origin.cell, 0)])
+    steps = []
+    while queue:
+        cell, dist = queue.popleft()
+        if dist == rings:
+            continue
+        for yaw, (dc, dr) in CARDINALS.items():
+            nxt = (cell[0] + dc, cell[1] + dr)
+            if nxt in seen:
+                continue
+            seen.add(nxt)
+            if nxt not in filled:
+                steps.append(GrowStep(cell, nxt, float(yaw)))
+            queue.append((nxt, dist + 1))
+    return steps
+
+
+# -- new worlds ------------------------------------------------------------------------------
+def world_from_panorama(panorama: np.ndarray, title: str = "Untitled world", prompt: str = "",
+                        source: str = "import", scene_title: str = "Start") -> World:
+    world = World(title, prompt)
+    pano = images.from_array(panorama)
+    world.add_scene(Scene("s1", scene_title, (0.0, 0.0), (0, 0), prompt,
+                          Lineage(source=source), ImageRef(pano),
+                          ImageRef(images.thumbnail(pano))))
+    return world
+
+
+def world_from_image(path, title: str | None = None, prompt: str = "") -> World:
+    path = Path(path)
+    pano = images.load_panorama(path)
+    return world_from_panorama(pano, title or path.stem, prompt, f"import:{path.name}",
+                               scene_title=path.stem)
+
+
+def demo_world(width: int = 2048, seed: int = 0, title: str = "Demo world") -> World:
+    """The built-in world: one scene of the procedural plaza, ready to grow."""
+    pano = synth.render_demo(0.0, 0.0, width, seed=seed).image
+    world = world_from_panorama(pano, title, DEMO_PROMPT, f"demo:seed={seed}", "Plaza")
+    return world
