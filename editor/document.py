@@ -21,6 +21,7 @@ import sqlite3
 import threading
 import time
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -130,6 +131,8 @@ class Document:
             raise WorldFileError(path, "no such file")
         try:
             conn = _connect(path, "rw" if os.access(path, os.W_OK) else "ro")
+        except sqlite3.DatabaseError as exc:
+            raise WorldFileError(path, f"not an Unroll world ({exc})") from None
         except sqlite3.Error as exc:
             raise WorldFileError(path, f"cannot open ({exc})") from None
         doc = cls(path, conn)
@@ -290,13 +293,19 @@ class Document:
             if key not in wanted:
                 deletes.append(key)
         # Encode before taking the write lock; keep lazy refs whose blob is replaced alive.
-        encoded = []
-        for n, ((sid, kind), ref) in enumerate(writes):
+        def encode(item):
+            (sid, kind), ref = item
             array = ref.get()
             fmt, data = self._encode(kind, array)
-            encoded.append((sid, kind, fmt, array.shape[1], array.shape[0], data))
-            if progress:
-                progress(n + 1, len(writes))
+            return (sid, kind, fmt, array.shape[1], array.shape[0], data)
+
+        encoded = []
+        # OpenCV's encoders release the GIL: encode on every core, in order.
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+            for n, row in enumerate(pool.map(encode, writes)):
+                encoded.append(row)
+                if progress:
+                    progress(n + 1, len(writes))
         for key in [k for k, _ in writes] + deletes:
             old = self._lazy.get(key)
             ref = old() if old else None

@@ -19,7 +19,9 @@ import cv2
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-Image.MAX_IMAGE_PIXELS = PIXEL_LIMIT  # our own check runs first; keep Pillow's in line
+# Our own size check (`check_size`, from the header) runs before any decode and names the
+# file; Pillow's bomb check would fire first with a vaguer message, so it is switched off.
+Image.MAX_IMAGE_PIXELS = None
 THUMBNAIL_WIDTH = 256
 PNG_LEVEL = 1  # fast: a 2048×1024 panorama encodes in ~60 ms; level 6 is 3× slower for 25 % less
 ASPECT_TOLERANCE = 0.01
@@ -39,7 +41,7 @@ def probe(path: str | os.PathLike) -> tuple[int, int, str]:
     try:
         with Image.open(path) as im:
             return im.width, im.height, im.format or "?"
-    except (UnidentifiedImageError, Image.DecompressionBombError) as exc:
+    except UnidentifiedImageError as exc:
         raise ImageLoadError(f"{path}: not an image Unroll can read ({exc})") from None
     except OSError as exc:
         raise ImageLoadError(f"{path}: cannot read the image header ({exc})") from None

@@ -1,0 +1,72 @@
+"""World file: save, open and size for a 50-scene 2048×1024 world.
+
+Every scene has a panorama, a distorted panorama, a stretch map and a
+thumbnail, as spawned scenes do. Run:
+
+    python benchmarks/bench_document.py [--scenes 50] [--width 2048]
+"""
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine  # noqa: E402
+from editor import document, synth, warp  # noqa: E402
+from editor.model import ImageRef, Lineage, Scene, World  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", type=int, default=50)
+    ap.add_argument("--width", type=int, default=2048)
+    args = ap.parse_args()
+    w = args.width
+    base = synth.render_demo(0, 0, w).image
+    world = World("bench")
+    side = int(np.ceil(np.sqrt(args.scenes)))
+    for i in range(args.scenes):
+        yaw = (i * 37) % 360
+        pano = np.roll(base, i * 17, axis=1)  # distinct content per scene
+        distorted = warp.warp_panorama(pano, yaw, 0.3)
+        world.add_scene(Scene(f"s{i + 1}", f"scene {i + 1}", (0.3 * (i % side), 0.3 * (i // side)),
+                              (i % side, i // side), "prompt",
+                              Lineage(parent="s1" if i else None, yaw=yaw, step=0.3),
+                              ImageRef(pano), None, ImageRef(distorted),
+                              ImageRef(warp.stretch_map(pano.shape, yaw, 0.3))))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.world"
+        t = time.perf_counter()
+        doc = document.save_world(world, path)
+        first = time.perf_counter() - t
+        world.update_scene("s7", title="renamed")
+        world.update_scene("s9", panorama=ImageRef(np.roll(base, 5, axis=1)))
+        t = time.perf_counter()
+        doc.save(world)
+        incremental = time.perf_counter() - t
+        doc.close()
+        size = path.stat().st_size
+        t = time.perf_counter()
+        opened, doc = document.open_world(path)
+        open_s = time.perf_counter() - t
+        t = time.perf_counter()
+        opened.scenes["s25"].panorama.get()
+        load_one = time.perf_counter() - t
+        doc.close()
+    print(f"world file, {args.scenes} scenes of {w}×{w // 2} (panorama + distorted + stretch "
+          f"+ thumbnail) — {machine()}")
+    print(f"  first save (all images)          {first:7.2f} s")
+    print(f"  incremental save (1 image, 1 title) {incremental * 1000:6.0f} ms")
+    print(f"  open (no image decoded)          {open_s * 1000:7.1f} ms")
+    print(f"  load one panorama on demand      {load_one * 1000:7.1f} ms")
+    print(f"  file size                        {size / 2**20:7.1f} MiB "
+          f"({size / args.scenes / 2**20:.2f} MiB per scene)")
+
+
+if __name__ == "__main__":
+    main()

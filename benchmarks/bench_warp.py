@@ -1,0 +1,80 @@
+"""Warp speed: 4096×2048 RGB, cold (maps traced) and cached, against a naive reference.
+
+The reference is the straightforward implementation: full-resolution float64
+numpy trigonometry for every pixel on every call, then cv2.remap. Run:
+
+    python benchmarks/bench_warp.py [--size 4096]
+"""
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine, timeit  # noqa: E402
+from editor import warp  # noqa: E402
+
+
+def naive_warp(image, yaw_deg, step):
+    h, w = image.shape[:2]
+    x, y = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    yaw = np.radians((x + 0.5) / w * 360.0 - 180.0)
+    pitch = np.radians(90.0 - (y + 0.5) / h * 180.0)
+    d = np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], -1)
+    c = step * np.array([math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg)), 0.0])
+    b = d @ c
+    t = -b + np.sqrt(b * b - c @ c + 1.0)
+    p = c + t[..., None] * d
+    src_yaw = np.degrees(np.arctan2(p[..., 1], p[..., 0]))
+    src_pitch = np.degrees(np.arcsin(np.clip(p[..., 2], -1, 1)))
+    u = ((src_yaw + 180.0) / 360.0 * w - 0.5).astype(np.float32)
+    v = ((90.0 - src_pitch) / 180.0 * h - 0.5).astype(np.float32)
+    return cv2.remap(image, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", type=int, default=4096)
+    args = ap.parse_args()
+    w = args.size
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (w // 2, w, 3), dtype=np.uint8)
+    yaw, step = 90.0, 0.4
+
+    naive, _ = timeit(lambda: naive_warp(image, yaw, step), repeat=3)
+
+    def cold(proxy):
+        warp.clear_caches()
+        warp.warp_panorama(image, yaw, step, proxy)
+
+    def cold_fractional():
+        warp.clear_caches()
+        warp.warp_panorama(image, 33.3, step)
+
+    results = {
+        "naive reference (sphere)": naive,
+        "cold, sphere": timeit(lambda: cold("sphere"))[0],
+        "cold, floor": timeit(lambda: cold("floor"))[0],
+        "cold, sphere, yaw off the pixel grid": timeit(cold_fractional)[0],
+    }
+    warp.warp_panorama(image, yaw, step)
+    results["cached, sphere"] = timeit(lambda: warp.warp_panorama(image, yaw, step), repeat=10)[0]
+    warp.warp_panorama(image, yaw, step)
+    results["new yaw from cached yaw-0 map, sphere"] = timeit(
+        lambda: (warp._sampling_cache.clear(), warp.warp_panorama(image, 180.0, step)))[0]
+    print(f"warp {w}×{w // 2} RGB uint8 — {machine()}")
+    for name, secs in results.items():
+        ratio = naive / secs
+        print(f"  {name:42s} {secs * 1000:8.1f} ms   {ratio:6.1f}× faster than naive"
+              if name != "naive reference (sphere)" else f"  {name:42s} {secs * 1000:8.1f} ms")
+    ok = results["cold, sphere"] <= 0.5 and results["cached, sphere"] <= 0.08
+    print("targets (cold ≤ 500 ms, cached ≤ 80 ms):", "met" if ok else "NOT met")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+
+@pytest.fixture(scope="session")
+def small_demo_pano():
+    from editor import synth
+    return synth.render_demo(0.0, 0.0, 256).image
+
+
+@pytest.fixture
+def small_world(small_demo_pano):
+    """A three-scene world built through the real spawn path (classical restoration)."""
+    from editor import spawn
+    world = spawn.world_from_panorama(small_demo_pano, "Test world", "a plaza", "test")
+    for yaw, parent in [(0.0, "s1"), (90.0, "s1")]:
+        req = spawn.SpawnRequest(parent, yaw, 0.3)
+        spawn.apply_spawn(world, spawn.spawn_scene(world.scene(parent).panorama.get(), req))
+    return world
+
+
+def noisy_pano(h=64, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 256, (h, 2 * h, 3), dtype=np.uint8)

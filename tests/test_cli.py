@@ -1,0 +1,87 @@
+"""The headless CLI, run as the real `python -m editor` subprocess."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+
+def unroll(*args, cwd=None):
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=300)
+
+
+def test_new_spawn_grow_info_round_trip(tmp_path):
+    w = tmp_path / "demo.world"
+    r = unroll("new", w, "--demo", "--width", 256, "--title", "CLI world")
+    assert r.returncode == 0, r.stderr
+    r = unroll("spawn", w, "--from", "s1", "--yaw", 90, "--step", 0.3, "--proxy", "floor")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "s2"
+    r = unroll("grow", w, "--from", "s1", "--rings", 1, "--step", 0.3)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(unroll("info", w, "--json").stdout)
+    assert info["title"] == "CLI world" and info["start"] == "s1"
+    assert len(info["scenes"]) == 5
+    for key in ("id", "title", "prompt", "position", "cell", "width", "height", "parent", "yaw",
+                "step", "proxy", "backend"):
+        assert key in info["scenes"][0]
+    s2 = next(s for s in info["scenes"] if s["id"] == "s2")
+    assert s2["proxy"] == "floor" and s2["cell"] == [1, 0] and s2["parent"] == "s1"
+    assert {"from": "s1", "to": "s2", "yaw": 90.0, "distance": pytest.approx(0.3)} in info["links"]
+    # Growing again resumes: nothing left to do within one ring.
+    r = unroll("grow", w, "--rings", 1, "--step", 0.3)
+    assert r.returncode == 0 and "0 new scene(s)" in r.stdout
+    assert "grid (north up)" in unroll("info", w).stdout
+
+
+def test_warp_and_stretch_and_demo(tmp_path):
+    assert unroll("demo", tmp_path / "d.png", "--width", 128, "--x", 0.2).returncode == 0
+    r = unroll("warp", tmp_path / "d.png", tmp_path / "w.png", "--yaw", 0, "--step", 0.4,
+               "--stretch", tmp_path / "s.png")
+    assert r.returncode == 0, r.stderr
+    with Image.open(tmp_path / "w.png") as im:
+        assert im.size == (128, 64)
+    with Image.open(tmp_path / "s.png") as im:
+        s = np.asarray(im)
+    assert s.min() < 128 < s.max()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["warp", "missing.png", "o.png", "--yaw", "0", "--step", "0.3"], "no such file"),
+    (["warp", "{square}", "o.png", "--yaw", "0", "--step", "0.3"], "twice as wide"),
+    (["warp", "{pano}", "o.png", "--yaw", "0", "--step", "1.5"], "step must be in"),
+    (["warp", "{pano}", "o.png", "--yaw", "0", "--step", "0.3", "--proxy", "floor",
+      "--camera-height", "2"], "camera height"),
+    (["info", "{text}"], "not an Unroll world"),
+    (["spawn", "{world}", "--from", "nope", "--yaw", "0", "--step", "0.3"], "no scene 'nope'"),
+    (["new", "{world}"], "already exists"),
+    (["demo", "o.png", "--width", "7"], "--width"),
+])
+def test_bad_input_is_one_line_and_nonzero(tmp_path, args, needle):
+    Image.fromarray(np.zeros((32, 32, 3), np.uint8)).save(tmp_path / "square.png")
+    Image.fromarray(np.zeros((32, 64, 3), np.uint8)).save(tmp_path / "pano.png")
+    (tmp_path / "text.world").write_text("hello")
+    world = tmp_path / "w.world"
+    if "{world}" in args:
+        assert unroll("new", world, "--width", 64).returncode == 0
+    args = [a.format(square=tmp_path / "square.png", pano=tmp_path / "pano.png",
+                     text=tmp_path / "text.world", world=world) for a in args]
+    r = unroll(*args, cwd=tmp_path)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert needle in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in r.stderr
+
+
+def test_every_subcommand_has_help():
+    for cmd in ("warp", "demo", "new", "spawn", "grow", "info"):
+        r = unroll(cmd, "--help")
+        assert r.returncode == 0 and "usage: unroll" in r.stdout
+    r = unroll("warp")
+    assert r.returncode == 2 and "required" in r.stderr
