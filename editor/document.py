@@ -265,7 +265,38 @@ class Document:
     def save(self, world: World, progress=None) -> None:
         """Write what changed since the last save, in one transaction."""
         with self._lock:
-            self._save_into(self._conn, world, progress)
+            self._save_into(self._conn, world, progress, back_refs=self.backs_refs)
+
+    backs_refs = True  # False for copies (autosave): the world's images never load from them
+
+    def copy_to(self, world: World, path) -> "Document":
+        """Write the world to another file (atomically) and return that file's document.
+
+        This document stays as it was; the copy tracks its own saved state, so
+        later saves into it are incremental. Used for crash-recovery autosaves.
+        """
+        path = Path(path)
+        with self._lock:
+            tmp = _temp_path(path)
+            try:
+                new = _connect(tmp, "rwc")
+                try:
+                    self._conn.backup(new)
+                    copy = Document(tmp, new)
+                    copy.backs_refs = False
+                    copy._saved_rows = dict(self._saved_rows)
+                    copy._saved_tokens = dict(self._saved_tokens)
+                    copy._saved_links = self._saved_links
+                    copy._saved_meta = self._saved_meta
+                    copy._save_into(new, world, back_refs=False)
+                finally:
+                    new.close()
+                _commit_file(tmp, path)
+            finally:
+                if tmp.exists():
+                    tmp.unlink()
+        copy.path, copy._conn = path, _connect(path, "rw")
+        return copy
 
     def _encode(self, kind: str, array: np.ndarray) -> tuple[str, bytes]:
         if kind == "stretch":
@@ -274,7 +305,8 @@ class Document:
             return "jpeg", images.encode_jpeg(array)
         return "png", images.encode_png(array)
 
-    def _save_into(self, conn: sqlite3.Connection, world: World, progress=None) -> None:
+    def _save_into(self, conn: sqlite3.Connection, world: World, progress=None,
+                   back_refs: bool = True) -> None:
         for s in world.scenes.values():
             if s.thumbnail is None and s.panorama is not None:
                 s.thumbnail = ImageRef(images.thumbnail(s.panorama.get()))
@@ -306,7 +338,7 @@ class Document:
                 encoded.append(row)
                 if progress:
                     progress(n + 1, len(writes))
-        for key in [k for k, _ in writes] + deletes:
+        for key in ([k for k, _ in writes] + deletes) if back_refs else ():
             old = self._lazy.get(key)
             ref = old() if old else None
             if ref is not None and wanted.get(key) is not ref:
@@ -339,9 +371,10 @@ class Document:
                 conn.execute("ROLLBACK")
             raise
         # Saved images can now be dropped from memory and read back from the file.
-        for (sid, kind), ref in writes:
-            ref.back_with(lambda sid=sid, kind=kind: self.read_image(sid, kind))
-            self._lazy[(sid, kind)] = weakref.ref(ref)
+        if back_refs:
+            for (sid, kind), ref in writes:
+                ref.back_with(lambda sid=sid, kind=kind: self.read_image(sid, kind))
+                self._lazy[(sid, kind)] = weakref.ref(ref)
         self._remember(world)
 
     def _upgrade_schema(self, conn: sqlite3.Connection) -> None:
@@ -380,8 +413,12 @@ class Document:
             self.path = path
 
     @classmethod
-    def create(cls, world: World, path, progress=None) -> "Document":
-        """Save a world that has no file yet (atomically) and return its document."""
+    def create(cls, world: World, path, progress=None, back_refs: bool = True) -> "Document":
+        """Save a world that has no file yet (atomically) and return its document.
+
+        With `back_refs` False (autosave copies) the world's images stay in memory
+        rather than being re-pointed at the new file.
+        """
         path = Path(path)
         tmp = _temp_path(path)
         try:
@@ -397,7 +434,8 @@ class Document:
                 conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
                 conn.execute("COMMIT")
                 doc = cls(tmp, conn)
-                doc._save_into(conn, world, progress)
+                doc.backs_refs = back_refs
+                doc._save_into(conn, world, progress, back_refs=back_refs)
             finally:
                 conn.close()
             _commit_file(tmp, path)

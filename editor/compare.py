@@ -1,0 +1,145 @@
+"""Compare mode: a spawned scene's distorted panorama against its restoration.
+
+Side by side in two synchronized 360° views (look around in one, the other
+follows), or in one view with a wipe slider, or flipping between the two; the
+stretch map can be overlaid in every mode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QPainter, QPen, QColor
+from PySide6.QtWidgets import (QButtonGroup, QCheckBox, QDialog, QHBoxLayout, QLabel,
+                               QPushButton, QRadioButton, QSlider, QStackedWidget, QVBoxLayout,
+                               QWidget)
+
+from .pano_view import PanoView, _pyramid
+
+
+class WipeView(PanoView):
+    """One view of two panoramas: `first` left of the wipe line, `second` right of it."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.split = 0.5
+        self._second: list[np.ndarray] = []
+        self.flip_mode = False
+        self.showing_second = False
+
+    def set_pair(self, first, second, stretch=None):
+        self.set_panorama(first, stretch=stretch)
+        self._second = _pyramid(second)
+        self.update()
+
+    def render_frame(self):
+        frame = super().render_frame()
+        if frame is None or not self._second:
+            return frame
+        first = self._levels
+        self._levels = self._second
+        try:
+            other = super().render_frame()
+        finally:
+            self._levels = first
+        if self.flip_mode:
+            return other if self.showing_second else frame
+        cut = int(round(self.split * frame.shape[1]))
+        out = frame.copy()
+        out[:, cut:] = other[:, cut:]
+        return out
+
+    def paintEvent(self, event):
+        super().paintEvent(event)
+        if self.flip_mode or not self._second:
+            return
+        p = QPainter(self)
+        x = self.split * self.width()
+        p.setPen(QPen(QColor(255, 255, 255, 220), 2))
+        p.drawLine(int(x), 0, int(x), self.height())
+        p.drawText(8, 20, "distorted")
+        p.drawText(self.width() - 70, 20, "restored")
+
+    def set_split(self, fraction: float):
+        self.split = min(max(fraction, 0.0), 1.0)
+        self._frame_key = None
+        self.update()
+
+
+class CompareDialog(QDialog):
+    def __init__(self, title: str, distorted: np.ndarray, restored: np.ndarray,
+                 stretch: np.ndarray | None, start_view=(0.0, 0.0, 90.0), parent=None):
+        super().__init__(parent)
+        self.setWindowTitle(f"Compare — {title}")
+        self.resize(1200, 560)
+        layout = QVBoxLayout(self)
+        bar = QHBoxLayout()
+        self.modes = QButtonGroup(self)
+        for i, name in enumerate(("Side by side", "Wipe", "Flip")):
+            b = QRadioButton(name)
+            self.modes.addButton(b, i)
+            bar.addWidget(b)
+        self.modes.button(0).setChecked(True)
+        self.stretch_box = QCheckBox("Stretch map")
+        self.stretch_box.setEnabled(stretch is not None)
+        self.stretch_box.setToolTip("Red: magnified (detail was missing), blue: squeezed")
+        bar.addWidget(self.stretch_box)
+        self.flip_button = QPushButton("Flip")
+        self.flip_button.setShortcut("F")
+        bar.addWidget(self.flip_button)
+        self.slider = QSlider(Qt.Horizontal)
+        self.slider.setRange(0, 1000)
+        self.slider.setValue(500)
+        bar.addWidget(QLabel("Wipe"))
+        bar.addWidget(self.slider, 1)
+        layout.addLayout(bar)
+
+        self.stack = QStackedWidget()
+        pair = QWidget()
+        row = QHBoxLayout(pair)
+        row.setContentsMargins(0, 0, 0, 0)
+        self.left, self.right = PanoView(), PanoView()
+        for view, label, image in ((self.left, "Distorted (warp)", distorted),
+                                   (self.right, "Restored", restored)):
+            col = QVBoxLayout()
+            col.addWidget(QLabel(label))
+            col.addWidget(view, 1)
+            view.set_panorama(image, stretch=stretch)
+            view.set_view(*start_view, emit=False)
+            row.addLayout(col)
+        self.wipe = WipeView()
+        self.wipe.set_pair(distorted, restored, stretch)
+        self.wipe.set_view(*start_view, emit=False)
+        self.stack.addWidget(pair)
+        self.stack.addWidget(self.wipe)
+        layout.addWidget(self.stack, 1)
+
+        # Synchronize: whichever view moves, the others follow without echoing back.
+        for src in (self.left, self.right, self.wipe):
+            src.viewChanged.connect(lambda y, p, f, src=src: self._sync(src, y, p, f))
+        self.modes.idToggled.connect(self._mode)
+        self.stretch_box.toggled.connect(
+            lambda on: [v.set_overlays(stretch=on) for v in (self.left, self.right, self.wipe)])
+        self.slider.valueChanged.connect(lambda v: self.wipe.set_split(v / 1000))
+        self.flip_button.clicked.connect(self.flip)
+        self._mode(0, True)
+
+    def _sync(self, source, yaw, pitch, fov):
+        for v in (self.left, self.right, self.wipe):
+            if v is not source:
+                v.set_view(yaw, pitch, fov, emit=False)
+
+    def _mode(self, mode_id, checked):
+        if not checked:
+            return
+        self.stack.setCurrentIndex(0 if mode_id == 0 else 1)
+        self.wipe.flip_mode = mode_id == 2
+        self.wipe._frame_key = None
+        self.wipe.update()
+        self.slider.setEnabled(mode_id == 1)
+        self.flip_button.setEnabled(mode_id == 2)
+
+    def flip(self):
+        self.wipe.showing_second = not self.wipe.showing_second
+        self.wipe._frame_key = None
+        self.wipe.update()

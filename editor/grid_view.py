@@ -1,0 +1,578 @@
+"""The world as an editable graph on a grid (a QGraphicsView that mirrors the model).
+
+The view never edits the world: it emits requests (spawn, move, connect,
+delete, ...) that the window turns into undo commands, and it redraws from the
+model's events. A drag shows where the scene will go and asks for the move once,
+on release, so a whole drag is one undo step.
+
+Mouse: click selects; drag a scene to move it to another cell; Ctrl+drag from a
+scene to an empty cell, or click a "+" cell next to the selection, spawns a
+neighbour there (yaw and step from the offset); Shift+drag from one scene to
+another connects them; Alt+click on empty space spawns off-grid in that
+direction; drag on the background pans; the wheel zooms. Keys: Delete, F2
+(rename), F (fit all), Home (go to the start scene).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from PySide6.QtCore import QLineF, QPointF, QRectF, Qt, Signal
+from PySide6.QtGui import (QAction, QBrush, QColor, QFont, QImage, QPainter, QPainterPath,
+                           QPen, QPixmap)
+from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject,
+                               QGraphicsScene, QGraphicsView, QMenu)
+
+from .bridge import WorldBridge
+from .model import CARDINALS, Scene, yaw_of_cell_offset
+
+CELL = 160.0
+NODE_W, NODE_H = 136.0, 104.0
+THUMB_H = 68.0
+ACCENT = QColor(64, 156, 255)
+START = QColor(255, 190, 40)
+
+
+def bgr_to_qimage(array: np.ndarray) -> QImage:
+    """A QImage that owns a copy of an 8-bit BGR (or gray) array."""
+    a = np.ascontiguousarray(array)
+    if a.ndim == 2:
+        a = np.repeat(a[:, :, None], 3, axis=2)
+    h, w = a.shape[:2]
+    return QImage(a.data, w, h, a.strides[0], QImage.Format_BGR888).copy()
+
+
+def cell_to_pos(cell) -> QPointF:
+    return QPointF(cell[0] * CELL, cell[1] * CELL)
+
+
+def pos_to_cell(pos: QPointF) -> tuple[int, int]:
+    return (round(pos.x() / CELL), round(pos.y() / CELL))
+
+
+class SceneNode(QGraphicsObject):
+    """A scene: thumbnail, title, start marker; a placeholder while it is being made."""
+
+    def __init__(self, grid: "GridView", scene_id: str | None, placeholder_title: str = ""):
+        super().__init__()
+        self.grid, self.scene_id = grid, scene_id
+        self.placeholder_title = placeholder_title
+        self.progress: float | None = None
+        self._pixmap: QPixmap | None = None
+        self.setFlag(QGraphicsItem.ItemIsSelectable, scene_id is not None)
+        self.setFlag(QGraphicsItem.ItemIsMovable, scene_id is not None)
+        self.setAcceptHoverEvents(True)
+        self.setCursor(Qt.PointingHandCursor)
+        self.setZValue(2)
+        self._press_pos: QPointF | None = None
+
+    @property
+    def is_placeholder(self) -> bool:
+        return self.scene_id is None
+
+    def boundingRect(self) -> QRectF:
+        return QRectF(-NODE_W / 2 - 4, -NODE_H / 2 - 4, NODE_W + 8, NODE_H + 8)
+
+    def invalidate(self) -> None:
+        self._pixmap = None
+        self.update()
+
+    def _thumbnail(self) -> QPixmap | None:
+        if self._pixmap is None and self.scene_id is not None:
+            scene = self.grid.world.scenes.get(self.scene_id)
+            if scene is not None and scene.thumbnail is not None:
+                try:
+                    self._pixmap = QPixmap.fromImage(bgr_to_qimage(scene.thumbnail.get()))
+                except Exception:  # noqa: BLE001 — a damaged thumbnail shows as missing
+                    self._pixmap = QPixmap()
+        return self._pixmap
+
+    def paint(self, painter: QPainter, option, widget=None) -> None:
+        painter.setRenderHint(QPainter.Antialiasing)
+        rect = QRectF(-NODE_W / 2, -NODE_H / 2, NODE_W, NODE_H)
+        selected = self.isSelected()
+        if self.is_placeholder:
+            painter.setPen(QPen(ACCENT, 1.5, Qt.DashLine))
+            painter.setBrush(QColor(40, 44, 52, 200))
+            painter.drawRoundedRect(rect, 8, 8)
+            painter.setPen(QColor(220, 220, 220))
+            painter.drawText(rect.adjusted(6, 10, -6, -40), Qt.AlignCenter | Qt.TextWordWrap,
+                             self.placeholder_title or "Spawning…")
+            bar = QRectF(rect.left() + 10, rect.bottom() - 22, rect.width() - 20, 8)
+            painter.setPen(Qt.NoPen)
+            painter.setBrush(QColor(70, 75, 85))
+            painter.drawRoundedRect(bar, 4, 4)
+            if self.progress is not None:
+                painter.setBrush(ACCENT)
+                painter.drawRoundedRect(QRectF(bar.left(), bar.top(),
+                                               bar.width() * max(0.02, self.progress),
+                                               bar.height()), 4, 4)
+            return
+        scene = self.grid.world.scenes.get(self.scene_id)
+        if scene is None:
+            return
+        painter.setPen(QPen(ACCENT if selected else QColor(90, 95, 105), 3 if selected else 1))
+        painter.setBrush(QColor(36, 39, 46))
+        painter.drawRoundedRect(rect, 8, 8)
+        thumb_rect = QRectF(rect.left() + 4, rect.top() + 4, rect.width() - 8, THUMB_H)
+        pix = self._thumbnail()
+        if pix is not None and not pix.isNull():
+            path = QPainterPath()
+            path.addRoundedRect(thumb_rect, 5, 5)
+            painter.save()
+            painter.setClipPath(path)
+            painter.drawPixmap(thumb_rect, pix, QRectF(pix.rect()))
+            painter.restore()
+        else:
+            painter.fillRect(thumb_rect, QColor(60, 60, 60))
+        painter.setPen(QColor(235, 235, 235))
+        font = QFont(painter.font())
+        font.setPointSizeF(8.5)
+        painter.setFont(font)
+        title_rect = QRectF(rect.left() + 6, thumb_rect.bottom() + 2, rect.width() - 12,
+                            rect.bottom() - thumb_rect.bottom() - 4)
+        text = painter.fontMetrics().elidedText(scene.title, Qt.ElideRight, int(title_rect.width()))
+        painter.drawText(title_rect, Qt.AlignVCenter | Qt.AlignLeft, text)
+        if self.grid.world.start == self.scene_id:
+            painter.setPen(QPen(QColor(30, 30, 30), 1))
+            painter.setBrush(START)
+            star = QPainterPath()
+            cx, cy, r = rect.right() - 12, rect.top() + 12, 8
+            for k in range(10):
+                rr = r if k % 2 == 0 else r * 0.45
+                a = -math.pi / 2 + k * math.pi / 5
+                p = QPointF(cx + rr * math.cos(a), cy + rr * math.sin(a))
+                star.moveTo(p) if k == 0 else star.lineTo(p)
+            star.closeSubpath()
+            painter.drawPath(star)
+        if scene.cell is None:
+            painter.setPen(QColor(180, 180, 180))
+            painter.drawText(QRectF(rect.left() + 6, rect.top() + 6, 60, 14), Qt.AlignLeft,
+                             "off-grid")
+
+    # -- interaction -------------------------------------------------------------------------
+    def mousePressEvent(self, event):
+        self._press_pos = self.pos()
+        self._mode = "move"
+        if event.modifiers() & (Qt.ShiftModifier | Qt.ControlModifier) and not self.is_placeholder:
+            self._mode = "connect" if event.modifiers() & Qt.ShiftModifier else "spawn"
+            self.grid.begin_rubber(self)
+            event.accept()
+            return
+        super().mousePressEvent(event)
+
+    def mouseMoveEvent(self, event):
+        if self._mode in ("connect", "spawn"):
+            self.grid.move_rubber(event.scenePos())
+            return
+        super().mouseMoveEvent(event)
+
+    def mouseReleaseEvent(self, event):
+        mode = getattr(self, "_mode", "move")
+        self._mode = "move"
+        if mode in ("connect", "spawn"):
+            self.grid.end_rubber(self, event.scenePos(), mode)
+            return
+        super().mouseReleaseEvent(event)
+        if self.is_placeholder or self._press_pos is None:
+            return
+        if (self.pos() - self._press_pos).manhattanLength() > 4:
+            self.grid.node_dropped(self, self._press_pos)
+
+    def mouseDoubleClickEvent(self, event):
+        if self.scene_id:
+            self.grid.activated.emit(self.scene_id)
+
+
+class LinkItem(QGraphicsLineItem):
+    """An edge between two scenes; arrowheads mark a one-way link."""
+
+    def __init__(self, a: str, b: str):
+        super().__init__()
+        self.a, self.b = a, b
+        self.one_way = False
+        self.setZValue(1)
+        self.setPen(QPen(QColor(150, 160, 175), 2.5, Qt.SolidLine, Qt.RoundCap))
+
+    def paint(self, painter, option, widget=None):
+        super().paint(painter, option, widget)
+        if self.one_way:
+            line = self.line()
+            mid = line.pointAt(0.5)
+            ang = math.atan2(line.dy(), line.dx())
+            painter.setBrush(self.pen().color())
+            pts = [mid + QPointF(8 * math.cos(ang), 8 * math.sin(ang)),
+                   mid + QPointF(8 * math.cos(ang + 2.5), 8 * math.sin(ang + 2.5)),
+                   mid + QPointF(8 * math.cos(ang - 2.5), 8 * math.sin(ang - 2.5))]
+            painter.drawPolygon(pts)
+
+
+class GhostCell(QGraphicsObject):
+    """A '+' in an empty cell next to the selected scene: click to spawn there."""
+
+    def __init__(self, grid: "GridView", parent_id: str, cell: tuple[int, int]):
+        super().__init__()
+        self.grid, self.parent_id, self.cell = grid, parent_id, cell
+        self.setAcceptHoverEvents(True)
+        self.setCursor(Qt.PointingHandCursor)
+        self._hover = False
+        self.setZValue(0)
+        self.setToolTip("Spawn a neighbour here")
+
+    def boundingRect(self):
+        return QRectF(-NODE_W / 2, -NODE_H / 2, NODE_W, NODE_H)
+
+    def paint(self, painter, option, widget=None):
+        painter.setRenderHint(QPainter.Antialiasing)
+        painter.setPen(QPen(ACCENT if self._hover else QColor(100, 105, 115), 1.5, Qt.DashLine))
+        painter.setBrush(QColor(64, 156, 255, 40) if self._hover else Qt.NoBrush)
+        painter.drawRoundedRect(self.boundingRect(), 8, 8)
+        painter.setPen(QPen(ACCENT if self._hover else QColor(130, 135, 145), 3))
+        painter.drawLine(QPointF(-12, 0), QPointF(12, 0))
+        painter.drawLine(QPointF(0, -12), QPointF(0, 12))
+
+    def hoverEnterEvent(self, e):
+        self._hover = True
+        self.update()
+
+    def hoverLeaveEvent(self, e):
+        self._hover = False
+        self.update()
+
+    def mousePressEvent(self, e):
+        e.accept()
+
+    def mouseReleaseEvent(self, e):
+        parent = self.grid.world.scenes.get(self.parent_id)
+        if parent is not None and parent.cell is not None:
+            self.grid.request_spawn_at(self.parent_id, self.cell)
+
+
+class GridView(QGraphicsView):
+    currentChanged = Signal(str)               # scene id ("" for none)
+    activated = Signal(str)                    # double click: look at / walk to
+    spawnRequested = Signal(str, float, float, object)  # parent, yaw, step factor, cell|None
+    moveRequested = Signal(str, object)        # scene id, cell
+    connectRequested = Signal(str, str)
+    disconnectRequested = Signal(str, str)
+    deleteRequested = Signal(str)
+    renameRequested = Signal(str)
+    startRequested = Signal(str)
+    importRequested = Signal(list, object)     # file paths, cell
+
+    def __init__(self, bridge: WorldBridge, parent=None):
+        super().__init__(parent)
+        self.setScene(QGraphicsScene(self))
+        self.setRenderHints(QPainter.Antialiasing | QPainter.SmoothPixmapTransform)
+        self.setBackgroundBrush(QColor(26, 28, 33))
+        self.setDragMode(QGraphicsView.ScrollHandDrag)
+        self.setTransformationAnchor(QGraphicsView.AnchorUnderMouse)
+        self.setViewportUpdateMode(QGraphicsView.SmartViewportUpdate)
+        self.setAcceptDrops(True)
+        self.setFocusPolicy(Qt.StrongFocus)
+        self.nodes: dict[str, SceneNode] = {}
+        self.links: dict[frozenset, LinkItem] = {}
+        self.placeholders: dict[int, SceneNode] = {}
+        self.ghosts: list[GhostCell] = []
+        self._rubber: QGraphicsLineItem | None = None
+        self._bridge: WorldBridge | None = None
+        self.set_bridge(bridge)
+        self.scene().selectionChanged.connect(self._on_selection)
+
+    # -- model mirroring ---------------------------------------------------------------------
+    @property
+    def world(self):
+        return self._bridge.world
+
+    def set_bridge(self, bridge: WorldBridge) -> None:
+        if self._bridge is not None:
+            for sig, slot in self._connections():
+                sig.disconnect(slot)
+        self._bridge = bridge
+        self.scene().clear()
+        self.nodes, self.links, self.placeholders, self.ghosts = {}, {}, {}, []
+        self._rubber = None
+        for sig, slot in self._connections():
+            sig.connect(slot)
+        for sid in bridge.world.scenes:
+            self._add_node(sid)
+        for a, b in bridge.world.links:
+            self._sync_link(a, b)
+        self._refresh_scene_rect()
+
+    def _connections(self):
+        b = self._bridge
+        return [(b.sceneAdded, self._add_node), (b.sceneRemoved, self._remove_node),
+                (b.sceneChanged, self._scene_changed), (b.linkAdded, self._sync_link),
+                (b.linkRemoved, self._sync_link), (b.worldChanged, self._world_changed)]
+
+    def grid_step(self) -> float:
+        """World distance of one grid cell, for placing off-grid scenes."""
+        d = [l.distance for l in self.world.links.values()
+             if self.world.scenes[l.source].cell is not None
+             and self.world.scenes[l.target].cell is not None and l.distance > 0]
+        return float(np.median(d)) if d else 0.35
+
+    def scene_pos(self, scene: Scene) -> QPointF:
+        if scene.cell is not None:
+            return cell_to_pos(scene.cell)
+        step = self.grid_step()
+        return QPointF(scene.position[1] / step * CELL, -scene.position[0] / step * CELL)
+
+    def _add_node(self, sid: str) -> None:
+        node = SceneNode(self, sid)
+        node.setPos(self.scene_pos(self.world.scenes[sid]))
+        self.scene().addItem(node)
+        self.nodes[sid] = node
+        self._refresh_scene_rect()
+
+    def _remove_node(self, sid: str) -> None:
+        node = self.nodes.pop(sid, None)
+        if node is not None:
+            self.scene().removeItem(node)
+        self._update_ghosts()
+
+    def _scene_changed(self, sid: str, field: str) -> None:
+        node = self.nodes.get(sid)
+        if node is None:
+            return
+        if field in ("cell", "position"):
+            node.setPos(self.scene_pos(self.world.scenes[sid]))
+            for key, item in self.links.items():
+                if sid in key:
+                    self._place_link(item)
+            self._update_ghosts()
+        if field in ("thumbnail", "panorama"):
+            node.invalidate()
+        node.update()
+
+    def _world_changed(self, field: str) -> None:
+        if field == "start":
+            for n in self.nodes.values():
+                n.update()
+
+    def _sync_link(self, a: str, b: str) -> None:
+        key = frozenset((a, b))
+        ab, ba = (a, b) in self.world.links, (b, a) in self.world.links
+        item = self.links.get(key)
+        if not ab and not ba:
+            if item is not None:
+                self.scene().removeItem(item)
+                del self.links[key]
+            return
+        if item is None:
+            item = LinkItem(a, b)
+            self.scene().addItem(item)
+            self.links[key] = item
+        item.a, item.b = (a, b) if ab else (b, a)
+        item.one_way = not (ab and ba)
+        self._place_link(item)
+
+    def _place_link(self, item: LinkItem) -> None:
+        na, nb = self.nodes.get(item.a), self.nodes.get(item.b)
+        if na is not None and nb is not None:
+            item.setLine(QLineF(na.pos(), nb.pos()))
+
+    def _refresh_scene_rect(self) -> None:
+        rect = self.scene().itemsBoundingRect().adjusted(-2 * CELL, -2 * CELL, 2 * CELL, 2 * CELL)
+        self.setSceneRect(rect)
+
+    # -- selection and ghosts -------------------------------------------------------------
+    def current(self) -> str | None:
+        sel = [i for i in self.scene().selectedItems() if isinstance(i, SceneNode) and i.scene_id]
+        return sel[0].scene_id if sel else None
+
+    def select(self, sid: str | None, center: bool = False) -> None:
+        self.scene().clearSelection()
+        node = self.nodes.get(sid) if sid else None
+        if node is not None:
+            node.setSelected(True)
+            if center:
+                self.centerOn(node)
+
+    def _on_selection(self) -> None:
+        self._update_ghosts()
+        self.currentChanged.emit(self.current() or "")
+
+    def _update_ghosts(self) -> None:
+        for g in self.ghosts:
+            self.scene().removeItem(g)
+        self.ghosts = []
+        sid = self.current()
+        scene = self.world.scenes.get(sid) if sid else None
+        if scene is None or scene.cell is None:
+            return
+        taken = {s.cell for s in self.world.scenes.values()}
+        taken |= {tuple(p.data(0)) for p in self.placeholders.values() if p.data(0)}
+        for dc, dr in CARDINALS.values():
+            cell = (scene.cell[0] + dc, scene.cell[1] + dr)
+            if cell not in taken:
+                g = GhostCell(self, sid, cell)
+                g.setPos(cell_to_pos(cell))
+                self.scene().addItem(g)
+                self.ghosts.append(g)
+
+    # -- requests ----------------------------------------------------------------------------
+    def request_spawn_at(self, parent_id: str, cell: tuple[int, int]) -> None:
+        parent = self.world.scene(parent_id)
+        dc, dr = cell[0] - parent.cell[0], cell[1] - parent.cell[1]
+        self.spawnRequested.emit(parent_id, yaw_of_cell_offset(dc, dr), math.hypot(dc, dr),
+                                 tuple(cell))
+
+    def node_dropped(self, node: SceneNode, old_pos: QPointF) -> None:
+        cell = pos_to_cell(node.pos())
+        scene = self.world.scenes[node.scene_id]
+        node.setPos(old_pos)  # the model decides; the view follows its event
+        occupant = self.world.scene_at(cell)
+        if occupant is None and cell != scene.cell:
+            self.moveRequested.emit(node.scene_id, cell)
+
+    def begin_rubber(self, node: SceneNode) -> None:
+        self._rubber = QGraphicsLineItem(QLineF(node.pos(), node.pos()))
+        self._rubber.setPen(QPen(ACCENT, 2, Qt.DashLine))
+        self._rubber.setZValue(5)
+        self.scene().addItem(self._rubber)
+
+    def move_rubber(self, pos: QPointF) -> None:
+        if self._rubber is not None:
+            line = self._rubber.line()
+            self._rubber.setLine(QLineF(line.p1(), pos))
+
+    def end_rubber(self, node: SceneNode, pos: QPointF, mode: str) -> None:
+        if self._rubber is not None:
+            self.scene().removeItem(self._rubber)
+            self._rubber = None
+        target = self._node_at(pos)
+        if mode == "connect" and target is not None and target.scene_id != node.scene_id:
+            self.connectRequested.emit(node.scene_id, target.scene_id)
+        elif mode == "spawn" and target is None:
+            cell = pos_to_cell(pos)
+            parent = self.world.scenes[node.scene_id]
+            if parent.cell is not None and self.world.scene_at(cell) is None \
+                    and cell != parent.cell:
+                self.request_spawn_at(node.scene_id, cell)
+
+    def _node_at(self, pos: QPointF) -> SceneNode | None:
+        for item in self.scene().items(pos):
+            if isinstance(item, SceneNode) and item.scene_id:
+                return item
+        return None
+
+    # -- placeholders for running jobs ------------------------------------------------------
+    def add_placeholder(self, job_id: int, parent_id: str, yaw: float, step_factor: float,
+                        cell, title: str) -> None:
+        node = SceneNode(self, None, title)
+        parent = self.nodes.get(parent_id)
+        if cell is not None:
+            node.setPos(cell_to_pos(cell))
+            node.setData(0, tuple(cell))
+        elif parent is not None:
+            a = math.radians(yaw)
+            node.setPos(parent.pos() + QPointF(math.sin(a), -math.cos(a)) * CELL * step_factor)
+        self.scene().addItem(node)
+        self.placeholders[job_id] = node
+        self._update_ghosts()
+
+    def set_placeholder_progress(self, job_id: int, fraction: float) -> None:
+        node = self.placeholders.get(job_id)
+        if node is not None:
+            node.progress = fraction
+            node.update()
+
+    def remove_placeholder(self, job_id: int) -> None:
+        node = self.placeholders.pop(job_id, None)
+        if node is not None:
+            self.scene().removeItem(node)
+        self._update_ghosts()
+
+    # -- navigation --------------------------------------------------------------------------
+    def fit_all(self) -> None:
+        rect = self.scene().itemsBoundingRect().adjusted(-40, -40, 40, 40)
+        if rect.isValid():
+            self.fitInView(rect, Qt.KeepAspectRatio)
+            if self.transform().m11() > 1.5:
+                self.resetTransform()
+                self.centerOn(rect.center())
+
+    def zoom(self, factor: float) -> None:
+        scale = self.transform().m11() * factor
+        if 0.05 <= scale <= 4.0:
+            self.scale(factor, factor)
+
+    def wheelEvent(self, event):
+        self.zoom(1.0015 ** event.angleDelta().y())
+
+    def mousePressEvent(self, event):
+        item = self.itemAt(event.position().toPoint())
+        if event.button() == Qt.LeftButton and event.modifiers() & Qt.AltModifier and item is None:
+            sid = self.current()
+            if sid is not None:
+                origin = self.nodes[sid].pos()
+                pos = self.mapToScene(event.position().toPoint())
+                dx, dy = pos.x() - origin.x(), pos.y() - origin.y()
+                yaw = math.degrees(math.atan2(dx, -dy)) % 360
+                self.spawnRequested.emit(sid, yaw, math.hypot(dx, dy) / CELL, None)
+            return
+        super().mousePressEvent(event)
+
+    def keyPressEvent(self, event):
+        sid = self.current()
+        key = event.key()
+        if key in (Qt.Key_Delete, Qt.Key_Backspace) and sid:
+            self.deleteRequested.emit(sid)
+        elif key == Qt.Key_F2 and sid:
+            self.renameRequested.emit(sid)
+        elif key == Qt.Key_F:
+            self.fit_all()
+        elif key == Qt.Key_Home and self.world.start:
+            self.select(self.world.start, center=True)
+        elif key in (Qt.Key_Plus, Qt.Key_Equal):
+            self.zoom(1.25)
+        elif key == Qt.Key_Minus:
+            self.zoom(0.8)
+        else:
+            super().keyPressEvent(event)
+
+    def contextMenuEvent(self, event):
+        item = self.itemAt(event.pos())
+        if not isinstance(item, SceneNode) or not item.scene_id:
+            return super().contextMenuEvent(event)
+        sid = item.scene_id
+        self.select(sid)
+        menu = QMenu(self)
+        menu.addAction("Rename…", lambda: self.renameRequested.emit(sid))
+        menu.addAction("Set as start scene", lambda: self.startRequested.emit(sid))
+        neighbours = self.world.neighbours(sid)
+        if neighbours:
+            sub = menu.addMenu("Disconnect from")
+            for n in neighbours:
+                sub.addAction(self.world.scenes[n].title,
+                              lambda n=n: self.disconnectRequested.emit(sid, n))
+        menu.addSeparator()
+        delete = QAction("Delete", menu)
+        delete.triggered.connect(lambda: self.deleteRequested.emit(sid))
+        menu.addAction(delete)
+        menu.exec(event.globalPos())
+
+    # -- drag and drop of image files --------------------------------------------------------
+    def dragEnterEvent(self, event):
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+        else:
+            super().dragEnterEvent(event)
+
+    def dragMoveEvent(self, event):
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+        else:
+            super().dragMoveEvent(event)
+
+    def dropEvent(self, event):
+        urls = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        if urls:
+            cell = pos_to_cell(self.mapToScene(event.position().toPoint()))
+            self.importRequested.emit(urls, cell)
+            event.acceptProposedAction()
+        else:
+            super().dropEvent(event)

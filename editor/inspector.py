@@ -1,0 +1,231 @@
+"""The inspector: spawn controls and the selected scene's details.
+
+Widgets only show state and emit requests; the window applies them as undo
+commands or jobs.
+"""
+
+from __future__ import annotations
+
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDial, QDoubleSpinBox, QFormLayout,
+                               QGroupBox, QHBoxLayout, QLabel, QLineEdit, QPushButton,
+                               QSpinBox, QVBoxLayout, QWidget)
+from superqt import QLabeledDoubleSlider
+
+from .model import Scene, World
+from .restore import RestoreSettings, backend_names
+
+
+def _labeled_slider(lo, hi, value, decimals=2):
+    s = QLabeledDoubleSlider(Qt.Horizontal)
+    s.setRange(lo, hi)
+    s.setDecimals(decimals)
+    s.setValue(value)
+    return s
+
+
+class SpawnPanel(QGroupBox):
+    """Direction, step, proxy and restoration settings for the next spawn."""
+
+    spawnClicked = Signal()
+    paramsChanged = Signal()
+    previewToggled = Signal(bool)
+
+    def __init__(self, parent=None):
+        super().__init__("Spawn a neighbour", parent)
+        form = QFormLayout(self)
+        self.dial = QDial()
+        self.dial.setRange(0, 359)
+        self.dial.setWrapping(True)
+        self.dial.setNotchesVisible(True)
+        self.dial.setFixedSize(84, 84)
+        self.yaw_box = QDoubleSpinBox()
+        self.yaw_box.setRange(0.0, 359.9)
+        self.yaw_box.setWrapping(True)
+        self.yaw_box.setDecimals(1)
+        self.yaw_box.setSuffix("°")
+        self.follow = QCheckBox("where I'm looking")
+        self.follow.setChecked(True)
+        self.follow.setToolTip("Keep the direction in sync with the panorama view")
+        col = QVBoxLayout()
+        col.addWidget(self.yaw_box)
+        col.addWidget(self.follow)
+        row = QHBoxLayout()
+        row.addWidget(self.dial)
+        row.addLayout(col)
+        form.addRow("Direction", row)
+        self.step = _labeled_slider(0.05, 0.95, 0.35)
+        self.step.setToolTip("Fraction of the sphere radius")
+        form.addRow("Step", self.step)
+        self.proxy = QComboBox()
+        self.proxy.addItems(["sphere", "floor"])
+        self.proxy.setToolTip("sphere: the paper's model; floor: sphere with a flat floor")
+        self.height = QDoubleSpinBox()
+        self.height.setRange(0.05, 0.95)
+        self.height.setSingleStep(0.05)
+        self.height.setValue(0.3)
+        self.height.setEnabled(False)
+        prow = QHBoxLayout()
+        prow.addWidget(self.proxy)
+        prow.addWidget(QLabel("camera height"))
+        prow.addWidget(self.height)
+        form.addRow("Proxy", prow)
+        self.backend = QComboBox()
+        self.backend.addItems(backend_names())
+        form.addRow("Restoration", self.backend)
+        self.prompt = QLineEdit()
+        self.prompt.setPlaceholderText("the world's prompt")
+        form.addRow("Prompt", self.prompt)
+        self.strength = _labeled_slider(0.0, 1.0, 0.5)
+        form.addRow("Strength", self.strength)
+        self.seed = QSpinBox()
+        self.seed.setRange(0, 2**31 - 1)
+        form.addRow("Seed", self.seed)
+        self.preview = QCheckBox("Live preview of the warp")
+        self.preview.setToolTip("Show the distorted panorama in the viewer while you adjust")
+        form.addRow(self.preview)
+        self.button = QPushButton("Spawn")
+        self.button.setDefault(True)
+        form.addRow(self.button)
+
+        self.dial.valueChanged.connect(lambda v: self._set_yaw(float(v), from_dial=True))
+        self.yaw_box.valueChanged.connect(lambda v: self._set_yaw(v, from_box=True))
+        self.proxy.currentTextChanged.connect(lambda t: self.height.setEnabled(t == "floor"))
+        for sig in (self.step.valueChanged, self.proxy.currentTextChanged,
+                    self.height.valueChanged):
+            sig.connect(lambda *_: self.paramsChanged.emit())
+        self.preview.toggled.connect(self.previewToggled)
+        self.button.clicked.connect(self.spawnClicked)
+
+    def _set_yaw(self, yaw: float, from_dial=False, from_box=False) -> None:
+        yaw %= 360.0
+        if not from_dial:
+            self.dial.blockSignals(True)
+            # QDial's 0 is at the bottom; offset so that north is up.
+            self.dial.setValue(int(round(yaw + 180)) % 360)
+            self.dial.blockSignals(False)
+        else:
+            yaw = (yaw - 180) % 360
+        if not from_box:
+            self.yaw_box.blockSignals(True)
+            self.yaw_box.setValue(yaw)
+            self.yaw_box.blockSignals(False)
+        if from_dial or from_box:
+            self.follow.setChecked(False)
+        self.paramsChanged.emit()
+
+    @property
+    def yaw(self) -> float:
+        return self.yaw_box.value()
+
+    def set_yaw(self, yaw: float) -> None:
+        self._set_yaw(yaw)
+
+    def follow_view(self, yaw: float) -> None:
+        if self.follow.isChecked():
+            self._set_yaw(yaw)
+
+    def settings(self, world: World) -> RestoreSettings:
+        return RestoreSettings(backend=self.backend.currentText(),
+                               prompt=self.prompt.text().strip() or world.prompt,
+                               strength=round(self.strength.value(), 3), seed=self.seed.value())
+
+    def proxy_params(self) -> tuple[str, float | None]:
+        kind = self.proxy.currentText()
+        return kind, (round(self.height.value(), 3) if kind == "floor" else None)
+
+
+class SceneInspector(QGroupBox):
+    """Title, prompt, position and lineage of the selected scene."""
+
+    renameRequested = Signal(str, str)
+    promptRequested = Signal(str, str)
+    compareRequested = Signal(str)
+    rerunRequested = Signal(str)
+    keepVersionRequested = Signal(str, bool)   # scene, keep the new version?
+
+    def __init__(self, parent=None):
+        super().__init__("Scene", parent)
+        self.scene_id: str | None = None
+        form = QFormLayout(self)
+        self.title = QLineEdit()
+        form.addRow("Title", self.title)
+        self.prompt = QLineEdit()
+        form.addRow("Prompt", self.prompt)
+        self.where = QLabel()
+        form.addRow("Position", self.where)
+        self.lineage = QLabel()
+        self.lineage.setWordWrap(True)
+        self.lineage.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        form.addRow("Lineage", self.lineage)
+        buttons = QHBoxLayout()
+        self.compare = QPushButton("Compare…")
+        self.compare.setToolTip("Distorted vs restored, side by side")
+        self.rerun = QPushButton("Re-run restoration")
+        buttons.addWidget(self.compare)
+        buttons.addWidget(self.rerun)
+        form.addRow(buttons)
+        self.version_row = QWidget()
+        vr = QHBoxLayout(self.version_row)
+        vr.setContentsMargins(0, 0, 0, 0)
+        self.version_label = QLabel("A new restoration is ready:")
+        self.keep_new = QPushButton("Keep new")
+        self.keep_old = QPushButton("Keep old")
+        vr.addWidget(self.version_label)
+        vr.addWidget(self.keep_new)
+        vr.addWidget(self.keep_old)
+        form.addRow(self.version_row)
+        self.version_row.hide()
+        self.title.editingFinished.connect(self._title_done)
+        self.prompt.editingFinished.connect(self._prompt_done)
+        self.compare.clicked.connect(lambda: self.scene_id and self.compareRequested.emit(self.scene_id))
+        self.rerun.clicked.connect(lambda: self.scene_id and self.rerunRequested.emit(self.scene_id))
+        self.keep_new.clicked.connect(lambda: self.keepVersionRequested.emit(self.scene_id, True))
+        self.keep_old.clicked.connect(lambda: self.keepVersionRequested.emit(self.scene_id, False))
+        self.show_scene(None, None)
+
+    def _title_done(self):
+        if self.scene_id and self.title.isModified():
+            self.title.setModified(False)
+            self.renameRequested.emit(self.scene_id, self.title.text())
+
+    def _prompt_done(self):
+        if self.scene_id and self.prompt.isModified():
+            self.prompt.setModified(False)
+            self.promptRequested.emit(self.scene_id, self.prompt.text())
+
+    def show_scene(self, world: World | None, scene: Scene | None, has_candidate=False) -> None:
+        self.scene_id = scene.id if scene else None
+        for w in (self.title, self.prompt, self.compare, self.rerun):
+            w.setEnabled(scene is not None)
+        if scene is None:
+            self.title.setText("")
+            self.prompt.setText("")
+            self.where.setText("—")
+            self.lineage.setText("—")
+            self.version_row.hide()
+            return
+        self.title.setText(scene.title)
+        self.prompt.setText(scene.prompt)
+        cell = f"cell {scene.cell[0]}, {scene.cell[1]}" if scene.cell else "off-grid"
+        w, h = scene.size
+        self.where.setText(f"({scene.position[0]:+.3f}, {scene.position[1]:+.3f}) · {cell} · "
+                           f"{w}×{h}")
+        lin = scene.lineage
+        if lin.parent is None:
+            text = f"root scene ({lin.source or 'unknown source'})"
+        else:
+            parent = world.scenes.get(lin.parent) if world else None
+            name = f"{parent.title} ({lin.parent})" if parent else lin.parent
+            height = f", camera height {lin.camera_height}" if lin.camera_height else ""
+            settings = ", ".join(f"{k} {v}" for k, v in lin.settings.items()
+                                 if k in ("strength", "steps", "model") and v is not None)
+            text = (f"from {name}<br>yaw {lin.yaw:.1f}°, step {lin.step:.2f}, {lin.proxy} proxy"
+                    f"{height}<br>restored by <b>{lin.backend}</b>"
+                    f"{' (' + settings + ')' if settings else ''}, seed {lin.seed}"
+                    f"{f', {lin.seconds:.2f} s' if lin.seconds is not None else ''}")
+        self.lineage.setText(text)
+        has_pair = scene.distorted is not None
+        self.compare.setEnabled(has_pair)
+        self.rerun.setEnabled(has_pair)
+        self.version_row.setVisible(has_candidate)

@@ -1,0 +1,420 @@
+"""An interactive 360° viewer: look around, zoom, hotspots, overlays, walking.
+
+Drag to look, wheel to zoom the field of view, arrow keys to turn, +/- to zoom,
+Space toggles the flat equirectangular view. Hotspots (one per linked scene)
+are drawn on the floor where the neighbour stands; clicking one emits
+`hotspotActivated`. Frames are rendered on the CPU by
+`editor.warp.perspective_view` from a mip level that matches the zoom.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from PySide6.QtCore import QPointF, QRectF, Qt, QTimer, Signal
+from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPainterPath, QPen
+from PySide6.QtWidgets import QSizePolicy, QWidget
+
+from . import walk
+from .equirect import directions
+from .perspective import perspective_coords, view_directions
+from .restore import missing_detail
+from .warp import Proxy
+
+MAX_RENDER_WIDTH = 1600
+WALK_RENDER_WIDTH = 800
+WALK_SECONDS = 0.9
+ACCENT = QColor(64, 156, 255)
+
+
+@dataclass(frozen=True)
+class Hotspot:
+    target: str
+    yaw: float
+    pitch: float
+    label: str
+
+
+def hotspot_pitch(distance: float, camera_height: float) -> float:
+    """Where a neighbour stands: the floor point below its viewpoint."""
+    return -math.degrees(math.atan2(camera_height, max(distance, 1e-3)))
+
+
+def _to_qimage(a: np.ndarray) -> QImage:
+    a = np.ascontiguousarray(a)
+    if a.ndim == 3 and a.shape[2] == 4:
+        return QImage(a.data, a.shape[1], a.shape[0], a.strides[0], QImage.Format_ARGB32).copy()
+    return QImage(a.data, a.shape[1], a.shape[0], a.strides[0], QImage.Format_BGR888).copy()
+
+
+def stretch_overlay(stretch: np.ndarray) -> np.ndarray:
+    """BGRA overlay: red where detail is missing (magnified), blue where squeezed."""
+    lost = missing_detail(stretch)
+    squeezed = np.clip(np.log2(np.clip(stretch, 1.0, None)) / 2.0, 0, 1)
+    out = np.zeros(stretch.shape + (4,), np.uint8)
+    out[..., 2] = 255 * (lost > 0)
+    out[..., 0] = 255 * (lost == 0)
+    out[..., 3] = np.rint(np.maximum(lost * 170, squeezed * 90)).astype(np.uint8)
+    return out
+
+
+def grid_overlay(height: int, step_deg: int = 30) -> np.ndarray:
+    """BGRA overlay of yaw/pitch lines every `step_deg` (the equator and north brighter)."""
+    w = 2 * height
+    out = np.zeros((height, w, 4), np.uint8)
+    for yaw in range(-180, 180, step_deg):
+        x = int(round((yaw + 180) / 360 * w)) % w
+        out[:, max(0, x - 1):x + 1] = (255, 255, 255, 200 if yaw == 0 else 110)
+    for pitch in range(-90 + step_deg, 90, step_deg):
+        y = int(round((90 - pitch) / 180 * height))
+        out[max(0, y - 1):y + 1] = (255, 255, 255, 200 if pitch == 0 else 110)
+    return out
+
+
+class PanoView(QWidget):
+    viewChanged = Signal(float, float, float)  # yaw, pitch, hfov
+    hotspotActivated = Signal(str)
+    walkFinished = Signal(str)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setSizePolicy(QSizePolicy.Expanding, QSizePolicy.Expanding)
+        self.setMinimumSize(320, 200)
+        self.setFocusPolicy(Qt.StrongFocus)
+        self.setMouseTracking(True)
+        self.yaw, self.pitch, self.hfov = 0.0, 0.0, 90.0
+        self.flat = False
+        self.show_stretch = False
+        self.show_grid = False
+        self.placeholder_text = "No scene selected"
+        self._levels: list[np.ndarray] = []
+        self._stretch_levels: list[np.ndarray] = []
+        self._grid_levels: list[np.ndarray] = []
+        self.hotspots: list[Hotspot] = []
+        self._drag: tuple | None = None
+        self._hover: str | None = None
+        self._frame: QImage | None = None
+        self._frame_key = None
+        self._walk: dict | None = None
+        self._timer = QTimer(self)
+        self._timer.setInterval(15)
+        self._timer.timeout.connect(self._walk_tick)
+        self.last_frame_ms = 0.0
+
+    # -- content -----------------------------------------------------------------------------
+    def set_panorama(self, pano: np.ndarray | None, hotspots: list[Hotspot] = (),
+                     stretch: np.ndarray | None = None) -> None:
+        self._levels = _pyramid(pano) if pano is not None else []
+        self._stretch_levels = (_pyramid(stretch_overlay(stretch))
+                                if stretch is not None and pano is not None else [])
+        self._grid_levels = _pyramid(grid_overlay(pano.shape[0])) if pano is not None else []
+        self.hotspots = list(hotspots)
+        self._frame_key = None
+        self.update()
+
+    @property
+    def panorama(self) -> np.ndarray | None:
+        return self._levels[0] if self._levels else None
+
+    @property
+    def has_stretch(self) -> bool:
+        return bool(self._stretch_levels)
+
+    def set_view(self, yaw: float, pitch: float | None = None, hfov: float | None = None,
+                 emit: bool = True) -> None:
+        yaw = (yaw + 180.0) % 360.0 - 180.0
+        pitch = self.pitch if pitch is None else float(np.clip(pitch, -89.9, 89.9))
+        hfov = self.hfov if hfov is None else float(np.clip(hfov, 20.0, 150.0))
+        if (yaw, pitch, hfov) == (self.yaw, self.pitch, self.hfov):
+            return
+        self.yaw, self.pitch, self.hfov = yaw, pitch, hfov
+        self.update()
+        if emit:
+            self.viewChanged.emit(self.yaw, self.pitch, self.hfov)
+
+    def set_flat(self, flat: bool) -> None:
+        self.flat = bool(flat)
+        self._frame_key = None
+        self.update()
+
+    def set_overlays(self, stretch: bool | None = None, grid: bool | None = None) -> None:
+        if stretch is not None:
+            self.show_stretch = stretch
+        if grid is not None:
+            self.show_grid = grid
+        self._frame_key = None
+        self.update()
+
+    # -- rendering ---------------------------------------------------------------------------
+    def render_size(self) -> tuple[int, int]:
+        w, h = max(1, self.width()), max(1, self.height())
+        scale = min(1.0, MAX_RENDER_WIDTH / w)
+        return max(16, int(w * scale)), max(16, int(h * scale))
+
+    def _level_index(self, width: int, fov: float) -> int:
+        """The smallest pyramid level that still has a source pixel per view pixel."""
+        wanted = width * 360.0 / fov  # source columns the view would need
+        index = 0
+        for i, lv in enumerate(self._levels[1:], 1):
+            if lv.shape[1] >= wanted:
+                index = i
+        return index
+
+    def _overlays(self):
+        return [levels for enabled, levels in ((self.show_stretch, self._stretch_levels),
+                                               (self.show_grid, self._grid_levels))
+                if enabled and levels]
+
+    def render_frame(self) -> np.ndarray | None:
+        """The current view as a BGR array (what paintEvent shows, minus vector overlays)."""
+        if not self._levels:
+            return None
+        if self.flat:
+            return self._flat_frame()
+        w, h = self.render_size()
+        i = self._level_index(w, self.hfov)
+        pano = self._levels[i]
+        u, v = perspective_coords(pano.shape, self.yaw, self.pitch, self.hfov, w, h)
+        frame = cv2.remap(pano, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        for levels in self._overlays():
+            overlay = levels[min(i, len(levels) - 1)]
+            if overlay.shape[:2] != pano.shape[:2]:
+                ou, ov = perspective_coords(overlay.shape, self.yaw, self.pitch, self.hfov, w, h)
+            else:
+                ou, ov = u, v
+            frame = _blend(frame, cv2.remap(overlay, ou, ov, cv2.INTER_LINEAR,
+                                            borderMode=cv2.BORDER_WRAP))
+        return frame
+
+    def _flat_frame(self) -> np.ndarray:
+        """The whole panorama, rolled so that the view's yaw is in the middle."""
+        w = self.render_size()[0]
+        pano = self._levels[self._level_index(w, 360.0)]
+        frame = cv2.resize(pano, (w, w // 2), interpolation=cv2.INTER_AREA)
+        for levels in self._overlays():
+            frame = _blend(frame, cv2.resize(levels[0], (w, w // 2), interpolation=cv2.INTER_AREA))
+        return np.roll(frame, -int(round(self.yaw / 360.0 * w)), axis=1)
+
+    def _image_rect(self) -> QRectF:
+        if self.flat:
+            w = self.width()
+            h = w / 2
+            if h > self.height():
+                h = self.height()
+                w = 2 * h
+            return QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h)
+        return QRectF(0, 0, self.width(), self.height())
+
+    def paintEvent(self, event):
+        p = QPainter(self)
+        p.fillRect(self.rect(), QColor(18, 19, 22))
+        if self._walk is not None and self._walk.get("frame") is not None:
+            p.setRenderHint(QPainter.SmoothPixmapTransform)
+            p.drawImage(QRectF(self.rect()), self._walk["frame"])
+            return
+        if not self._levels:
+            p.setPen(QColor(150, 150, 150))
+            p.drawText(self.rect(), Qt.AlignCenter, self.placeholder_text)
+            return
+        key = (self.yaw, self.pitch, self.hfov, self.flat, self.show_stretch, self.show_grid,
+               self.render_size())
+        if key != self._frame_key:
+            t = time.perf_counter()
+            self._frame = _to_qimage(self.render_frame())
+            self.last_frame_ms = (time.perf_counter() - t) * 1000
+            self._frame_key = key
+        p.setRenderHint(QPainter.SmoothPixmapTransform)
+        p.drawImage(self._image_rect(), self._frame)
+        p.setRenderHint(QPainter.Antialiasing)
+        self._paint_hotspots(p)
+        if not self.flat:
+            self._paint_compass(p)
+
+    def project(self, yaw: float, pitch: float) -> QPointF | None:
+        """Widget position of a direction, or None when it is behind the camera."""
+        if self.flat:
+            r = self._image_rect()
+            return QPointF(r.left() + (yaw - self.yaw + 180) % 360 / 360 * r.width(),
+                           r.top() + (90 - pitch) / 180 * r.height())
+        d = directions(yaw, pitch)
+        y0, p0 = math.radians(self.yaw), math.radians(self.pitch)
+        fwd = np.array([math.cos(p0) * math.cos(y0), math.cos(p0) * math.sin(y0), math.sin(p0)])
+        right = np.array([-math.sin(y0), math.cos(y0), 0.0])
+        up = np.cross(right, fwd)
+        z = d @ fwd
+        if z <= 0.05:
+            return None
+        focal = (self.width() / 2) / math.tan(math.radians(self.hfov) / 2)
+        return QPointF(self.width() / 2 + focal * (d @ right) / z,
+                       self.height() / 2 - focal * (d @ up) / z)
+
+    def _paint_hotspots(self, p: QPainter) -> None:
+        font = QFont(p.font())
+        font.setPointSizeF(9)
+        font.setBold(True)
+        p.setFont(font)
+        for hs in self.hotspots:
+            pt = self.project(hs.yaw, hs.pitch)
+            if pt is None:
+                continue
+            hover = hs.target == self._hover
+            r = 17 if hover else 14
+            p.setPen(QPen(QColor(255, 255, 255, 230), 2.5))
+            p.setBrush(QColor(64, 156, 255, 220 if hover else 160))
+            p.drawEllipse(pt, r, r)
+            # An arrow pointing along the direction of the link.
+            a = math.radians(hs.yaw - self.yaw) if not self.flat else 0.0
+            tip = pt + QPointF(math.sin(a) * r * 0.6, -math.cos(a) * r * 0.6)
+            base_l = pt + QPointF(math.sin(a - 2.4) * r * 0.5, -math.cos(a - 2.4) * r * 0.5)
+            base_r = pt + QPointF(math.sin(a + 2.4) * r * 0.5, -math.cos(a + 2.4) * r * 0.5)
+            p.setBrush(QColor(255, 255, 255))
+            p.setPen(Qt.NoPen)
+            p.drawPolygon([tip, base_l, base_r])
+            label_rect = QRectF(pt.x() - 90, pt.y() + r + 3, 180, 20)
+            p.setPen(QColor(0, 0, 0, 160))
+            p.drawText(label_rect.translated(1, 1), Qt.AlignHCenter | Qt.AlignTop, hs.label)
+            p.setPen(QColor(255, 255, 255))
+            p.drawText(label_rect, Qt.AlignHCenter | Qt.AlignTop, hs.label)
+
+    def _paint_compass(self, p: QPainter) -> None:
+        c = QPointF(self.width() - 38, 38)
+        p.setPen(QPen(QColor(255, 255, 255, 180), 1.5))
+        p.setBrush(QColor(0, 0, 0, 110))
+        p.drawEllipse(c, 26, 26)
+        # The field of view as a wedge, the view direction up; north where it is.
+        path = QPainterPath(c)
+        path.arcTo(QRectF(c.x() - 24, c.y() - 24, 48, 48), 90 - self.hfov / 2, self.hfov)
+        path.closeSubpath()
+        p.setBrush(QColor(64, 156, 255, 110))
+        p.setPen(Qt.NoPen)
+        p.drawPath(path)
+        a = math.radians(-self.yaw)
+        n = c + QPointF(math.sin(a) * 20, -math.cos(a) * 20)
+        p.setPen(QPen(QColor(255, 80, 80), 2.5))
+        p.drawLine(c, n)
+        p.setPen(QColor(255, 255, 255))
+        p.drawText(QRectF(n.x() - 8, n.y() - 9, 16, 18), Qt.AlignCenter, "N")
+
+    # -- interaction -------------------------------------------------------------------------
+    def hotspot_at(self, pos: QPointF) -> str | None:
+        for hs in self.hotspots:
+            pt = self.project(hs.yaw, hs.pitch)
+            if pt is not None and (pt - pos).manhattanLength() < 26:
+                return hs.target
+        return None
+
+    def mousePressEvent(self, e):
+        self.setFocus()
+        if self._walk is not None:
+            return
+        if e.button() == Qt.LeftButton:
+            self._drag = (e.position(), self.yaw, self.pitch, False)
+
+    def mouseMoveEvent(self, e):
+        if self._drag is not None:
+            start, yaw0, pitch0, _ = self._drag
+            d = e.position() - start
+            if d.manhattanLength() > 3:
+                self._drag = (start, yaw0, pitch0, True)
+            if self.flat:
+                deg = 360.0 / max(1, self._image_rect().width())
+                self.set_view(yaw0 - d.x() * deg)
+            else:
+                deg = self.hfov / max(1, self.width())
+                self.set_view(yaw0 - d.x() * deg, pitch0 + d.y() * deg)
+            return
+        hover = self.hotspot_at(e.position())
+        if hover != self._hover:
+            self._hover = hover
+            self.setCursor(Qt.PointingHandCursor if hover else Qt.OpenHandCursor)
+            self.update()
+
+    def mouseReleaseEvent(self, e):
+        drag, self._drag = self._drag, None
+        if drag is not None and not drag[3]:
+            target = self.hotspot_at(e.position())
+            if target is not None:
+                self.hotspotActivated.emit(target)
+
+    def wheelEvent(self, e):
+        self.set_view(self.yaw, None, self.hfov * 0.999 ** e.angleDelta().y())
+
+    def keyPressEvent(self, e):
+        k = e.key()
+        step = self.hfov / 12
+        if k == Qt.Key_Left:
+            self.set_view(self.yaw - step)
+        elif k == Qt.Key_Right:
+            self.set_view(self.yaw + step)
+        elif k == Qt.Key_Up:
+            self.set_view(self.yaw, self.pitch + step)
+        elif k == Qt.Key_Down:
+            self.set_view(self.yaw, self.pitch - step)
+        elif k in (Qt.Key_Plus, Qt.Key_Equal):
+            self.set_view(self.yaw, None, self.hfov / 1.15)
+        elif k == Qt.Key_Minus:
+            self.set_view(self.yaw, None, self.hfov * 1.15)
+        elif k == Qt.Key_Space:
+            self.set_flat(not self.flat)
+        else:
+            super().keyPressEvent(e)
+
+    # -- walking -----------------------------------------------------------------------------
+    @property
+    def walking(self) -> bool:
+        return self._walk is not None
+
+    def walk_to(self, target_id: str, target_pano: np.ndarray, yaw: float, distance: float,
+                source_proxy: Proxy, target_proxy: Proxy, seconds: float = WALK_SECONDS) -> None:
+        """Play the walking transition towards a neighbour, then emit walkFinished."""
+        if not self._levels or self.flat:
+            self.walkFinished.emit(target_id)
+            return
+        w, h = self.render_size()
+        scale = min(1.0, WALK_RENDER_WIDTH / w)
+        rw, rh = max(16, int(w * scale)), max(16, int(h * scale))
+        rays = view_directions(self.yaw, self.pitch, self.hfov, rw, rh)
+        src = self._levels[self._level_index(rw, self.hfov)]
+        dst = _pyramid(target_pano)
+        dst = next((l for l in dst if l.shape[1] <= src.shape[1] * 1.01), dst[-1])
+        plan = walk.plan_walk(src, dst, rays, yaw, distance, source_proxy, target_proxy)
+        self._walk = {"plan": plan, "t0": time.perf_counter(), "seconds": seconds,
+                      "target": target_id, "frame": None, "frames": 0}
+        self._walk_tick()
+        self._timer.start()
+
+    def _walk_tick(self) -> None:
+        if self._walk is None:
+            return
+        t = (time.perf_counter() - self._walk["t0"]) / self._walk["seconds"]
+        self._walk["frame"] = _to_qimage(walk.walk_frame(self._walk["plan"], min(t, 1.0)))
+        self._walk["frames"] += 1
+        self.update()
+        if t >= 1.0:
+            self.finish_walk()
+
+    def finish_walk(self) -> None:
+        if self._walk is None:
+            return
+        target = self._walk["target"]
+        self.last_walk_frames = self._walk["frames"]
+        self._timer.stop()
+        self._walk = None
+        self.walkFinished.emit(target)
+
+
+def _pyramid(image: np.ndarray, min_width: int = 256) -> list[np.ndarray]:
+    levels = [image]
+    while levels[-1].shape[1] // 2 >= min_width:
+        levels.append(cv2.pyrDown(levels[-1]))
+    return levels
+
+
+def _blend(frame: np.ndarray, overlay_bgra: np.ndarray) -> np.ndarray:
+    alpha = overlay_bgra[..., 3:4].astype(np.float32) / 255.0
+    out = frame.astype(np.float32) * (1 - alpha) + overlay_bgra[..., :3].astype(np.float32) * alpha
+    return np.clip(out, 0, 255).astype(np.uint8)
