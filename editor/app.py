@@ -94,6 +94,10 @@ class MainWindow(QMainWindow):
         self.undo_stack = QUndoStack(self)
         self.jobs = JobManager(max_workers=1, parent=self)
         self.previews = JobManager(max_workers=1, parent=self)
+        self.autosaver = JobManager(max_workers=1, parent=self)
+        self._autosave_job = None
+        self._autosave_pending = False
+        self._closed = False
         self.budget = ImageBudget()
         self.document: Document | None = None
         self.path: Path | None = None
@@ -232,6 +236,7 @@ class MainWindow(QMainWindow):
         self.jobs.jobEnded.connect(self._job_ended)
         self.jobs.jobChanged.connect(self._job_changed)
         self.jobs.jobEnded.connect(lambda _: self.autosave())
+        self.autosaver.jobEnded.connect(self._autosave_ended)
         self._preview_timer = QTimer(self)
         self._preview_timer.setSingleShot(True)
         self._preview_timer.setInterval(40)
@@ -264,6 +269,8 @@ class MainWindow(QMainWindow):
             self._add_recent(self.path)
 
     def _reset_recovery(self) -> None:
+        self.wait_for_autosave()
+        self._autosave_pending = False
         if self.recovery_document is not None:
             self.recovery_document.close()
             self.recovery_document = None
@@ -637,27 +644,63 @@ class MainWindow(QMainWindow):
 
     # -- autosave and recovery ---------------------------------------------------------------
     def autosave(self) -> None:
-        """Write unsaved work to this session's recovery file (incrementally)."""
-        if not self.is_modified() or not self.world.scenes:
+        """Write unsaved work to this session's recovery file, on a worker thread.
+
+        The world is snapshotted (scenes, links and immutable image refs) on the
+        GUI thread; encoding and writing happen in the background, incrementally
+        after the first time, so editing never waits for an autosave.
+        """
+        if self._closed or not self.is_modified() or not self.world.scenes:
             return
-        marker = (self.undo_stack.index(), len(self.world.scenes))
+        marker = (self.undo_stack.index(), len(self.world.scenes), id(self.world))
         if marker == self._autosaved_index:
             return
-        try:
-            if self.recovery_document is None:
-                self.recovery.folder.mkdir(parents=True, exist_ok=True)
-                if self.document is not None:
-                    self.recovery_document = self.document.copy_to(self.world,
-                                                                   self.recovery.world_path)
+        if self._autosave_job is not None:
+            self._autosave_pending = True
+            return
+        snapshot = self.world.copy_structure()
+        main_doc, rec_doc, slot = self.document, self.recovery_document, self.recovery
+        original = str(self.path) if self.path else None
+
+        def run(progress, cancel):
+            doc = rec_doc
+            if doc is None:
+                slot.folder.mkdir(parents=True, exist_ok=True)
+                if main_doc is not None:
+                    doc = main_doc.copy_to(snapshot, slot.world_path)
                 else:
-                    self.recovery_document = Document.create(self.world, self.recovery.world_path,
-                                                             back_refs=False)
+                    doc = Document.create(snapshot, slot.world_path, back_refs=False)
             else:
-                self.recovery_document.save(self.world)
-            self.recovery.write_note(str(self.path) if self.path else None, self.world.title)
-            self._autosaved_index = marker
-        except Exception:  # noqa: BLE001 — autosave must never interrupt editing
-            log.error("autosave failed: %s", traceback.format_exc())
+                doc.save(snapshot)
+            slot.write_note(original, snapshot.title)
+            return doc
+
+        job = self.autosaver.submit("autosave", run)
+        self._autosave_job = job.id
+        job.meta["marker"] = marker
+
+    def _autosave_ended(self, job_id: int) -> None:
+        job = self.autosaver.jobs.pop(job_id, None)
+        if job is None or job_id != self._autosave_job:
+            return
+        self._autosave_job = None
+        if job.state.value == "finished":
+            self.recovery_document = job.result
+            self._autosaved_index = job.meta["marker"]
+        elif job.state.value == "failed":
+            log.error("autosave failed: %s", job.error)
+        if self._autosave_pending:
+            self._autosave_pending = False
+            self.autosave()
+
+    def wait_for_autosave(self, timeout: float = 30.0) -> None:
+        job = self.autosaver.jobs.get(self._autosave_job) if self._autosave_job else None
+        if job is not None and job.future is not None:
+            try:
+                job.future.result(timeout=timeout)
+            except Exception:  # noqa: BLE001 — its failure is reported by the job
+                pass
+            QApplication.processEvents()
 
     def offer_recovery(self) -> bool:
         """At start: offer the newest recovery file left by a crash. True if recovered."""
@@ -703,6 +746,9 @@ class MainWindow(QMainWindow):
 
     # -- closing -----------------------------------------------------------------------------
     def closeEvent(self, event) -> None:
+        if self._closed:
+            event.accept()
+            return
         active = self.jobs.active()
         if active and not self.dialogs.confirm(
                 "Jobs are running", f"{len(active)} job(s) are still running. Cancel them and "
@@ -712,9 +758,12 @@ class MainWindow(QMainWindow):
         if not self.maybe_save():
             event.ignore()
             return
+        self._closed = True
         self.jobs.shutdown()
         self.previews.shutdown()
         self.autosave_timer.stop()
+        self.wait_for_autosave()
+        self.autosaver.shutdown()
         self._reset_recovery()
         if getattr(self, "_recovered_from", None) is not None:
             self._recovered_from.close()

@@ -1,0 +1,389 @@
+"""The editor window, its views, commands and jobs (pytest-qt, offscreen)."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+from PySide6.QtCore import QPoint, QPointF, Qt  # noqa: E402
+
+from editor import restore, spawn  # noqa: E402
+from editor.app import MainWindow  # noqa: E402
+from editor.compare import CompareDialog  # noqa: E402
+from editor.document import Document  # noqa: E402
+from editor.jobs import JobManager, JobState  # noqa: E402
+from editor.pano_view import Hotspot, PanoView  # noqa: E402
+from editor.perspective import perspective_view  # noqa: E402
+
+
+class ScriptedDialogs:
+    """Answers the window's questions from a script and records its errors."""
+
+    def __init__(self):
+        self.errors, self.confirms, self.save_answer = [], [], "discard"
+        self.paths: list = []
+        self.confirm_answer = True
+
+    def error(self, title, text):
+        self.errors.append((title, text))
+
+    def confirm(self, title, text):
+        self.confirms.append(title)
+        return self.confirm_answer
+
+    def save_discard_cancel(self, text):
+        return self.save_answer
+
+    def open_path(self, *a):
+        return self.paths.pop(0) if self.paths else None
+
+    def open_paths(self, *a):
+        return [self.paths.pop(0)] if self.paths else []
+
+    def save_path(self, *a):
+        return self.paths.pop(0) if self.paths else None
+
+    def text(self, title, label, value):
+        return self.paths.pop(0) if self.paths else None
+
+
+class SlowRestorer:
+    """Ten steps of 0.2 s, cancellable between steps; can be told to fail."""
+
+    name = "slow"
+    fail = False
+
+    def restore(self, image, stretch, settings, progress=None, cancel=None):
+        for i in range(10):
+            restore.check_cancel(cancel)
+            time.sleep(0.2)
+            if progress:
+                progress(i + 1, 10)
+            if self.fail and i == 2:
+                raise RuntimeError("model exploded")
+        return image
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, small_demo_pano):
+    dialogs = ScriptedDialogs()
+    w = MainWindow(dialogs=dialogs, recovery_folder=tmp_path / "recovery")
+    qtbot.addWidget(w)
+    w.resize(1200, 800)
+    w.show()
+    w.set_world(spawn.world_from_panorama(small_demo_pano, "GUI world", "a plaza", "test"),
+                modified=True)
+    w.dialogs_script = dialogs
+    yield w
+    dialogs.save_answer = "discard"
+    w.close()
+
+
+def wait_jobs(qtbot, w, timeout=20000):
+    qtbot.waitUntil(lambda: not w.jobs.active(), timeout=timeout)
+    qtbot.wait(20)
+
+
+def test_core_imports_without_qt():
+    code = ("import sys; sys.modules['PySide6'] = None; "
+            "import editor.model, editor.warp, editor.synth, editor.document, editor.spawn, "
+            "editor.restore, editor.images, editor.cli, editor.walk, editor.recovery, "
+            "editor.cache; print('ok')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=os.getcwd()))
+    assert r.stdout.strip() == "ok", r.stderr
+
+
+def test_spawn_runs_in_a_worker_and_undo_removes_it(qtbot, window):
+    main_thread_before = window.grid.nodes.keys() == {"s1"}
+    assert main_thread_before
+    window.grid.select("s1")
+    window.spawn_panel.set_yaw(90.0)
+    window.spawn_panel.follow.setChecked(False)
+    job = window.spawn("s1", 90.0, 0.3)
+    assert job.id in window.grid.placeholders  # a placeholder shows while it runs
+    wait_jobs(qtbot, window)
+    assert job.state == JobState.FINISHED
+    assert set(window.world.scenes) == {"s1", "s2"}
+    assert window.world.scenes["s2"].cell == (1, 0)
+    assert ("s1", "s2") in window.world.links and ("s2", "s1") in window.world.links
+    assert "s2" in window.grid.nodes and not window.grid.placeholders
+    assert window.isWindowModified()
+    window.undo_stack.undo()
+    assert set(window.world.scenes) == {"s1"} and not window.world.links
+    assert "s2" not in window.grid.nodes and not window.grid.links
+    window.undo_stack.redo()
+    assert "s2" in window.world.scenes and ("s2", "s1") in window.world.links
+
+
+def test_grid_click_on_plus_cell_spawns_there(qtbot, window):
+    window.grid.select("s1")
+    ghosts = {g.cell: g for g in window.grid.ghosts}
+    assert set(ghosts) == {(0, -1), (1, 0), (0, 1), (-1, 0)}
+    with qtbot.waitSignal(window.grid.spawnRequested) as sig:
+        window.grid.request_spawn_at("s1", (0, 1))
+    assert sig.args[1] == pytest.approx(180.0)
+    wait_jobs(qtbot, window)
+    scene = window.world.scenes["s2"]
+    assert scene.cell == (0, 1) and scene.position[0] == pytest.approx(-0.35)
+
+
+def test_cancel_stops_promptly_and_leaves_world_unchanged(qtbot, window):
+    restore.register_backend("slow", SlowRestorer)
+    window.spawn_panel.backend.addItem("slow")
+    window.spawn_panel.backend.setCurrentText("slow")
+    job = window.spawn("s1", 0.0, 0.3)
+    qtbot.waitUntil(lambda: job.done >= 2, timeout=10000)
+    t = time.perf_counter()
+    window.jobs.cancel(job.id)
+    qtbot.waitUntil(lambda: job.state.ended, timeout=3000)
+    assert time.perf_counter() - t < 1.0
+    assert job.state == JobState.CANCELLED
+    assert set(window.world.scenes) == {"s1"} and window.undo_stack.count() == 0
+    assert not window.grid.placeholders
+
+
+def test_failed_job_reports_and_leaves_world_unchanged(qtbot, window):
+    class Failing(SlowRestorer):
+        fail = True
+    restore.register_backend("failing", Failing)
+    window.spawn_panel.backend.addItem("failing")
+    window.spawn_panel.backend.setCurrentText("failing")
+    job = window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    assert job.state == JobState.FAILED and "model exploded" in job.error
+    assert window.dialogs_script.errors and "model exploded" in window.dialogs_script.errors[-1][1]
+    assert set(window.world.scenes) == {"s1"}
+
+
+def test_queued_spawns_run_one_after_another(qtbot, window):
+    jobs = [window.spawn("s1", yaw, 0.3) for yaw in (0.0, 90.0, 180.0)]
+    assert len(window.grid.placeholders) == 3
+    wait_jobs(qtbot, window)
+    assert all(j.state == JobState.FINISHED for j in jobs)
+    assert len(window.world.scenes) == 4 and window.undo_stack.count() == 3
+
+
+def test_edits_are_undoable(qtbot, window):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    window.rename("s2", "North hall")
+    window.move_scene("s2", (3, 3))
+    window.set_start("s2")
+    window.delete_scene("s1")
+    assert set(window.world.scenes) == {"s2"}
+    for _ in range(4):
+        window.undo_stack.undo()
+    s2 = window.world.scenes["s2"]
+    assert s2.title != "North hall" and s2.cell == (0, -1) and window.world.start == "s1"
+    assert ("s1", "s2") in window.world.links
+
+
+def test_drag_is_one_move_request(qtbot, window):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    node = window.grid.nodes["s2"]
+    old = node.pos()
+    node.setPos(QPointF(2 * 160.0, 2 * 160.0))
+    with qtbot.waitSignal(window.grid.moveRequested) as sig:
+        window.grid.node_dropped(node, old)
+    assert sig.args == ["s2", (2, 2)]
+    assert window.world.scenes["s2"].cell == (2, 2) and window.undo_stack.count() == 2
+    assert window.grid.nodes["s2"].pos() == QPointF(320.0, 320.0)
+
+
+def test_save_open_and_title(qtbot, window, tmp_path):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    path = tmp_path / "gui.world"
+    window.dialogs_script.paths = [str(path)]
+    assert window.save()
+    assert not window.isWindowModified() and "gui.world" in window.windowTitle()
+    window.rename("s2", "Renamed")
+    assert window.isWindowModified()
+    assert window.save() and not window.isWindowModified()
+    world, doc = Document.open(path)
+    assert world.scenes["s2"].title == "Renamed" and world.scenes["s2"].distorted is not None
+    doc.close()
+    assert window.open(path)
+    assert window.world.scenes["s2"].title == "Renamed"
+
+
+def test_autosave_and_recovery_after_a_crash(qtbot, tmp_path, small_demo_pano):
+    folder = tmp_path / "recovery"
+    crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
+    qtbot.addWidget(crashed)
+    crashed.set_world(spawn.world_from_panorama(small_demo_pano, "Lost?", "", "test"),
+                      modified=True)
+    crashed.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, crashed)  # a finished job triggers an autosave
+    crashed.rename("s2", "Precious")
+    crashed.wait_for_autosave()
+    crashed.autosave()  # (the timer's job)
+    crashed.wait_for_autosave()
+    qtbot.waitUntil(lambda: crashed._autosave_job is None, timeout=5000)
+    assert crashed.recovery.world_path.exists()
+    # The "crash": the window is never closed cleanly. A new session starts.
+    dialogs = ScriptedDialogs()
+    fresh = MainWindow(dialogs=dialogs, recovery_folder=folder)
+    qtbot.addWidget(fresh)
+    assert fresh.offer_recovery()
+    assert dialogs.confirms == ["Recover unsaved work?"]
+    assert fresh.world.scenes["s2"].title == "Precious" and fresh.isWindowModified()
+    assert fresh.world.scenes["s2"].panorama.get().shape == small_demo_pano.shape
+    out = tmp_path / "saved.world"
+    dialogs.paths = [str(out)]
+    assert fresh.save()
+    fresh.close()
+    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.shutdown()
+    world, doc = Document.open(out)
+    assert world.scenes["s2"].title == "Precious"
+    doc.close()
+
+
+def test_close_with_running_job_asks_and_cancels(qtbot, window):
+    restore.register_backend("slow", SlowRestorer)
+    window.spawn_panel.backend.addItem("slow")
+    window.spawn_panel.backend.setCurrentText("slow")
+    job = window.spawn("s1", 0.0, 0.3)
+    qtbot.waitUntil(lambda: job.state == JobState.RUNNING, timeout=5000)
+    window.dialogs_script.confirm_answer = False
+    assert not window.close()
+    assert window.dialogs_script.confirms[-1] == "Jobs are running"
+    window.dialogs_script.confirm_answer = True
+    assert window.close()
+    assert job.state in (JobState.CANCELLED, JobState.RUNNING)
+    assert job.future.done()
+
+
+def test_import_panorama_adds_an_unlinked_scene(qtbot, window, tmp_path):
+    from PIL import Image
+    good, bad = tmp_path / "hall.png", tmp_path / "square.png"
+    Image.fromarray(np.zeros((64, 128, 3), np.uint8)).save(good)
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(bad)
+    window.import_images([str(good), str(bad)], (4, 4))
+    assert window.world.scenes["s2"].title == "hall" and window.world.scenes["s2"].cell == (4, 4)
+    assert "twice as wide" in window.dialogs_script.errors[-1][1]
+    assert len(window.world.scenes) == 2
+
+
+def test_pano_view_renders_the_perspective_view(qtbot, small_demo_pano):
+    view = PanoView()
+    qtbot.addWidget(view)
+    view.resize(320, 200)
+    view.set_panorama(small_demo_pano)
+    view.set_view(30.0, 10.0, 80.0)
+    frame = view.render_frame()
+    w, h = view.render_size()
+    assert np.array_equal(frame, perspective_view(small_demo_pano, 30.0, 10.0, 80.0, w, h))
+
+
+def test_hotspot_click_and_drag_to_look(qtbot, small_demo_pano):
+    view = PanoView()
+    qtbot.addWidget(view)
+    view.resize(400, 300)
+    view.show()
+    view.set_panorama(small_demo_pano, [Hotspot("s9", 10.0, -20.0, "Nine")])
+    view.set_view(0.0, -10.0, 90.0)
+    pt = view.project(10.0, -20.0).toPoint()
+    with qtbot.waitSignal(view.hotspotActivated) as sig:
+        qtbot.mouseClick(view, Qt.LeftButton, pos=pt)
+    assert sig.args == ["s9"]
+    with qtbot.waitSignal(view.viewChanged):
+        qtbot.mousePress(view, Qt.LeftButton, pos=QPoint(200, 150))
+        qtbot.mouseMove(view, QPoint(100, 150))
+        qtbot.mouseRelease(view, Qt.LeftButton, pos=QPoint(100, 150))
+    assert view.yaw > 10.0  # dragging left turns right
+    qtbot.keyClick(view, Qt.Key_Left)
+    view.set_flat(True)
+    assert view.render_frame().shape[1] == 2 * view.render_frame().shape[0]
+
+
+def test_walking_between_linked_scenes(qtbot, window):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    window.grid.select("s1")
+    assert [h.target for h in window.pano.hotspots] == ["s2"]
+    window.pano.set_view(0.0, -10.0, 90.0)
+    with qtbot.waitSignal(window.pano.walkFinished, timeout=5000):
+        window.walk_to("s2")
+    assert window.grid.current() == "s2"
+    assert window.pano.last_walk_frames >= 5
+
+
+def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    window.grid.select("s2")
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    dlg.left.set_view(45.0, 5.0, 70.0)
+    assert (dlg.right.yaw, dlg.right.pitch, dlg.right.hfov) == (45.0, 5.0, 70.0)
+    assert dlg.wipe.yaw == 45.0
+    dlg.modes.button(1).setChecked(True)
+    dlg.wipe.resize(200, 100)
+    dlg.wipe.set_split(0.5)
+    frame = dlg.wipe.render_frame()
+    scene = window.world.scenes["s2"]
+    w, h = dlg.wipe.render_size()
+    left = perspective_view(scene.distorted.get(), 45.0, 5.0, 70.0, w, h)
+    right = perspective_view(scene.panorama.get(), 45.0, 5.0, 70.0, w, h)
+    cut = int(round(0.5 * w))
+    assert np.array_equal(frame[:, :cut], left[:, :cut])
+    assert np.array_equal(frame[:, cut:], right[:, cut:])
+    dlg.close()
+
+
+def test_rerun_restoration_keeps_old_until_chosen(qtbot, window):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    old = window.world.scenes["s2"].panorama
+    window.spawn_panel.backend.setCurrentText("none")
+    window.rerun_restoration("s2")
+    wait_jobs(qtbot, window)
+    assert "s2" in window.candidates and window.world.scenes["s2"].panorama is old
+    window.keep_version("s2", True)
+    new = window.world.scenes["s2"]
+    assert new.panorama is not old and new.lineage.backend == "none"
+    assert np.array_equal(new.panorama.get(), new.distorted.get())
+    window.undo_stack.undo()
+    assert window.world.scenes["s2"].panorama is old
+
+
+def test_live_preview_shows_the_warp(qtbot, window):
+    window.grid.select("s1")
+    window.spawn_panel.follow.setChecked(False)
+    window.spawn_panel.set_yaw(90.0)
+    window.spawn_panel.preview.setChecked(True)
+    qtbot.waitUntil(lambda: window._preview_job is not None
+                    and window.previews.jobs.get(window._preview_job) is None, timeout=5000)
+    from editor.warp import warp_panorama
+    expected = warp_panorama(window.world.scenes["s1"].panorama.get(), 90.0, 0.35)
+    assert np.array_equal(window.pano.panorama, expected)
+    window.spawn_panel.preview.setChecked(False)
+    assert np.array_equal(window.pano.panorama, window.world.scenes["s1"].panorama.get())
+
+
+def test_job_manager_ends_every_job_exactly_once(qtbot):
+    jm = JobManager()
+    ended = []
+    jm.jobEnded.connect(ended.append)
+
+    def ok(p, c):
+        return 1
+
+    def bad(p, c):
+        raise ValueError("x")
+
+    jobs = [jm.submit("ok", ok), jm.submit("bad", bad), jm.submit("ok", ok)]
+    jm.cancel(jobs[2].id)
+    qtbot.waitUntil(lambda: len(ended) == 3, timeout=5000)
+    qtbot.wait(50)
+    assert sorted(ended) == sorted(j.id for j in jobs)
+    assert jobs[0].state == JobState.FINISHED and jobs[1].state == JobState.FAILED
+    assert jobs[2].state in (JobState.CANCELLED, JobState.FINISHED)
+    jm.shutdown()
