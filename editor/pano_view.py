@@ -58,7 +58,7 @@ def stretch_overlay(stretch: np.ndarray) -> np.ndarray:
     out = np.zeros(stretch.shape + (4,), np.uint8)
     out[..., 2] = 255 * (lost > 0)
     out[..., 0] = 255 * (lost == 0)
-    out[..., 3] = np.rint(np.maximum(lost * 170, squeezed * 90)).astype(np.uint8)
+    out[..., 3] = np.rint(np.maximum(lost * 120, squeezed * 70)).astype(np.uint8)
     return out
 
 
@@ -244,7 +244,7 @@ class PanoView(QWidget):
         y0, p0 = math.radians(self.yaw), math.radians(self.pitch)
         fwd = np.array([math.cos(p0) * math.cos(y0), math.cos(p0) * math.sin(y0), math.sin(p0)])
         right = np.array([-math.sin(y0), math.cos(y0), 0.0])
-        up = np.cross(right, fwd)
+        up = np.cross(fwd, right)
         z = d @ fwd
         if z <= 0.05:
             return None

@@ -17,7 +17,7 @@ from editor.compare import CompareDialog  # noqa: E402
 from editor.document import Document  # noqa: E402
 from editor.jobs import JobManager, JobState  # noqa: E402
 from editor.pano_view import Hotspot, PanoView  # noqa: E402
-from editor.perspective import perspective_view  # noqa: E402
+from editor.perspective import perspective_view, view_directions  # noqa: E402
 
 
 class ScriptedDialogs:
@@ -282,6 +282,19 @@ def test_pano_view_renders_the_perspective_view(qtbot, small_demo_pano):
     assert np.array_equal(frame, perspective_view(small_demo_pano, 30.0, 10.0, 80.0, w, h))
 
 
+def test_projection_agrees_with_the_rendered_rays(qtbot):
+    from editor.equirect import directions
+    view = PanoView()
+    qtbot.addWidget(view)
+    view.resize(400, 300)
+    view.set_view(25.0, -15.0, 90.0)
+    rays = view_directions(25.0, -15.0, 90.0, 400, 300)
+    for yaw, pitch in [(25.0, -15.0), (10.0, -40.0), (60.0, 5.0)]:
+        pt = view.project(yaw, pitch)
+        ray = rays[int(pt.y()), int(pt.x())]
+        assert np.dot(ray, directions(yaw, pitch)) > 0.9999, (yaw, pitch)
+
+
 def test_hotspot_click_and_drag_to_look(qtbot, small_demo_pano):
     view = PanoView()
     qtbot.addWidget(view)
@@ -387,3 +400,28 @@ def test_job_manager_ends_every_job_exactly_once(qtbot):
     assert jobs[0].state == JobState.FINISHED and jobs[1].state == JobState.FAILED
     assert jobs[2].state in (JobState.CANCELLED, JobState.FINISHED)
     jm.shutdown()
+
+
+def test_the_real_app_starts_offscreen_on_the_demo_world(tmp_path):
+    """End to end: run_editor as `unroll` does, render the demo world, quit."""
+    script = (
+        "import sys\n"
+        "from PySide6.QtCore import QTimer\n"
+        "from PySide6.QtWidgets import QApplication\n"
+        "app = QApplication([])\n"
+        "from editor.app import MainWindow, run_editor\n"
+        "def check():\n"
+        "    w = [x for x in app.topLevelWidgets() if isinstance(x, MainWindow)][0]\n"
+        "    if w.jobs.active():\n"
+        "        QTimer.singleShot(100, check); return\n"
+        "    print('scenes', len(w.world.scenes), w.pano.panorama.shape, flush=True)\n"
+        "    w._closed = True; w.jobs.shutdown(); w.autosaver.shutdown(); app.quit()\n"
+        "QTimer.singleShot(200, check)\n"
+        "sys.exit(run_editor(None))\n")
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen", PYTHONPATH=os.getcwd(),
+               UNROLL_RECOVERY_DIR=str(tmp_path), HOME=str(tmp_path))
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "scenes 1 (1024, 2048, 3)" in r.stdout
+    assert "Traceback" not in r.stderr
