@@ -10,7 +10,7 @@ from pathlib import Path
 
 from . import __version__
 
-SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info")
+SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models")
 
 
 class CliError(Exception):
@@ -39,12 +39,23 @@ def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True) -> Non
                    help="floor proxy: camera height above the floor (0..1, default 0.3)")
 
 
+BACKENDS = ("auto", "classical", "learned", "diffusion", "none")
+
+
 def _add_restore_options(p: argparse.ArgumentParser) -> None:
-    from .restore import backend_names
-    p.add_argument("--backend", choices=backend_names(), default="auto",
-                   help="restoration backend (auto picks the best available)")
-    p.add_argument("--prompt", default=None, help="prompt for prompt-driven backends")
+    p.add_argument("--backend", choices=BACKENDS, default="auto",
+                   help="restoration backend (auto picks the best available: diffusion when "
+                        "UNROLL_DIFFUSION_MODEL names a model, else learned, else classical)")
+    p.add_argument("--model", default=None, metavar="PATH",
+                   help="learned: a .onnx file (ours or LaMa's contract); diffusion: an SD 1.5 "
+                        "ONNX folder")
+    p.add_argument("--prompt", default=None, help="prompt (default: the world's)")
+    p.add_argument("--negative-prompt", default="", help="diffusion: negative prompt")
     p.add_argument("--strength", type=float, default=0.5, help="restoration strength, 0..1")
+    p.add_argument("--steps", type=int, default=20, help="diffusion: denoising steps")
+    p.add_argument("--guidance", type=float, default=7.5, help="diffusion: guidance scale")
+    p.add_argument("--scheduler", choices=("ddim", "euler", "euler_a"), default="ddim",
+                   help="diffusion: sampler (a PNDM config runs with its betas on this)")
     p.add_argument("--seed", type=int, default=0, help="seed of stochastic backends")
 
 
@@ -79,7 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--demo", action="store_true", help="start from the demo world (default)")
     p.add_argument("--title", default=None)
     p.add_argument("--prompt", default=None)
-    p.add_argument("--width", type=int, default=2048, help="demo panorama width")
+    p.add_argument("--width", type=int, default=2048, help="demo or generated panorama width")
+    p.add_argument("--model", default=None, metavar="DIR",
+                   help="with --prompt and no --image: generate the first panorama (txt2img)")
+    p.add_argument("--steps", type=int, default=25, help="txt2img denoising steps")
+    p.add_argument("--seed", type=int, default=0, help="txt2img seed")
+    p.add_argument("--guidance", type=float, default=7.5, help="txt2img guidance scale")
+    p.add_argument("--negative-prompt", default="", help="txt2img negative prompt")
     p.add_argument("--force", action="store_true", help="replace an existing file")
 
     p = sub.add_parser("spawn", help="warp + restore + add a linked neighbour; prints its id")
@@ -97,6 +114,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, default=0.35)
     _add_warp_options(p, need_step=False)
     _add_restore_options(p)
+
+    p = sub.add_parser("restore", help="heal a distorted panorama with a restoration backend")
+    p.add_argument("src", help="the distorted panorama")
+    p.add_argument("out", help="output image")
+    p.add_argument("--stretch", metavar="MAP.png", default=None,
+                   help="its stretch map as written by `unroll warp --stretch` (without one, "
+                        "every pixel counts as magnified 2×)")
+    _add_restore_options(p)
+
+    sub.add_parser("models", help="list restoration backends and models, with their contract "
+                                  "and execution provider")
 
     p = sub.add_parser("info", help="scenes, links, grid and lineage of a world")
     p.add_argument("world")
@@ -163,6 +191,17 @@ def cmd_new(args) -> int:
         raise CliError(f"{path}: already exists (use --force to replace it)")
     if args.image:
         world = spawn.world_from_image(args.image, args.title, args.prompt or "")
+    elif args.model:
+        if not args.prompt:
+            raise CliError("--model generates the first panorama from --prompt; give one")
+        from . import diffusion
+        pipe = diffusion.load_pipeline(args.model)
+        ds = diffusion.DiffusionSettings(prompt=args.prompt, negative_prompt=args.negative_prompt,
+                                         steps=args.steps, guidance=args.guidance,
+                                         seed=args.seed)
+        pano = diffusion.txt2img(pipe, ds, args.width, _terminal_progress("generating"))
+        world = spawn.world_from_panorama(pano, args.title or args.prompt[:40], args.prompt,
+                                          f"prompt:seed={args.seed}", "Start")
     else:
         world = spawn.demo_world(args.width, title=args.title or "Demo world")
         if args.prompt is not None:
@@ -180,10 +219,77 @@ def _saved(save, world, path, document=None):
         raise WorldFileError(path, f"cannot save ({exc})") from None
 
 
-def _spawn_settings(args, world):
+def _spawn_settings(args, world=None):
     from .restore import RestoreSettings
-    return RestoreSettings(backend=args.backend, prompt=args.prompt or world.prompt,
-                           strength=args.strength, seed=args.seed)
+    return RestoreSettings(backend=args.backend,
+                           prompt=args.prompt or (world.prompt if world else ""),
+                           strength=args.strength, seed=args.seed, steps=args.steps,
+                           model=args.model, negative_prompt=args.negative_prompt,
+                           guidance=args.guidance, scheduler=args.scheduler)
+
+
+def _terminal_progress(label: str):
+    from tqdm import tqdm
+    bar = {}
+
+    def progress(done, total):
+        if "bar" not in bar:
+            bar["bar"] = tqdm(total=total, desc=label, unit="step", file=sys.stderr)
+        b = bar["bar"]
+        b.total = total
+        b.update(done - b.n)
+        if done >= total:
+            b.close()
+    return progress
+
+
+def cmd_restore(args) -> int:
+    import numpy as np
+
+    from . import images, warp
+    from .restore import get_restorer, resolve_backend
+    image = images.load_panorama(args.src)
+    if args.stretch:
+        raw = images.load_panorama(args.stretch)[:, :, 0]
+        if raw.shape != image.shape[:2]:
+            raise CliError(f"{args.stretch}: the stretch map is {raw.shape[1]}×{raw.shape[0]}, "
+                           f"the panorama {image.shape[1]}×{image.shape[0]}")
+        stretch = warp.stretch_from_image(raw)
+    else:
+        stretch = np.full(image.shape[:2], 0.5, np.float32)
+    settings = _spawn_settings(args)
+    backend = resolve_backend(args.backend)
+    out = get_restorer(backend).restore(image, stretch, settings,
+                                        _terminal_progress(f"restoring ({backend})"))
+    _write_image(args.out, out)
+    return 0
+
+
+def cmd_models(args) -> int:
+    from . import restore
+    names = restore.backend_names()
+    print("restoration backends:", ", ".join(names[1:]), f"(auto → {restore.resolve_backend('auto')})")
+    try:
+        from . import restore_onnx
+        print("execution providers:", ", ".join(restore_onnx.available_providers()))
+        try:
+            model = restore_onnx.load_model(None)
+            meta = restore_onnx.verify_checksum(model.path) or {}
+            print(f"learned: {model.describe()}, sha256 {meta.get('sha256', '?')[:16]}… verified")
+        except restore.RestoreError as exc:
+            print(f"learned: not available ({exc})")
+    except ImportError as exc:
+        print(f"learned: not available ({exc})")
+    from . import diffusion
+    folder = diffusion.configured_model()
+    if folder is None:
+        print("diffusion: no model configured (set UNROLL_DIFFUSION_MODEL or pass --model DIR)")
+    else:
+        try:
+            print(f"diffusion: {diffusion.load_pipeline(folder).describe()}")
+        except restore.RestoreError as exc:
+            print(f"diffusion: {exc}")
+    return 0
 
 
 def cmd_spawn(args) -> int:
@@ -203,6 +309,12 @@ def cmd_spawn(args) -> int:
         doc.close()
     print(scene.id)
     return 0
+
+
+def _step_progress(bar):
+    def progress(done, total):
+        bar.set_postfix_str(f"step {done}/{total}")
+    return progress
 
 
 def _height(args, world):
@@ -231,7 +343,9 @@ def cmd_grow(args) -> int:
             parent = world.scene_at(step.parent_cell)
             request = spawn.SpawnRequest(parent.id, step.yaw, args.step, args.proxy,
                                          _height(args, world), settings, cell=step.cell)
-            result = spawn.spawn_scene(parent.panorama.get(), request)
+            result = spawn.spawn_scene(parent.panorama.get(), request,
+                                       _step_progress(bar) if settings.backend == "diffusion"
+                                       else None)
             scene = spawn.apply_spawn(world, result, grid_neighbours=True)
             # Save after every scene: an interrupted grow resumes where it stopped.
             _saved(document.save_world, world, doc.path, doc)

@@ -34,6 +34,9 @@ class RestoreSettings:
     seed: int = 0
     steps: int = 20
     model: str | None = None
+    negative_prompt: str = ""
+    guidance: float = 7.5
+    scheduler: str = "ddim"
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -80,13 +83,18 @@ class IdentityRestorer:
 class ClassicalRestorer:
     """OpenCV only: edge-aware detail recovery where the stretch map says detail is missing.
 
-    Magnified regions are bilinear upsamplings: soft, with no high frequencies.
-    We boost the detail layer (image minus its guided-filter base) in proportion
-    to how much was lost; well-sampled regions are returned bit for bit.
-    Processing wraps horizontally (the panorama is padded with its own other side).
+    A magnified region is a bilinear upsampling, i.e. the true view blurred by a
+    known small kernel. We add back a multiple of the detail layer (image minus
+    its radius-1 guided-filter base, which does not ring at edges) in proportion
+    to how much the warp magnified there; well-sampled pixels are returned bit
+    for bit. The radius and gain were chosen on held-out sphere-world pairs
+    (`benchmarks/bench_restore.py`): stronger or wider boosts lose PSNR. The
+    panorama is padded with its own other side, so the seam is processed like
+    any other column.
     """
 
     name = "classical"
+    GAIN_PER_STRENGTH = 1.6   # strength 0.5 (the default) → detail × 1.8 where fully lost
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):
         check_cancel(cancel)
@@ -96,22 +104,22 @@ class ClassicalRestorer:
                 progress(3, 3)
             return image.copy()
         h, w = image.shape[:2]
-        pad = max(8, w // 64)
+        pad = 8
         wrapped = cv2.copyMakeBorder(image, 0, 0, pad, pad, cv2.BORDER_WRAP)
-        src = wrapped.astype(np.float32) / 255.0
+        src = wrapped.astype(np.float32) * np.float32(1 / 255)
         if progress:
             progress(1, 3)
         check_cancel(cancel)
-        radius = max(2, w // 512)
-        base = cv2.ximgproc.guidedFilter(src, src, radius, 1e-3)
-        detail = src - base
+        base = cv2.ximgproc.guidedFilter(src, src, 1, 1e-3)
         if progress:
             progress(2, 3)
         check_cancel(cancel)
+        gain = np.float32(self.GAIN_PER_STRENGTH * float(np.clip(settings.strength, 0.0, 1.0)))
         wpad = cv2.copyMakeBorder(weight, 0, 0, pad, pad, cv2.BORDER_WRAP)[..., None]
-        gain = 1.0 + 1.5 * float(np.clip(settings.strength, 0.0, 1.0) * 2) * wpad
-        out = np.clip(base + detail * gain, 0.0, 1.0)[:, pad:pad + w]
-        result = np.rint(out * 255.0).astype(np.uint8)
+        if image.ndim == 2:
+            wpad = wpad[..., 0]
+        out = src + (gain * wpad) * (src - base)
+        result = np.rint(np.clip(out[:, pad:pad + w], 0.0, 1.0) * 255.0).astype(np.uint8)
         untouched = weight == 0
         result[untouched] = image[untouched]
         if progress:
@@ -133,12 +141,31 @@ def register_backend(name: str, factory: Callable[[], Restorer], preferred: bool
         AUTO_ORDER.insert(0, name)
 
 
+_plugins_loaded = False
+
+
+def _load_plugins() -> None:
+    """Import the optional backends (they register themselves when usable)."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    import importlib
+    for module in ("editor.restore_onnx", "editor.diffusion"):
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            pass  # the backend's dependencies are missing: it is simply not offered
+
+
 def backend_names() -> list[str]:
+    _load_plugins()
     return ["auto", *_BACKENDS]
 
 
 def resolve_backend(name: str) -> str:
     """The concrete backend `name` stands for (auto → the best available)."""
+    _load_plugins()
     if name == "auto":
         for candidate in AUTO_ORDER:
             if candidate in _BACKENDS:

@@ -1,0 +1,483 @@
+"""Stable Diffusion 1.5 img2img and txt2img on onnxruntime (the paper's restoration).
+
+Pure numpy + onnxruntime + `tokenizers`: no torch, no diffusers, no network.
+A model is a folder exported by Hugging Face Optimum or the older diffusers
+ONNX script: text_encoder/, unet/, vae_decoder/ (and vae_encoder/ for
+img2img) each with model.onnx (external weights beside it), tokenizer/ with
+vocab.json + merges.txt (or tokenizer.json), scheduler/scheduler_config.json.
+Both export dialects are handled by reading every input's name, element type
+and rank from the session (int32 or int64 ids; int64 [1] or float rank-0
+timesteps; `latent_sample` or `latent_parameters` from the VAE encoder).
+
+Schedulers: DDIM (default) and Euler / Euler ancestral, with the betas and
+offset from the model's config; a config naming PNDM (as SD 1.5 exports do) runs
+DDIM with its betas. Classifier-free guidance with a negative prompt, seeded.
+img2img follows the torch pipeline's strength rule (init = int(N·strength),
+start at timesteps[N − init]). Seamless 360°: the latents are rolled
+horizontally by a seeded random amount after every step (the total undone at
+the end) so no column is ever an edge for long, and decoding pads the latents
+with their own wrapped columns and crops.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .restore import RestoreError, check_cancel, register_backend
+from .restore_onnx import _run, make_session, LoadedModel
+
+VAE_SCALE = 0.18215
+MAX_TOKENS = 77
+START, END = 49406, 49407
+SCHEDULERS = ("ddim", "euler", "euler_a")
+PARTS = {"text_encoder": True, "unet": True, "vae_decoder": True, "vae_encoder": False}
+DECODE_PAD = 4  # wrapped latent columns on each side when decoding
+
+
+class ModelFolderError(RestoreError):
+    """A diffusion model folder is incomplete or does not match the expected export."""
+
+
+# -- tokenizer -------------------------------------------------------------------------------
+def clip_tokenizer(folder: Path):
+    """The CLIP BPE tokenizer, built with `tokenizers` the way transformers builds it."""
+    from tokenizers import Regex, Tokenizer, normalizers, pre_tokenizers, processors
+    from tokenizers.models import BPE
+
+    folder = Path(folder)
+    if (folder / "tokenizer.json").is_file():
+        tok = Tokenizer.from_file(str(folder / "tokenizer.json"))
+    else:
+        vocab, merges = folder / "vocab.json", folder / "merges.txt"
+        missing = [p.name for p in (vocab, merges) if not p.is_file()]
+        if missing:
+            raise ModelFolderError(f"{folder}: the tokenizer needs {', '.join(missing)}")
+        tok = Tokenizer(BPE.from_file(str(vocab), str(merges), end_of_word_suffix="</w>",
+                                      continuing_subword_prefix="", unk_token="<|endoftext|>"))
+        tok.normalizer = normalizers.Sequence([normalizers.NFC(),
+                                               normalizers.Replace(Regex(r"\s+"), " "),
+                                               normalizers.Lowercase()])
+        tok.pre_tokenizer = pre_tokenizers.Sequence([
+            pre_tokenizers.Split(Regex(r"'s|'t|'re|'ve|'m|'ll|'d|[\p{L}]+|[\p{N}]|"
+                                       r"[^\s\p{L}\p{N}]+"), behavior="removed", invert=True),
+            pre_tokenizers.ByteLevel(add_prefix_space=False)])
+        tok.post_processor = processors.RobertaProcessing(
+            ("<|endoftext|>", END), ("<|startoftext|>", START), trim_offsets=False,
+            add_prefix_space=False)
+    tok.enable_truncation(MAX_TOKENS)
+    tok.enable_padding(length=MAX_TOKENS, pad_id=END, pad_token="<|endoftext|>")
+    return tok
+
+
+def tokenize(tok, text: str) -> np.ndarray:
+    # Truncation leaves room for the special tokens, so the end token is always kept.
+    return np.array(tok.encode(text).ids[:MAX_TOKENS], np.int64)
+
+
+# -- schedulers ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NoiseSchedule:
+    alphas_cumprod: np.ndarray
+    steps_offset: int = 1
+    prediction: str = "epsilon"
+    train_steps: int = 1000
+
+    @classmethod
+    def from_config(cls, path: Path | None) -> "NoiseSchedule":
+        cfg = {}
+        if path is not None and path.is_file():
+            try:
+                cfg = json.loads(path.read_text())
+            except ValueError as exc:
+                raise ModelFolderError(f"{path}: not valid JSON ({exc})") from None
+        n = int(cfg.get("num_train_timesteps", 1000))
+        b0, b1 = float(cfg.get("beta_start", 0.00085)), float(cfg.get("beta_end", 0.012))
+        kind = cfg.get("beta_schedule", "scaled_linear")
+        if kind == "scaled_linear":
+            betas = np.linspace(b0 ** 0.5, b1 ** 0.5, n, dtype=np.float32) ** 2
+        elif kind == "linear":
+            betas = np.linspace(b0, b1, n, dtype=np.float32)
+        else:
+            raise ModelFolderError(f"{path}: beta_schedule {kind!r} is not supported "
+                                   "(scaled_linear or linear)")
+        pred = cfg.get("prediction_type", "epsilon")
+        if pred not in ("epsilon", "v_prediction"):
+            raise ModelFolderError(f"{path}: prediction_type {pred!r} is not supported")
+        return cls(np.cumprod(1.0 - betas.astype(np.float64)), int(cfg.get("steps_offset", 1)),
+                   pred, n)
+
+    def timesteps(self, steps: int, spacing: str) -> np.ndarray:
+        if spacing == "leading":
+            ratio = self.train_steps // steps
+            return (np.arange(steps) * ratio)[::-1].astype(np.int64) + self.steps_offset
+        return np.round(np.linspace(0, self.train_steps - 1, steps)[::-1]).astype(np.int64)
+
+    def eps_and_x0(self, x, model_out, t):
+        a = self.alphas_cumprod[t]
+        if self.prediction == "v_prediction":
+            x0 = np.sqrt(a) * x - np.sqrt(1 - a) * model_out
+            eps = np.sqrt(a) * model_out + np.sqrt(1 - a) * x
+            return eps, x0
+        return model_out, (x - np.sqrt(1 - a) * model_out) / np.sqrt(a)
+
+
+class DDIM:
+    """Deterministic DDIM (η = 0), "leading" spacing, ε or v prediction."""
+
+    spacing = "leading"
+
+    def __init__(self, schedule: NoiseSchedule, steps: int):
+        self.s, self.steps = schedule, steps
+        self.timesteps = schedule.timesteps(steps, self.spacing)
+        self.ratio = schedule.train_steps // steps
+
+    init_noise_sigma = 1.0
+
+    def scale_input(self, x, i):
+        return x
+
+    def add_noise(self, x0, noise, i):
+        a = self.s.alphas_cumprod[self.timesteps[i]]
+        return np.sqrt(a) * x0 + np.sqrt(1 - a) * noise
+
+    def step(self, model_out, i, x, rng):
+        t = self.timesteps[i]
+        prev = t - self.ratio
+        a_prev = self.s.alphas_cumprod[prev] if prev >= 0 else self.s.alphas_cumprod[0]
+        eps, x0 = self.s.eps_and_x0(x, model_out, t)
+        return np.sqrt(a_prev) * x0 + np.sqrt(1 - a_prev) * eps
+
+
+class Euler:
+    """Euler (or Euler ancestral) on the Karras σ parametrization, "linspace" spacing."""
+
+    spacing = "linspace"
+
+    def __init__(self, schedule: NoiseSchedule, steps: int, ancestral: bool = False):
+        self.s, self.steps, self.ancestral = schedule, steps, ancestral
+        self.timesteps = schedule.timesteps(steps, self.spacing)
+        all_sigmas = np.sqrt((1 - schedule.alphas_cumprod) / schedule.alphas_cumprod)
+        self.sigmas = np.append(np.interp(self.timesteps, np.arange(len(all_sigmas)),
+                                          all_sigmas), 0.0)
+        self.init_noise_sigma = float(self.sigmas[0])
+
+    def scale_input(self, x, i):
+        return x / np.sqrt(self.sigmas[i] ** 2 + 1)
+
+    def add_noise(self, x0, noise, i):
+        return x0 + self.sigmas[i] * noise
+
+    def step(self, model_out, i, x, rng):
+        sigma, sigma_next = self.sigmas[i], self.sigmas[i + 1]
+        if self.s.prediction == "v_prediction":
+            x0 = model_out * (-sigma / np.sqrt(sigma ** 2 + 1)) + x / (sigma ** 2 + 1)
+        else:
+            x0 = x - sigma * model_out
+        d = (x - x0) / sigma
+        if not self.ancestral or sigma_next == 0:
+            return x + d * (sigma_next - sigma)
+        up = np.sqrt(sigma_next ** 2 * (sigma ** 2 - sigma_next ** 2) / sigma ** 2)
+        down = np.sqrt(sigma_next ** 2 - up ** 2)
+        return x + d * (down - sigma) + rng.standard_normal(x.shape).astype(x.dtype) * up
+
+
+def make_scheduler(name: str, schedule: NoiseSchedule, steps: int):
+    if name == "ddim":
+        return DDIM(schedule, steps)
+    if name in ("euler", "euler_a"):
+        return Euler(schedule, steps, ancestral=name == "euler_a")
+    raise RestoreError(f"unknown scheduler {name!r} (choose from {', '.join(SCHEDULERS)})")
+
+
+# -- the model folder ------------------------------------------------------------------------
+@dataclass
+class Pipeline:
+    folder: Path
+    tokenizer: object
+    text_encoder: LoadedModel
+    unet: LoadedModel
+    vae_decoder: LoadedModel
+    vae_encoder: LoadedModel | None
+    schedule: NoiseSchedule
+    configured_scheduler: str
+
+    def describe(self) -> str:
+        img2img = "txt2img + img2img" if self.vae_encoder else "txt2img only (no vae_encoder)"
+        return (f"{self.folder}: Stable Diffusion ({img2img}), scheduler config "
+                f"{self.configured_scheduler}, on {self.unet.provider}")
+
+
+def _part(session, path: Path) -> LoadedModel:
+    ins, outs = session.get_inputs(), session.get_outputs()
+    return LoadedModel(path, session, "sd-part", tuple(i.name for i in ins), outs[0].name,
+                       tuple(i.type for i in ins), session.get_providers()[0])
+
+
+def validate_folder(folder: Path) -> list[str]:
+    """Problems that make `folder` unusable, each naming what is missing or wrong."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return [f"{folder}: not a folder"]
+    problems = []
+    for part, required in PARTS.items():
+        f = folder / part / "model.onnx"
+        if required and not f.is_file():
+            problems.append(f"{part}/model.onnx is missing")
+    tok = folder / "tokenizer"
+    if not (tok / "tokenizer.json").is_file() and not (
+            (tok / "vocab.json").is_file() and (tok / "merges.txt").is_file()):
+        problems.append("tokenizer/ needs vocab.json and merges.txt (or tokenizer.json)")
+    for libs in folder.rglob("*"):
+        if libs.suffix in (".so", ".dll", ".dylib"):
+            problems.append(f"{libs.relative_to(folder)}: custom-op libraries are never "
+                            "loaded; remove it")
+    return problems
+
+
+def _check_external_data(model_path: Path) -> None:
+    """Refuse external-data locations outside the model's folder (path traversal)."""
+    import onnx
+    proto = onnx.load(str(model_path), load_external_data=False)
+    base = model_path.parent.resolve()
+    for init in proto.graph.initializer:
+        for entry in init.external_data:
+            if entry.key == "location":
+                target = (base / entry.value).resolve()
+                if base not in target.parents and target != base:
+                    raise ModelFolderError(f"{model_path}: external data {entry.value!r} "
+                                           "points outside the model folder")
+
+
+@lru_cache(maxsize=2)
+def _load(folder: str, stamp: float) -> Pipeline:
+    root = Path(folder)
+    problems = validate_folder(root)
+    if problems:
+        raise ModelFolderError(f"{root}: not a usable Stable Diffusion ONNX folder: "
+                               + "; ".join(problems))
+    parts = {}
+    for part in PARTS:
+        f = root / part / "model.onnx"
+        if f.is_file():
+            try:
+                _check_external_data(f)
+            except ImportError:
+                pass  # without the onnx package, onnxruntime's own checks apply
+            parts[part] = _part(make_session(f), f)
+    cfg_path = root / "scheduler" / "scheduler_config.json"
+    configured = "default"
+    if cfg_path.is_file():
+        try:
+            configured = json.loads(cfg_path.read_text()).get("_class_name", "unknown")
+        except ValueError as exc:
+            raise ModelFolderError(f"{cfg_path}: not valid JSON ({exc})") from None
+    te = parts["text_encoder"]
+    if "input_ids" not in te.input_names:
+        raise ModelFolderError(f"{te.path}: expected an input named input_ids, found "
+                               f"{', '.join(te.input_names)}")
+    unet = parts["unet"]
+    for name in ("sample", "timestep", "encoder_hidden_states"):
+        if name not in unet.input_names:
+            raise ModelFolderError(f"{unet.path}: expected inputs sample, timestep, "
+                                   f"encoder_hidden_states; found {', '.join(unet.input_names)}")
+    return Pipeline(root, clip_tokenizer(root / "tokenizer"), te, unet, parts["vae_decoder"],
+                    parts.get("vae_encoder"), NoiseSchedule.from_config(cfg_path), configured)
+
+
+def load_pipeline(folder) -> Pipeline:
+    folder = Path(folder)
+    stamp = max((p.stat().st_mtime for p in folder.rglob("model.onnx")), default=0.0) \
+        if folder.is_dir() else 0.0
+    return _load(str(folder.resolve()), stamp)
+
+
+def configured_model() -> Path | None:
+    env = os.environ.get("UNROLL_DIFFUSION_MODEL")
+    return Path(env) if env else None
+
+
+# -- running the parts -----------------------------------------------------------------------
+_NP = {"tensor(float)": np.float32, "tensor(float16)": np.float16, "tensor(int32)": np.int32,
+       "tensor(int64)": np.int64, "tensor(double)": np.float64}
+
+
+def _input(model: LoadedModel, name: str):
+    return next(i for i in model.session.get_inputs() if i.name == name)
+
+
+def _cast(model: LoadedModel, name: str, value: np.ndarray) -> np.ndarray:
+    arg = _input(model, name)
+    return np.asarray(value).astype(_NP.get(arg.type, np.float32))
+
+
+def encode_prompts(pipe: Pipeline, prompts: list[str], cancel=None) -> np.ndarray:
+    ids = np.stack([tokenize(pipe.tokenizer, p) for p in prompts])
+    te = pipe.text_encoder
+    feeds = {"input_ids": _cast(te, "input_ids", ids)}
+    out = te.session.run(None, feeds)
+    names = [o.name for o in te.session.get_outputs()]
+    hidden = out[names.index("last_hidden_state")] if "last_hidden_state" in names else out[0]
+    return hidden.astype(np.float32)
+
+
+def _timestep_feed(unet: LoadedModel, t: int) -> np.ndarray:
+    arg = _input(unet, "timestep")
+    dtype = _NP.get(arg.type, np.float32)
+    if len(arg.shape) == 0:
+        return np.array(t, dtype=dtype)
+    return np.array([t], dtype=dtype)
+
+
+def _unet(pipe: Pipeline, x, t, context, guidance, cancel):
+    unet = pipe.unet
+    batch = np.concatenate([x, x]) if guidance > 1.0 else x
+    ctx = context if guidance > 1.0 else context[1:]
+    feeds = {"sample": _cast(unet, "sample", batch), "timestep": _timestep_feed(unet, int(t)),
+             "encoder_hidden_states": _cast(unet, "encoder_hidden_states", ctx)}
+    out = _run(unet, feeds, cancel).astype(np.float32)
+    if guidance > 1.0:
+        uncond, cond = out[:1], out[1:]
+        return uncond + guidance * (cond - uncond)
+    return out
+
+
+def encode_image(pipe: Pipeline, bgr: np.ndarray, rng, cancel=None) -> np.ndarray:
+    if pipe.vae_encoder is None:
+        raise ModelFolderError(f"{pipe.folder}: img2img needs vae_encoder/model.onnx")
+    rgb = bgr[:, :, ::-1].astype(np.float32) / 127.5 - 1.0
+    x = rgb.transpose(2, 0, 1)[None]
+    enc = pipe.vae_encoder
+    out = _run(enc, {enc.input_names[0]: _cast(enc, enc.input_names[0], x)}, cancel)
+    out = out.astype(np.float32)
+    if enc.output_name == "latent_parameters" or out.shape[1] == 8:
+        mean, logvar = out[:, :4], np.clip(out[:, 4:], -30.0, 20.0)
+        z = mean + np.exp(0.5 * logvar) * rng.standard_normal(mean.shape).astype(np.float32)
+    else:
+        z = out
+    return z * VAE_SCALE
+
+
+def decode_latents(pipe: Pipeline, latents: np.ndarray, cancel=None) -> np.ndarray:
+    """Latents → BGR uint8, decoding with wrapped columns so the seam matches."""
+    dec = pipe.vae_decoder
+    pad = min(DECODE_PAD, latents.shape[3] // 2)
+    wrapped = np.concatenate([latents[..., -pad:], latents, latents[..., :pad]], axis=3) \
+        if pad else latents
+    out = _run(dec, {dec.input_names[0]: _cast(dec, dec.input_names[0], wrapped / VAE_SCALE)},
+               cancel).astype(np.float32)
+    scale = out.shape[3] // wrapped.shape[3]
+    out = out[..., pad * scale: out.shape[3] - pad * scale]
+    img = np.clip(out[0] / 2 + 0.5, 0, 1).transpose(1, 2, 0)[:, :, ::-1]
+    return np.rint(img * 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class DiffusionSettings:
+    prompt: str = ""
+    negative_prompt: str = ""
+    steps: int = 20
+    strength: float = 0.5
+    guidance: float = 7.5
+    seed: int = 0
+    scheduler: str = "ddim"
+    roll: bool = True
+
+
+def img2img_steps(steps: int, strength: float) -> int:
+    """The torch pipeline's rule: how many of the N steps run (the first is noised at)."""
+    return min(int(steps * float(strength)), steps)
+
+
+def denoise(pipe: Pipeline, settings: DiffusionSettings, shape, init_latents=None,
+            progress=None, cancel=None) -> np.ndarray:
+    """Run the sampler; with `init_latents` it is img2img at `settings.strength`."""
+    rng = np.random.default_rng(settings.seed)
+    sched = make_scheduler(settings.scheduler, pipe.schedule, max(1, int(settings.steps)))
+    first = 0
+    if init_latents is not None:
+        n_run = img2img_steps(sched.steps, settings.strength)
+        if n_run == 0:
+            return init_latents  # strength 0: the input's latents, untouched
+        first = sched.steps - n_run
+        noise = rng.standard_normal(init_latents.shape).astype(np.float32)
+        x = sched.add_noise(init_latents, noise, first).astype(np.float32)
+    else:
+        x = (rng.standard_normal(shape).astype(np.float32) * sched.init_noise_sigma)
+    context = encode_prompts(pipe, [settings.negative_prompt, settings.prompt], cancel)
+    total_shift = 0
+    todo = sched.steps - first
+    for k, i in enumerate(range(first, sched.steps)):
+        check_cancel(cancel)
+        out = _unet(pipe, sched.scale_input(x, i), sched.timesteps[i], context,
+                    settings.guidance, cancel)
+        x = sched.step(out, i, x, rng).astype(np.float32)
+        if settings.roll and x.shape[3] > 1:
+            # Seamless 360°: move the seam to a new column after every step.
+            shift = int(rng.integers(0, x.shape[3]))
+            x = np.roll(x, shift, axis=3)
+            total_shift += shift
+        if progress:
+            progress(k + 1, todo)
+    return np.roll(x, -total_shift, axis=3)
+
+
+def working_size(width: int, height: int, max_width: int = 1024) -> tuple[int, int]:
+    """A 2:1 size, multiple of 64, no wider than `max_width`."""
+    w = max(128, min(max_width, width) // 128 * 128)
+    return w, w // 2
+
+
+def txt2img(pipe: Pipeline, settings: DiffusionSettings, width: int = 1024, progress=None,
+            cancel=None) -> np.ndarray:
+    w, h = working_size(width, width // 2, width)
+    latents = denoise(pipe, settings, (1, 4, h // 8, w // 8), None, progress, cancel)
+    return decode_latents(pipe, latents, cancel)
+
+
+def img2img(pipe: Pipeline, image: np.ndarray, settings: DiffusionSettings, max_width=1024,
+            progress=None, cancel=None) -> np.ndarray:
+    h0, w0 = image.shape[:2]
+    w, h = working_size(w0, h0, max_width)
+    small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if (w, h) != (w0, h0) \
+        else image
+    rng = np.random.default_rng(settings.seed + 1)
+    init = encode_image(pipe, small, rng, cancel)
+    latents = denoise(pipe, settings, init.shape, init, progress, cancel)
+    out = decode_latents(pipe, latents, cancel)
+    if out.shape[:2] != (h0, w0):
+        out = cv2.resize(out, (w0, h0), interpolation=cv2.INTER_CUBIC)
+    return out
+
+
+class DiffusionRestorer:
+    """img2img with the world's prompt and a strength, as in the paper."""
+
+    name = "diffusion"
+
+    def restore(self, image, stretch, settings, progress=None, cancel=None):
+        folder = settings.model or configured_model()
+        if folder is None:
+            raise ModelFolderError("the diffusion backend needs a model folder (--model DIR, "
+                                   "or UNROLL_DIFFUSION_MODEL)")
+        pipe = load_pipeline(folder)
+        return img2img(pipe, image, diffusion_settings(settings),
+                       int((settings.extra or {}).get("max_width", 1024)), progress, cancel)
+
+
+def diffusion_settings(settings) -> DiffusionSettings:
+    return DiffusionSettings(prompt=settings.prompt, negative_prompt=settings.negative_prompt,
+                             steps=int(settings.steps), strength=float(settings.strength),
+                             guidance=float(settings.guidance), seed=int(settings.seed),
+                             scheduler=settings.scheduler)
+
+
+register_backend("diffusion", DiffusionRestorer,
+                 preferred=configured_model() is not None and not validate_folder(
+                     configured_model() or Path(".")))

@@ -1,0 +1,315 @@
+"""ONNX restoration: the shipped learned restorer, users' models of its contract, LaMa.
+
+Contracts (read from the session — names, ranks, shapes, dtypes — never assumed):
+
+- `unroll-restorer-v1` (ours): one input [1, 4, H, W] float32 — B, G, R in 0..1 and
+  clip(log2 stretch, −4, 4)/4 — and one output [1, 3, H, W] float32 B, G, R in 0..1;
+  H and W multiples of 8, any size. Shipped as resources/restorer.onnx, with its
+  SHA-256 and training settings in restorer.onnx.json (checked on load).
+- LaMa inpainting: inputs `image` [B, 3, 512, 512] RGB 0..1 and `mask` [B, 1, 512, 512]
+  (1 = hole), output [B, 3, 512, 512] in 0..255. The panorama is processed in
+  512×512 tiles where the stretch map says detail was lost, composited back at
+  full resolution.
+
+Inference runs in tiles (row bands, overlapping, padded with the panorama's own
+other side so the seam is seamless), skips tiles where nothing was lost, checks
+`cancel()` between tiles and, inside a tile, aborts the run through
+`RunOptions.terminate`. Execution provider: CUDA, DirectML or CoreML when
+onnxruntime offers them, else CPU; `describe()` tells the user which.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import threading
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
+
+LEARNED_CONTRACT = "unroll-restorer-v1"
+LAMA_CONTRACT = "lama-inpainting"
+RESOURCES = Path(__file__).resolve().parent.parent / "resources"
+SHIPPED_MODEL = RESOURCES / "restorer.onnx"
+PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider",
+                       "CoreMLExecutionProvider")
+TILE_ROWS = 256
+OVERLAP = 16
+LAMA_SIZE = 512
+
+
+class ModelContractError(RestoreError):
+    """A model file that fits none of the contracts, or fails its checksum."""
+
+
+def encode_input(bgr: np.ndarray, stretch: np.ndarray) -> np.ndarray:
+    """The [4, H, W] float32 input of the unroll-restorer-v1 contract."""
+    x = np.empty((4,) + bgr.shape[:2], np.float32)
+    x[:3] = bgr.transpose(2, 0, 1).astype(np.float32) * np.float32(1 / 255)
+    x[3] = np.clip(np.log2(np.clip(stretch, 1e-6, None)), -4, 4) * np.float32(0.25)
+    return x
+
+
+def composite_weight(stretch: np.ndarray) -> np.ndarray:
+    """How much of the model's output to use: 0 where nothing was lost, 1 from 2× on."""
+    return missing_detail(stretch, full_at=0.5)
+
+
+# -- sessions --------------------------------------------------------------------------------
+def available_providers() -> list[str]:
+    import onnxruntime as ort
+    have = set(ort.get_available_providers())
+    return [p for p in PREFERRED_PROVIDERS if p in have] + ["CPUExecutionProvider"]
+
+
+def _session_options():
+    import onnxruntime as ort
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = os.cpu_count() or 2
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no idle spinning
+    return so
+
+
+def make_session(path: Path):
+    """An InferenceSession on the best provider, falling back to CPU. By path, no custom ops."""
+    import onnxruntime as ort
+    path = Path(path)
+    if not path.is_file():
+        raise ModelContractError(f"{path}: no such model file")
+    providers = available_providers()
+    try:
+        return ort.InferenceSession(str(path), _session_options(), providers=providers)
+    except Exception as exc:  # noqa: BLE001 — a GPU provider can fail at creation
+        if providers == ["CPUExecutionProvider"]:
+            raise ModelContractError(f"{path}: onnxruntime cannot load it ({exc})") from None
+    try:
+        return ort.InferenceSession(str(path), _session_options(),
+                                    providers=["CPUExecutionProvider"])
+    except Exception as exc:  # noqa: BLE001
+        raise ModelContractError(f"{path}: onnxruntime cannot load it ({exc})") from None
+
+
+def verify_checksum(path: Path) -> dict | None:
+    """Check `path` against the SHA-256 in `path.json`, if there is one; return the metadata."""
+    meta_path = Path(str(path) + ".json")
+    if not meta_path.is_file():
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ModelContractError(f"{meta_path}: unreadable model metadata ({exc})") from None
+    want = meta.get("sha256")
+    if want:
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        if digest != want:
+            raise ModelContractError(f"{path}: SHA-256 {digest[:16]}… does not match "
+                                     f"{want[:16]}… recorded in {meta_path.name}: the file "
+                                     "is damaged or was replaced")
+    return meta
+
+
+_ELEM = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
+         "tensor(double)": np.float64}
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    path: Path
+    session: object
+    contract: str
+    input_names: tuple
+    output_name: str
+    input_dtypes: tuple
+    provider: str
+
+    def describe(self) -> str:
+        return f"{self.path.name}: {self.contract} on {self.provider}"
+
+
+def detect_contract(session, path: Path) -> LoadedModel:
+    ins, outs = session.get_inputs(), session.get_outputs()
+    found = ", ".join(f"{i.name} {i.shape} {i.type}" for i in ins) + " → " + \
+        ", ".join(f"{o.name} {o.shape} {o.type}" for o in outs)
+    provider = session.get_providers()[0]
+
+    def dtype(arg):
+        if arg.type not in _ELEM:
+            raise ModelContractError(f"{path}: input {arg.name} is {arg.type}; expected float")
+        return _ELEM[arg.type]
+
+    if len(ins) == 1 and len(outs) >= 1 and len(ins[0].shape) == 4 and ins[0].shape[1] == 4 \
+            and len(outs[0].shape) == 4 and outs[0].shape[1] == 3:
+        return LoadedModel(path, session, LEARNED_CONTRACT, (ins[0].name,), outs[0].name,
+                           (dtype(ins[0]),), provider)
+    names = {i.name: i for i in ins}
+    if set(names) == {"image", "mask"} and len(outs) >= 1:
+        img, mask = names["image"], names["mask"]
+        if list(img.shape[1:]) == [3, LAMA_SIZE, LAMA_SIZE] and \
+                list(mask.shape[1:]) == [1, LAMA_SIZE, LAMA_SIZE]:
+            return LoadedModel(path, session, LAMA_CONTRACT, ("image", "mask"), outs[0].name,
+                               (dtype(img), dtype(mask)), provider)
+    raise ModelContractError(
+        f"{path}: fits no restoration contract. Found {found}. Expected either "
+        f"{LEARNED_CONTRACT} (one input [1,4,H,W] float: B,G,R 0..1 + log2 stretch/4; one "
+        f"output [1,3,H,W]) or LaMa (inputs image [B,3,512,512] and mask [B,1,512,512], "
+        f"output [B,3,512,512] in 0..255)")
+
+
+@lru_cache(maxsize=4)
+def _load_cached(path: str, mtime: float) -> LoadedModel:
+    verify_checksum(Path(path))
+    return detect_contract(make_session(Path(path)), Path(path))
+
+
+def load_model(path: Path | str | None = None) -> LoadedModel:
+    path = Path(path) if path else SHIPPED_MODEL
+    if path.is_dir():
+        raise ModelContractError(f"{path}: a folder; the learned backend takes one .onnx file "
+                                 "(diffusion pipelines are folders: use --backend diffusion)")
+    if not path.is_file():
+        raise ModelContractError(f"{path}: no such model file")
+    return _load_cached(str(path.resolve()), path.stat().st_mtime)
+
+
+@contextlib.contextmanager
+def terminate_on(cancel, run_options):
+    """Set `run_options.terminate` as soon as `cancel()` turns true (polled every 20 ms)."""
+    if cancel is None:
+        yield
+        return
+    stop = threading.Event()
+
+    def watch():
+        while not stop.wait(0.02):
+            if cancel():
+                run_options.terminate = True
+                return
+    t = threading.Thread(target=watch, daemon=True, name="onnx-cancel")
+    t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        t.join()
+
+
+def _run(model: LoadedModel, feeds: dict, cancel):
+    import onnxruntime as ort
+    opts = ort.RunOptions()
+    with terminate_on(cancel, opts):
+        try:
+            return model.session.run([model.output_name], feeds, opts)[0]
+        except Exception as exc:  # noqa: BLE001
+            if cancel is not None and cancel():
+                raise Cancelled() from None
+            raise RestoreError(f"{model.path.name}: inference failed ({exc})") from None
+
+
+# -- the backend -----------------------------------------------------------------------------
+def _bands(height: int, rows: int):
+    starts = list(range(0, height, rows))
+    return [(s, min(s + rows, height)) for s in starts]
+
+
+def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=None):
+    h, w = image.shape[:2]
+    weight = composite_weight(stretch)
+    out = image.copy()
+    bands = [b for b in _bands(h, TILE_ROWS) if weight[b[0]:b[1]].any()]
+    pad_x = 16
+    for n, (r0, r1) in enumerate(bands):
+        check_cancel(cancel)
+        a0, a1 = max(0, r0 - OVERLAP), min(h, r1 + OVERLAP)
+        tile = cv2.copyMakeBorder(image[a0:a1], 0, 0, pad_x, pad_x, cv2.BORDER_WRAP)
+        st = cv2.copyMakeBorder(stretch[a0:a1], 0, 0, pad_x, pad_x, cv2.BORDER_WRAP)
+        th, tw = tile.shape[:2]
+        ph, pw = (-th) % 8, (-tw) % 8
+        tile = cv2.copyMakeBorder(tile, 0, ph, 0, pw, cv2.BORDER_REFLECT)
+        st = cv2.copyMakeBorder(st, 0, ph, 0, pw, cv2.BORDER_REFLECT)
+        x = encode_input(tile, st)[None].astype(model.input_dtypes[0])
+        y = _run(model, {model.input_names[0]: x}, cancel)[0].astype(np.float32)
+        pred = y.transpose(1, 2, 0)[r0 - a0:r0 - a0 + (r1 - r0), pad_x:pad_x + w]
+        band = image[r0:r1].astype(np.float32) / 255
+        wb = weight[r0:r1, :, None]
+        out[r0:r1] = np.rint(np.clip(band + wb * (pred - band), 0, 1) * 255).astype(np.uint8)
+        if progress:
+            progress(n + 1, len(bands))
+    untouched = weight == 0
+    out[untouched] = image[untouched]
+    return out
+
+
+def restore_lama(model: LoadedModel, image, stretch, progress=None, cancel=None):
+    """Inpaint where detail is lost, 512×512 tiles (wrapping), feathered back in."""
+    h, w = image.shape[:2]
+    lost = missing_detail(stretch) > 0.5
+    out = image.astype(np.float32)
+    size = LAMA_SIZE
+    wrapped = cv2.copyMakeBorder(image, 0, 0, 0, size, cv2.BORDER_WRAP)
+    mask_w = cv2.copyMakeBorder(lost.astype(np.uint8), 0, 0, 0, size, cv2.BORDER_WRAP)
+    step = size - 64  # overlapping tiles
+    ys = list(range(0, max(h - size, 0) + 1, step))
+    if ys[-1] + size < h:
+        ys.append(h - size)
+    todo = [(y, x) for y in ys for x in range(0, w, step)
+            if mask_w[y:y + size, x:x + size].any()]
+    feather = cv2.GaussianBlur(lost.astype(np.float32), (0, 0), 4)
+    for n, (y, x) in enumerate(todo):
+        check_cancel(cancel)
+        crop = wrapped[y:y + size, x:x + size]
+        m = mask_w[y:y + size, x:x + size]
+        ch, cw = crop.shape[:2]
+        if (ch, cw) != (size, size):
+            crop = cv2.resize(crop, (size, size), interpolation=cv2.INTER_LINEAR)
+            m = cv2.resize(m, (size, size), interpolation=cv2.INTER_NEAREST)
+        rgb = crop[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255
+        feeds = {"image": rgb.astype(model.input_dtypes[0]),
+                 "mask": m[None, None].astype(model.input_dtypes[1])}
+        res = _run(model, feeds, cancel)[0].transpose(1, 2, 0)[:, :, ::-1].astype(np.float32)
+        if (ch, cw) != (size, size):
+            res = cv2.resize(res, (cw, ch), interpolation=cv2.INTER_LINEAR)
+        cols = (np.arange(x, x + cw)) % w
+        region = out[y:y + ch][:, cols]
+        f = feather[y:y + ch][:, cols][..., None]
+        out[y:y + ch, cols] = region * (1 - f) + np.clip(res, 0, 255) * f
+        if progress:
+            progress(n + 1, max(1, len(todo)))
+    result = np.rint(np.clip(out, 0, 255)).astype(np.uint8)
+    untouched = missing_detail(stretch) == 0
+    result[untouched] = image[untouched]
+    return result
+
+
+class LearnedRestorer:
+    """The shipped network (or a user's model of its contract, or a LaMa model)."""
+
+    name = "learned"
+
+    def restore(self, image, stretch, settings, progress=None, cancel=None):
+        check_cancel(cancel)
+        model = load_model(settings.model)
+        if model.contract == LAMA_CONTRACT:
+            return restore_lama(model, image, stretch, progress, cancel)
+        return restore_learned(model, image, stretch, progress, cancel)
+
+
+def onnxruntime_available() -> bool:
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+if onnxruntime_available():
+    # Offered whenever onnxruntime is there (a user's model works without ours); preferred
+    # by `auto` when the shipped model is installed.
+    register_backend("learned", LearnedRestorer, preferred=SHIPPED_MODEL.is_file())

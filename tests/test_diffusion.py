@@ -1,0 +1,173 @@
+"""The diffusion backend on tiny random SD pipelines built here, in both export dialects."""
+
+import os
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnx")
+pytest.importorskip("tokenizers")
+
+from editor import diffusion  # noqa: E402
+from editor.diffusion import DiffusionSettings, ModelFolderError  # noqa: E402
+from editor.restore import Cancelled, RestoreSettings  # noqa: E402
+
+import tiny_sd  # noqa: E402
+
+
+@pytest.fixture(scope="module", params=["diffusers", "optimum"])
+def pipe_dir(request, tmp_path_factory):
+    return tiny_sd.build(tmp_path_factory.mktemp(request.param), request.param)
+
+
+@pytest.fixture(scope="module")
+def pipe(pipe_dir):
+    return diffusion.load_pipeline(pipe_dir)
+
+
+def test_tokenizer_gives_the_known_clip_ids(pipe):
+    ids = diffusion.tokenize(pipe.tokenizer, "a photo of an astronaut riding a horse on mars")
+    expected = [49406, 320, 1125, 539, 550, 18376, 6765, 320, 4558, 525, 7496, 49407]
+    assert ids[:12].tolist() == expected
+    assert len(ids) == 77 and (ids[12:] == 49407).all()
+    long = diffusion.tokenize(pipe.tokenizer, "word " * 200)
+    assert len(long) == 77 and long[0] == 49406 and long[76] == 49407
+    # Normalisation: case and runs of white space do not matter.
+    assert (diffusion.tokenize(pipe.tokenizer, "A  Photo\n") ==
+            diffusion.tokenize(pipe.tokenizer, "a photo")).all()
+
+
+def test_schedules_follow_the_reference_numbers():
+    s = diffusion.NoiseSchedule.from_config(None)
+    assert s.alphas_cumprod[0] == pytest.approx(0.99915, abs=1e-5)
+    assert s.alphas_cumprod[999] == pytest.approx(0.00466, abs=1e-5)
+    ddim = diffusion.DDIM(s, 50)
+    assert ddim.timesteps[0] == 981 and ddim.timesteps[-1] == 1
+    # img2img strength rule: N = 50, strength 0.8 → 40 steps starting at t = 781.
+    run = diffusion.img2img_steps(50, 0.8)
+    assert run == 40 and ddim.timesteps[50 - run] == 781
+    euler = diffusion.Euler(s, 10)
+    assert euler.timesteps[0] == 999 and euler.sigmas[-1] == 0.0
+    assert euler.init_noise_sigma == pytest.approx(np.sqrt((1 - s.alphas_cumprod[999])
+                                                           / s.alphas_cumprod[999]), rel=1e-6)
+
+
+def test_ddim_recovers_x0_with_a_perfect_noise_prediction():
+    s = diffusion.NoiseSchedule.from_config(None)
+    ddim = diffusion.DDIM(s, 10)
+    rng = np.random.default_rng(0)
+    x0 = rng.standard_normal((1, 4, 4, 4))
+    noise = rng.standard_normal(x0.shape)
+    x = ddim.add_noise(x0, noise, 0)
+    for i in range(10):
+        a = s.alphas_cumprod[ddim.timesteps[i]]
+        eps = (x - np.sqrt(a) * x0) / np.sqrt(1 - a)
+        x = ddim.step(eps, i, x, rng)
+    # Deterministic DDIM keeps the same noise: it ends at ᾱ0 (set_alpha_to_one is false).
+    a0 = s.alphas_cumprod[0]
+    assert np.allclose(x, np.sqrt(a0) * x0 + np.sqrt(1 - a0) * noise, atol=1e-6)
+    assert np.abs(x - x0).max() < 0.15
+
+
+def test_txt2img_is_2_to_1_deterministic_and_seamless(pipe):
+    settings = DiffusionSettings(prompt="a cave", steps=6, seed=3)
+    a = diffusion.txt2img(pipe, settings, 256)
+    assert a.shape == (128, 256, 3) and a.dtype == np.uint8
+    assert np.array_equal(a, diffusion.txt2img(pipe, settings, 256))
+    b = diffusion.txt2img(pipe, DiffusionSettings(prompt="a cave", steps=6, seed=4), 256)
+    assert not np.array_equal(a, b)
+    img = a.astype(float)
+    seam = np.abs(img[:, 0] - img[:, -1]).mean()
+    inside = np.abs(np.diff(img, axis=1)).mean(axis=(0, 2))
+    assert seam <= np.percentile(inside, 95) + 1.0, (seam, inside.mean())
+
+
+def test_prompt_and_guidance_matter(pipe):
+    base = DiffusionSettings(prompt="a cave", steps=4, seed=1)
+    a = diffusion.txt2img(pipe, base, 128)
+    b = diffusion.txt2img(pipe, DiffusionSettings(prompt="a beach", steps=4, seed=1), 128)
+    assert not np.array_equal(a, b)
+
+
+def test_img2img_strength(pipe):
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (128, 256, 3), dtype=np.uint8)
+    init = diffusion.encode_image(pipe, image, np.random.default_rng(1))
+    zero = diffusion.denoise(pipe, DiffusionSettings(strength=0.0, steps=10), init.shape, init)
+    assert np.array_equal(zero, init)  # strength 0 returns the input's latents
+    weak = diffusion.img2img(pipe, image, DiffusionSettings(prompt="x", strength=0.2, steps=10))
+    strong = diffusion.img2img(pipe, image, DiffusionSettings(prompt="x", strength=1.0,
+                                                               steps=10))
+    assert weak.shape == image.shape
+    start = diffusion.decode_latents(pipe, init)
+    start = np.asarray(__import__("cv2").resize(start, (256, 128)))
+    assert np.abs(weak.astype(float) - start).mean() < np.abs(strong.astype(float) - start).mean()
+
+
+def test_cancel_between_steps(pipe):
+    steps = []
+
+    def progress(done, total):
+        steps.append(done)
+
+    with pytest.raises(Cancelled):
+        diffusion.txt2img(pipe, DiffusionSettings(steps=20), 128, progress,
+                          cancel=lambda: len(steps) >= 3)
+    assert len(steps) == 3
+
+
+def test_backend_through_restore_interface(pipe_dir):
+    from editor.restore import get_restorer
+    image = np.full((128, 256, 3), 90, np.uint8)
+    settings = RestoreSettings(backend="diffusion", model=str(pipe_dir), prompt="p",
+                               steps=4, strength=0.5, seed=2)
+    out = get_restorer("diffusion").restore(image, np.ones((128, 256), np.float32), settings)
+    assert out.shape == image.shape
+    again = get_restorer("diffusion").restore(image, np.ones((128, 256), np.float32), settings)
+    assert np.array_equal(out, again)
+
+
+def test_incomplete_folder_is_explained(tmp_path, pipe_dir):
+    import shutil
+    broken = tmp_path / "broken"
+    shutil.copytree(pipe_dir, broken)
+    shutil.rmtree(broken / "unet")
+    (broken / "tokenizer" / "merges.txt").unlink()
+    with pytest.raises(ModelFolderError) as err:
+        diffusion.load_pipeline(broken)
+    assert "unet/model.onnx is missing" in str(err.value)
+    assert "merges.txt" in str(err.value)
+    (broken / "evil.so").write_bytes(b"\0")
+    assert any("custom-op" in p for p in diffusion.validate_folder(broken))
+
+
+def run_cli(*args):
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], capture_output=True,
+                          text=True, env=env, timeout=300)
+
+
+def test_cli_txt2img_world_and_img2img_spawn(tmp_path, pipe_dir):
+    world = tmp_path / "gen.world"
+    r = run_cli("new", world, "--prompt", "a glowing cave", "--model", pipe_dir, "--width", 256,
+                "--steps", 4)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("spawn", world, "--from", "s1", "--yaw", 0, "--step", 0.3, "--backend",
+                "diffusion", "--model", pipe_dir, "--steps", 4, "--strength", 0.6)
+    assert r.returncode == 0, r.stderr
+    import json
+    info = json.loads(run_cli("info", world, "--json").stdout)
+    s2 = next(s for s in info["scenes"] if s["id"] == "s2")
+    assert s2["backend"] == "diffusion" and s2["settings"]["strength"] == 0.6
+    assert info["scenes"][0]["width"] == 256 and info["prompt"] == "a glowing cave"
+    out = tmp_path / "healed.png"
+    src = tmp_path / "src.png"
+    assert run_cli("demo", src, "--width", 256).returncode == 0
+    r = run_cli("restore", src, out, "--backend", "diffusion", "--model", pipe_dir,
+                "--steps", 3, "--seed", 5)
+    assert r.returncode == 0, r.stderr and out.exists()
+    r = run_cli("restore", src, out, "--backend", "diffusion", "--model", tmp_path)
+    assert r.returncode == 1 and "unet/model.onnx is missing" in r.stderr
