@@ -34,13 +34,13 @@ from .inspector import SceneInspector, SpawnPanel
 from .jobs import JobManager
 from .jobs_panel import JobsPanel
 from .model import ImageRef, Lineage, Scene, World
+from .paths import resource
 from .pano_view import Hotspot, PanoView, hotspot_pitch
 from .recovery import RecoverySlot, find_recoverable
 from .restore import get_restorer, resolve_backend
 from .warp import Proxy, warp_panorama
 
 log = logging.getLogger(__name__)
-RESOURCES = Path(__file__).resolve().parent.parent / "resources"
 AUTOSAVE_SECONDS = int(os.environ.get("UNROLL_AUTOSAVE_SECONDS", "60"))
 PREVIEW_WIDTH = 1024
 MAX_STEP = 0.95
@@ -89,7 +89,7 @@ class MainWindow(QMainWindow):
                  dialogs: Dialogs | None = None, recovery_folder: Path | None = None):
         super().__init__()
         self.dialogs = dialogs or Dialogs(self)
-        self.setWindowIcon(QIcon(str(RESOURCES / "unroll.svg")))
+        self.setWindowIcon(QIcon(str(resource("unroll.svg"))))
         self.resize(1500, 900)
         self.undo_stack = QUndoStack(self)
         self.jobs = JobManager(max_workers=1, parent=self)
@@ -166,6 +166,10 @@ class MainWindow(QMainWindow):
         act(m, "New demo world", lambda: self.new_demo_world(), QKeySequence.New,
             "A new world on the procedural demo plaza")
         act(m, "New from panorama…", self.new_from_image_dialog)
+        self.prompt_action = act(m, "New from prompt…", self.new_from_prompt_dialog,
+                                 tip="Generate the first panorama with a Stable Diffusion model "
+                                     "(set one in the spawn panel's Model field or "
+                                     "UNROLL_DIFFUSION_MODEL)")
         act(m, "&Open…", self.open_dialog, QKeySequence.Open)
         self.recent_menu = m.addMenu("Open &Recent")
         self.recent_menu.aboutToShow.connect(self._fill_recent)
@@ -540,6 +544,41 @@ class MainWindow(QMainWindow):
                 self.set_world(spawn.world_from_image(path), modified=True)
             except images.ImageLoadError as exc:
                 self.dialogs.error("Cannot use this image", str(exc))
+
+    def generator_model(self):
+        from .diffusion import configured_model, validate_folder
+        text = self.spawn_panel.model.text().strip()
+        folder = Path(text) if text else configured_model()
+        if folder is None or validate_folder(folder):
+            return None
+        return folder
+
+    def new_from_prompt_dialog(self) -> None:
+        folder = self.generator_model()
+        if folder is None:
+            self.dialogs.error("New from prompt", "No Stable Diffusion model is configured: "
+                               "choose an ONNX model folder in the spawn panel (backend "
+                               "diffusion, Model …) or set UNROLL_DIFFUSION_MODEL.")
+            return
+        prompt = self.dialogs.text("New world from a prompt", "Prompt:", self.world.prompt)
+        if prompt:
+            self.new_from_prompt(prompt, folder)
+
+    def new_from_prompt(self, prompt: str, folder, width: int = 1024):
+        if not self.maybe_save():
+            return None
+        from . import diffusion
+        seed, steps = self.spawn_panel.seed.value(), self.spawn_panel.steps.value()
+
+        def run(progress, cancel):
+            pipe = diffusion.load_pipeline(folder)
+            ds = diffusion.DiffusionSettings(prompt=prompt, steps=steps, seed=seed)
+            pano = diffusion.txt2img(pipe, ds, width, progress, cancel)
+            return spawn.world_from_panorama(pano, prompt[:40], prompt, f"prompt:seed={seed}")
+
+        job = self.jobs.submit(f"Generate “{prompt[:30]}”", run, kind="world")
+        job.meta["on_done"] = lambda world: self.set_world(world, modified=True)
+        return job
 
     def open_dialog(self) -> None:
         path = self.dialogs.open_path("Open world", WORLD_FILTER)

@@ -10,7 +10,8 @@ from pathlib import Path
 
 from . import __version__
 
-SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models")
+SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models", "export",
+               "import")
 
 
 class CliError(Exception):
@@ -23,9 +24,10 @@ def _known_errors():
     from .images import ImageLoadError
     from .model import WorldError
     from .restore import RestoreError
+    from .tour_import import TourImportError
     from .warp import WarpParameterError
     return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError,
-            RestoreError, WarpParameterError)
+            RestoreError, WarpParameterError, TourImportError)
 
 
 def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True) -> None:
@@ -125,6 +127,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("models", help="list restoration backends and models, with their contract "
                                   "and execution provider")
+
+    p = sub.add_parser("export", help="write a world bundle: an offline web tour (default), "
+                                      "a Pannellum or a Marzipano tour")
+    p.add_argument("world")
+    p.add_argument("out", help="output folder (or OUT.zip with --zip)")
+    p.add_argument("--format", choices=("web", "pannellum", "marzipano"), default="web")
+    p.add_argument("--zip", action="store_true", help="one .zip file instead of a folder")
+    p.add_argument("--max-width", type=int, default=None, help="downscale wider panoramas")
+    p.add_argument("--force", action="store_true", help="replace an existing OUT")
+
+    p = sub.add_parser("import", help="make a world from a tour: a Pannellum config or page, "
+                                      "an Unroll web bundle (folder or .zip), a Marzipano "
+                                      "data.js, or GPano JPEGs")
+    p.add_argument("source", nargs="+")
+    p.add_argument("world", help="NAME.world to create")
+    p.add_argument("--title", default=None)
+    p.add_argument("--force", action="store_true", help="replace an existing world file")
 
     p = sub.add_parser("info", help="scenes, links, grid and lineage of a world")
     p.add_argument("world")
@@ -355,6 +374,45 @@ def cmd_grow(args) -> int:
     finally:
         doc.close()
     print(f"{len(plan)} new scene(s); the world has {len(world.scenes)}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from tqdm import tqdm
+
+    from . import document, export
+    if args.max_width is not None and args.max_width < 64:
+        raise CliError("--max-width must be at least 64")
+    world, doc = document.open_world(args.world)
+    try:
+        bar = tqdm(total=len(world.scenes), desc="exporting", unit="scene", file=sys.stderr)
+
+        def progress(done, total):
+            bar.update(done - bar.n)
+        try:
+            out = export.export_world(world, args.out, args.format, args.zip, args.max_width,
+                                      progress, overwrite=args.force)
+        except export.ExportError as exc:
+            raise CliError(str(exc)) from None
+        finally:
+            bar.close()
+    finally:
+        doc.close()
+    print(out)
+    return 0
+
+
+def cmd_import(args) -> int:
+    from . import document, tour_import
+    path = Path(args.world)
+    if path.exists() and not args.force:
+        raise CliError(f"{path}: already exists (use --force to replace it)")
+    sources = args.source
+    world = tour_import.import_tour(sources[0] if len(sources) == 1 else sources)
+    if args.title:
+        world.title = args.title
+    _saved(document.save_world, world, path).close()
+    print(f"created {path}: {len(world.scenes)} scene(s), {len(world.links)} link(s)")
     return 0
 
 

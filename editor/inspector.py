@@ -72,7 +72,24 @@ class SpawnPanel(QGroupBox):
         form.addRow("Proxy", prow)
         self.backend = QComboBox()
         self.backend.addItems(backend_names())
+        self.backend.setToolTip("auto: diffusion if a model folder is configured, else the "
+                                "shipped learned model, else classical")
         form.addRow("Restoration", self.backend)
+        self.model = QLineEdit()
+        self.model.setPlaceholderText("shipped model (learned) / none")
+        self.model.setToolTip("learned: an .onnx file of our or LaMa's contract; diffusion: a "
+                              "Stable Diffusion 1.5 ONNX folder")
+        self.browse = QPushButton("…")
+        self.browse.setFixedWidth(28)
+        mrow = QHBoxLayout()
+        mrow.addWidget(self.model)
+        mrow.addWidget(self.browse)
+        form.addRow("Model", mrow)
+        self.steps = QSpinBox()
+        self.steps.setRange(1, 200)
+        self.steps.setValue(20)
+        self.steps.setToolTip("diffusion: denoising steps")
+        form.addRow("Steps", self.steps)
         self.prompt = QLineEdit()
         self.prompt.setPlaceholderText("the world's prompt")
         form.addRow("Prompt", self.prompt)
@@ -96,6 +113,7 @@ class SpawnPanel(QGroupBox):
             sig.connect(lambda *_: self.paramsChanged.emit())
         self.preview.toggled.connect(self.previewToggled)
         self.button.clicked.connect(self.spawnClicked)
+        self.browse.clicked.connect(self._browse)
 
     def _set_yaw(self, yaw: float, from_dial=False, from_box=False) -> None:
         yaw %= 360.0
@@ -125,10 +143,22 @@ class SpawnPanel(QGroupBox):
         if self.follow.isChecked():
             self._set_yaw(yaw)
 
+    def _browse(self) -> None:
+        from PySide6.QtWidgets import QFileDialog
+        if self.backend.currentText() == "diffusion":
+            path = QFileDialog.getExistingDirectory(self, "Stable Diffusion ONNX folder")
+        else:
+            path, _ = QFileDialog.getOpenFileName(self, "Restoration model", "",
+                                                  "ONNX models (*.onnx)")
+        if path:
+            self.model.setText(path)
+
     def settings(self, world: World) -> RestoreSettings:
         return RestoreSettings(backend=self.backend.currentText(),
                                prompt=self.prompt.text().strip() or world.prompt,
-                               strength=round(self.strength.value(), 3), seed=self.seed.value())
+                               strength=round(self.strength.value(), 3), seed=self.seed.value(),
+                               steps=self.steps.value(),
+                               model=self.model.text().strip() or None)
 
     def proxy_params(self) -> tuple[str, float | None]:
         kind = self.proxy.currentText()

@@ -32,12 +32,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .paths import resource
 from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
 
 LEARNED_CONTRACT = "unroll-restorer-v1"
 LAMA_CONTRACT = "lama-inpainting"
-RESOURCES = Path(__file__).resolve().parent.parent / "resources"
-SHIPPED_MODEL = RESOURCES / "restorer.onnx"
+SHIPPED_MODEL = resource("restorer.onnx")
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider",
                        "CoreMLExecutionProvider")
 TILE_ROWS = 256

@@ -425,3 +425,23 @@ def test_the_real_app_starts_offscreen_on_the_demo_world(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "scenes 1 (1024, 2048, 3)" in r.stdout
     assert "Traceback" not in r.stderr
+
+
+def test_new_world_from_a_prompt_with_a_diffusion_model(qtbot, window, tmp_path):
+    pytest.importorskip("onnx")
+    import tiny_sd
+    folder = tiny_sd.build(tmp_path / "sd", "optimum")
+    window.spawn_panel.backend.setCurrentText("diffusion")
+    window.spawn_panel.model.setText(str(folder))
+    window.spawn_panel.steps.setValue(3)
+    assert window.generator_model() == folder
+    job = window.new_from_prompt("a glowing cave", folder, width=256)
+    wait_jobs(qtbot, window)
+    assert job.state == JobState.FINISHED, job.error
+    assert window.world.prompt == "a glowing cave"
+    assert window.world.scenes["s1"].panorama.shape == (128, 256, 3)
+    # Spawning heals with img2img from the same model.
+    job = window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    assert job.state == JobState.FINISHED, job.error
+    assert window.world.scenes["s2"].lineage.backend == "diffusion"

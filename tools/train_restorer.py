@@ -43,8 +43,8 @@ def build_model(channels=(16, 32, 48)):
     c0, c1, c2 = channels
 
     def block(cin, cout, stride=1):
-        return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1), nn.ReLU(inplace=True),
-                             nn.Conv2d(cout, cout, 3, 1, 1), nn.ReLU(inplace=True))
+        return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1), nn.LeakyReLU(0.1, inplace=True),
+                             nn.Conv2d(cout, cout, 3, 1, 1), nn.LeakyReLU(0.1, inplace=True))
 
     class Restorer(nn.Module):
         def __init__(self):
@@ -55,15 +55,15 @@ def build_model(channels=(16, 32, 48)):
             self.enc2 = block(c1, c2, 2)
             self.up2 = nn.Sequential(nn.Upsample(scale_factor=2, mode="bilinear",
                                                  align_corners=False),
-                                     nn.Conv2d(c2, c1, 3, 1, 1), nn.ReLU(inplace=True))
-            self.dec1 = nn.Sequential(nn.Conv2d(2 * c1, c1, 3, 1, 1), nn.ReLU(inplace=True))
+                                     nn.Conv2d(c2, c1, 3, 1, 1), nn.LeakyReLU(0.1, inplace=True))
+            self.dec1 = nn.Sequential(nn.Conv2d(2 * c1, c1, 3, 1, 1), nn.LeakyReLU(0.1, inplace=True))
             self.up1 = nn.Sequential(nn.Upsample(scale_factor=2, mode="bilinear",
                                                  align_corners=False),
-                                     nn.Conv2d(c1, c0, 3, 1, 1), nn.ReLU(inplace=True))
-            self.dec0 = nn.Sequential(nn.Conv2d(2 * c0, c0, 3, 1, 1), nn.ReLU(inplace=True))
+                                     nn.Conv2d(c1, c0, 3, 1, 1), nn.LeakyReLU(0.1, inplace=True))
+            self.dec0 = nn.Sequential(nn.Conv2d(2 * c0, c0, 3, 1, 1), nn.LeakyReLU(0.1, inplace=True))
             self.out = nn.Conv2d(c0, 12, 3, 1, 1)
             self.shuffle = nn.PixelShuffle(2)
-            nn.init.zeros_(self.out.weight)
+            nn.init.normal_(self.out.weight, std=1e-3)  # start near the identity
             nn.init.zeros_(self.out.bias)
 
         def forward(self, x):
@@ -137,25 +137,28 @@ def main():
     print(f"{len(train_tex)} training textures; making pairs…", flush=True)
     data = make_pairs(train_tex, args.width, args.moves, rng)
     model = build_model(tuple(args.channels))
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    lr = 1e-3
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
     deadline = time.monotonic() + args.minutes * 60
-    it, losses = 0, []
+    it, losses, baseline = 0, [], []
     t0 = time.monotonic()
     while time.monotonic() < deadline:
         x, y, w = (torch.from_numpy(a) for a in sample_batch(data, args.batch, args.patch, rng))
         pred = model(x)
         out = x[:, :3] + w * (pred - x[:, :3])   # the editor's composite
-        loss = (out - y).abs().mean()
+        loss = ((out - y) ** 2).mean()   # MSE: what PSNR measures (L1 barely moved)
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(loss.item())
+        baseline.append(((x[:, :3] - y) ** 2).mean().item())
         it += 1
         if it % 100 == 0:
             frac = (time.monotonic() - t0) / (args.minutes * 60)
             for g in opt.param_groups:   # cosine decay over the time budget
-                g["lr"] = 2e-3 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
-            print(f"iter {it}  loss {np.mean(losses[-100:]):.5f}", flush=True)
+                g["lr"] = lr * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+            print(f"iter {it}  mse {np.mean(losses[-100:]):.6f}  "
+                  f"(no restoration {np.mean(baseline[-100:]):.6f})", flush=True)
     model.eval()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros(1, 4, 64, 128)
