@@ -297,7 +297,8 @@ class World:
             yaw_, dist_ = bearing(a.position, b.position)
             yaw = yaw_ if yaw is None else yaw
             distance = dist_ if distance is None else distance
-        link = Link(source, target, float(yaw) % 360.0, float(distance))
+        yaw = float(yaw) % 360.0
+        link = Link(source, target, 0.0 if yaw >= 360.0 else yaw, float(distance))
         self.links[(source, target)] = link
         self._emit(kind="link_added", link=(source, target))
         return link

@@ -188,17 +188,32 @@ def _reject_non_finite(value, what):
             _reject_non_finite(v, what)
 
 
-def pannellum_config_from_html(page: str, what: str):
-    """The configuration object a page passes to pannellum.viewer(...)."""
-    for m in re.finditer(r"pannellum\s*\.\s*viewer\s*\(", page):
-        i = m.end()
-        depth = 0
-        while i < len(page):  # skip the first argument (container id or element)
-            j = _skip_string_or_comment(page, i)
+def _code_matches(script: str, pattern: str):
+    """Matches of `pattern` in code, skipping string literals and comments."""
+    rx = re.compile(pattern)
+    i = 0
+    while i < len(script):
+        j = _skip_string_or_comment(script, i)
+        if j != i:
+            i = j
+            continue
+        m = rx.match(script, i)
+        if m:
+            yield m
+            i = m.end()
+        else:
+            i += 1
+
+
+def _config_in_script(script: str, what: str):
+    for m in _code_matches(script, r"pannellum\s*\.\s*viewer\s*\("):
+        i, depth = m.end(), 0
+        while i < len(script):  # skip the first argument (container id or element)
+            j = _skip_string_or_comment(script, i)
             if j != i:
                 i = j
                 continue
-            c = page[i]
+            c = script[i]
             if c in "([{":
                 depth += 1
             elif c in ")]}":
@@ -206,16 +221,23 @@ def pannellum_config_from_html(page: str, what: str):
             elif c == "," and depth == 0:
                 break
             i += 1
-        rest = page[i + 1:]
+        rest = script[i + 1:]
         k = len(rest) - len(rest.lstrip())
         if rest[k:k + 1] == "{":
             return parse_js_object(balanced(rest, k), what)
         name = re.match(r"[A-Za-z_$][\w$]*", rest[k:])
         if name:
-            assign = re.search(rf"(?:var|let|const)?\s*\b{re.escape(name.group(0))}\s*=\s*{{",
-                               page)
-            if assign:
-                return parse_js_object(balanced(page, assign.end() - 1), what)
+            for a in _code_matches(script, rf"\b{re.escape(name.group(0))}\s*=\s*{{"):
+                return parse_js_object(balanced(script, a.end() - 1), what)
+    return None
+
+
+def pannellum_config_from_html(page: str, what: str):
+    """The configuration object a page passes to pannellum.viewer(...)."""
+    for block in re.finditer(r"<script(?![^>]*\bsrc=)[^>]*>(.*?)</script>", page, re.S | re.I):
+        config = _config_in_script(block.group(1), what)
+        if config is not None:
+            return config
     # Pages that keep the configuration in a JSON block (as Unroll's own Pannellum export).
     for block in re.finditer(r'<script[^>]*type="application/json"[^>]*>(.*?)</script>', page,
                              re.S):

@@ -1,0 +1,115 @@
+"""The exported web tour in a real browser: headless Chromium, opened from file://."""
+
+import shutil
+import time
+
+import numpy as np
+import pytest
+
+from editor import export, spawn
+from editor.perspective import perspective_view
+
+playwright = pytest.importorskip("playwright.sync_api")
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium "
+                                "(tools/test.sh installs it)")
+ARGS = ["--no-sandbox", "--no-first-run", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--use-gl=angle",
+        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+TITLE = '<img src=x onerror="alert(1)">North'
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    from editor import synth
+    pano = synth.render_demo(0.0, 0.0, 512).image
+    world = spawn.world_from_panorama(pano, "Browser world", "a plaza", "test")
+    for yaw in (0.0, 90.0):
+        spawn.apply_spawn(world, spawn.spawn_scene(pano, spawn.SpawnRequest("s1", yaw, 0.35)))
+    world.update_scene("s2", title=TITLE)
+    out = export.export_world(world, tmp_path_factory.mktemp("web") / "tour", "web")
+    return world, out
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+class Page:
+    def __init__(self, browser, url):
+        self.page = browser.new_page(viewport={"width": 800, "height": 500})
+        self.errors, self.requests, self.dialogs = [], [], []
+        self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.on("request", lambda r: self.requests.append(r.url))
+        self.page.on("dialog", lambda d: (self.dialogs.append(d.message), d.dismiss()))
+        self.page.goto(url)
+        self.page.wait_for_function("document.body.dataset.scene !== undefined")
+        time.sleep(0.3)
+
+    def screenshot(self):
+        import cv2
+        png = self.page.screenshot()
+        return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+
+    def close(self):
+        self.page.close()
+
+
+def test_panorama_draws_from_file_url_without_network(browser, bundle):
+    world, out = bundle
+    page = Page(browser, (out / "index.html").as_uri())
+    try:
+        assert page.page.evaluate("document.body.dataset.scene") == "s1"
+        page.page.evaluate("UnrollViewer.setView(30, 0, 90)")
+        time.sleep(0.3)
+        shot = page.screenshot()
+        assert shot.std() > 10  # not blank
+        # The colours match the scene: compare the middle with our own renderer's view.
+        expected = perspective_view(world.scenes["s1"].panorama.get(), 30.0, 0.0, 90.0, 800, 500)
+        band = (slice(200, 300), slice(450, 650))  # clear of the panel and the minimap
+        assert np.abs(shot[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 12
+        assert page.page.title().startswith("Start")
+        assert not page.errors, page.errors
+        assert all(u.startswith(("file://", "data:")) for u in page.requests), page.requests
+    finally:
+        page.close()
+
+
+def test_hotspot_walks_to_the_neighbour(browser, bundle):
+    world, out = bundle
+    page = Page(browser, (out / "index.html").as_uri())
+    try:
+        page.page.evaluate("UnrollViewer.setView(0, -25, 90)")
+        button = page.page.locator('button.unroll-hotspot[data-scene="s2"]')
+        assert button.get_attribute("aria-label") == f"Go to {TITLE}"
+        button.focus()
+        page.page.keyboard.press("Enter")  # focusable and keyboard-operable
+        page.page.wait_for_function("document.body.dataset.walking === 'true'", timeout=3000)
+        page.page.wait_for_function("document.body.dataset.scene === 's2'", timeout=5000)
+        assert page.page.locator("#unroll-scene-title").text_content() == TITLE
+        assert "#scene=s2" in page.page.url
+        assert not page.dialogs  # the hostile title never ran as script
+        assert not page.errors, page.errors
+    finally:
+        page.close()
+
+
+def test_deep_link_opens_the_scene_and_keys_turn(browser, bundle):
+    world, out = bundle
+    page = Page(browser, (out / "index.html").as_uri() + "#scene=s3")
+    try:
+        assert page.page.evaluate("document.body.dataset.scene") == "s3"
+        yaw = page.page.evaluate("UnrollViewer.state().yaw")
+        page.page.locator("#unroll-canvas").focus()
+        page.page.keyboard.press("ArrowRight")
+        assert page.page.evaluate("UnrollViewer.state().yaw") > yaw
+        items = page.page.locator("#unroll-list button")
+        assert items.first.text_content() == "Start"  # the start scene first
+        assert not page.errors, page.errors
+    finally:
+        page.close()

@@ -1,0 +1,140 @@
+"""Exporting world bundles, and importing them back."""
+
+import base64
+import io
+import json
+import math
+import os
+import re
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from editor import export, gpano, spawn, tour_import
+from editor.restore import Cancelled
+
+HOSTILE_TITLE = '</script><script>alert("x")</script> & <b>bold</b>'
+
+
+@pytest.fixture
+def tour_world(small_demo_pano):
+    world = spawn.world_from_panorama(small_demo_pano, "Tour <world>", "a plaza", "test")
+    for yaw in (0.0, 90.0, 180.0):
+        spawn.apply_spawn(world, spawn.spawn_scene(small_demo_pano,
+                                                   spawn.SpawnRequest("s1", yaw, 0.35)))
+    world.update_scene("s2", title=HOSTILE_TITLE)
+    return world
+
+
+def web_world_json(folder):
+    page = (folder / "index.html").read_text()
+    m = re.search(r'<script id="unroll-world" type="application/json">(.*?)</script>', page, re.S)
+    return page, json.loads(m.group(1))
+
+
+def test_web_bundle_layout_and_escaping(tmp_path, tour_world):
+    out = export.export_world(tour_world, tmp_path / "tour", "web")
+    page, data = web_world_json(out)
+    assert data["start"] == "s1" and [s["id"] for s in data["scenes"]][0] == "s1"
+    assert data["scenes"][1]["title"] == HOSTILE_TITLE  # kept exactly, as data
+    assert "<script>alert" not in page and "</b>" not in page
+    assert "<title>Tour &lt;world&gt;</title>" in page
+    for name in ("unroll-viewer.js", "unroll-viewer.css"):
+        assert (out / name).is_file()
+    level = data["scenes"][0]["levels"][0]
+    script = (out / level["file"]).read_text()
+    jpeg = base64.b64decode(re.search(r"base64,([^\"]+)", script).group(1))
+    info = gpano.read(jpeg)
+    assert info.full_width == 256 and info.cropped_width == 256 and info.heading == 0.0
+    with Image.open(io.BytesIO(jpeg)) as im:  # an independent reader sees the XMP too
+        assert b"GPano:ProjectionType=\"equirectangular\"" in im.info["xmp"]
+    assert sorted(os.listdir(tmp_path)) == ["tour"]
+
+
+def test_zip_bundle_and_round_trip(tmp_path, tour_world):
+    out = export.export_world(tour_world, tmp_path / "tour", "web", as_zip=True)
+    assert out.name == "tour.zip" and out.is_file()
+    world = tour_import.import_tour(out)
+    assert list(world.scenes) == list(tour_world.scenes)
+    assert world.start == "s1" and world.scenes["s2"].title == HOSTILE_TITLE
+    assert set(world.links) == set(tour_world.links)
+    for key, link in tour_world.links.items():
+        assert world.links[key].yaw == pytest.approx(link.yaw)
+        assert world.links[key].distance == pytest.approx(link.distance)
+    for sid, s in tour_world.scenes.items():
+        assert world.scenes[sid].cell == s.cell
+        diff = np.abs(world.scenes[sid].panorama.get().astype(int) - s.panorama.get())
+        assert diff.mean() < 4  # JPEG
+
+
+@pytest.mark.parametrize("fmt", ["pannellum", "marzipano"])
+def test_other_formats_round_trip(tmp_path, tour_world, fmt):
+    out = export.export_world(tour_world, tmp_path / fmt, fmt)
+    world = tour_import.import_tour(out)
+    assert sorted(world.scenes) == sorted(tour_world.scenes)
+    assert world.scenes["s2"].title == HOSTILE_TITLE
+    assert set(world.links) == set(tour_world.links)
+    for key, link in tour_world.links.items():
+        assert (world.links[key].yaw - link.yaw + 180) % 360 - 180 == pytest.approx(0, abs=1e-3)
+    assert {sid: s.cell for sid, s in world.scenes.items()} == \
+        {sid: s.cell for sid, s in tour_world.scenes.items()}
+    with Image.open(out / "images" / "s1.jpg") as im:
+        assert b"GPano" in im.info["xmp"]
+
+
+def test_pannellum_config_fields(tmp_path, tour_world):
+    out = export.export_world(tour_world, tmp_path / "p", "pannellum")
+    tour = json.loads((out / "tour.json").read_text())
+    assert tour["default"]["firstScene"] == "s1"
+    s1 = tour["scenes"]["s1"]
+    assert s1["type"] == "equirectangular" and s1["panorama"] == "images/s1.jpg"
+    spot = next(h for h in s1["hotSpots"] if h["sceneId"] == "s3")
+    assert spot["type"] == "scene" and spot["yaw"] == pytest.approx(90.0)
+    assert spot["pitch"] < 0 and spot["targetYaw"] == pytest.approx(90.0)
+    assert set(spot) >= {"pitch", "yaw", "type", "text", "sceneId", "targetYaw", "targetPitch"}
+    assert (out / "pannellum" / "pannellum.js").is_file()
+    assert "pannellum.viewer" in (out / "index.html").read_text()
+
+
+def test_marzipano_data_fields(tmp_path, tour_world):
+    out = export.export_world(tour_world, tmp_path / "m", "marzipano")
+    text = (out / "data.js").read_text()
+    data = json.loads(text[text.index("{"):text.rindex("}") + 1])
+    s1 = data["scenes"][0]
+    assert s1["id"] == "s1" and s1["name"] == "Start"
+    assert set(s1["initialViewParameters"]) == {"yaw", "pitch", "fov"}
+    h = next(h for h in s1["linkHotspots"] if h["target"] == "s3")
+    assert h["yaw"] == pytest.approx(math.pi / 2) and h["pitch"] > 0  # Marzipano: + is down
+    assert set(h) == {"yaw", "pitch", "rotation", "target"}
+
+
+def test_cancelled_export_leaves_nothing(tmp_path, tour_world):
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) > 2
+
+    with pytest.raises(Cancelled):
+        export.export_world(tour_world, tmp_path / "t", "web", cancel=cancel)
+    with pytest.raises(Cancelled):
+        calls.clear()
+        export.export_world(tour_world, tmp_path / "t", "web", as_zip=True, cancel=cancel)
+    assert os.listdir(tmp_path) == []
+
+
+def test_existing_target_and_bad_format(tmp_path, tour_world):
+    (tmp_path / "t").mkdir()
+    with pytest.raises(export.ExportError, match="already exists"):
+        export.export_world(tour_world, tmp_path / "t", "web", overwrite=False)
+    with pytest.raises(export.ExportError, match="unknown export format"):
+        export.export_world(tour_world, tmp_path / "x", "flash")
+
+
+def test_max_width_and_levels(tmp_path, tour_world):
+    out = export.export_world(tour_world, tmp_path / "t", "web", max_width=128)
+    _, data = web_world_json(out)
+    assert data["scenes"][0]["levels"][0]["width"] == 128
+    assert export.levels_for(8192) == [8192, 4096, 2048]
+    assert export.levels_for(2048) == [2048]
