@@ -179,6 +179,14 @@ class MainWindow(QMainWindow):
         m.addSeparator()
         act(m, "&Import panorama…", self.import_dialog, "Ctrl+I",
             "Add panoramas as new unlinked scenes (or drop files on the grid)")
+        act(m, "Import &tour…", self.import_tour_dialog,
+            tip="A new world from a Pannellum tour, an Unroll web bundle or a Marzipano tour")
+        self.export_menu = m.addMenu("&Export")
+        for fmt, label in (("web", "Web tour (opens offline)…"), ("pannellum", "Pannellum tour…"),
+                           ("marzipano", "Marzipano tour…")):
+            act(self.export_menu, label, lambda _=False, fmt=fmt: self.export_dialog(fmt))
+            act(self.export_menu, label.replace("…", " as .zip…"),
+                lambda _=False, fmt=fmt: self.export_dialog(fmt, as_zip=True))
         m.addSeparator()
         act(m, "&Quit", self.close, QKeySequence.Quit)
 
@@ -633,6 +641,46 @@ class MainWindow(QMainWindow):
         self._add_recent(path)
         self._update_title()
         self.statusBar().showMessage(f"Saved {path}", 4000)
+        return True
+
+    def export_dialog(self, fmt: str, as_zip: bool = False) -> None:
+        path = self.dialogs.save_path(f"Export {fmt} bundle", "Zip archives (*.zip)" if as_zip
+                                      else "Folders (*)", f"{self.world.title}")
+        if path:
+            self.export(Path(path), fmt, as_zip)
+
+    def export(self, out: Path, fmt: str = "web", as_zip: bool = False):
+        """Export in a job (scene by scene, with progress, cancellable)."""
+        from . import export
+        if not self.world.scenes:
+            self.dialogs.error("Export", "The world has no scenes.")
+            return None
+        snapshot = self.world.copy_structure()
+
+        def run(progress, cancel):
+            return export.export_world(snapshot, out, fmt, as_zip, None, progress, cancel)
+
+        job = self.jobs.submit(f"Export {fmt}{' .zip' if as_zip else ''} to {out.name}", run,
+                               kind="export")
+        job.meta["on_done"] = lambda path: self.statusBar().showMessage(f"Exported {path}", 6000)
+        return job
+
+    def import_tour_dialog(self) -> None:
+        path = self.dialogs.open_path("Import tour", "Tours (*.json *.html *.htm *.js *.zip);;"
+                                                      "All files (*)")
+        if path:
+            self.import_tour(path)
+
+    def import_tour(self, path) -> bool:
+        from .tour_import import TourImportError, import_tour
+        if not self.maybe_save():
+            return False
+        try:
+            world = import_tour(path)
+        except (TourImportError, OSError) as exc:
+            self.dialogs.error("Cannot import tour", str(exc))
+            return False
+        self.set_world(world, modified=True)
         return True
 
     def import_dialog(self) -> None:

@@ -445,3 +445,17 @@ def test_new_world_from_a_prompt_with_a_diffusion_model(qtbot, window, tmp_path)
     wait_jobs(qtbot, window)
     assert job.state == JobState.FINISHED, job.error
     assert window.world.scenes["s2"].lineage.backend == "diffusion"
+
+
+def test_export_in_a_job_and_import_tour(qtbot, window, tmp_path):
+    window.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    job = window.export(tmp_path / "tour", "web")
+    wait_jobs(qtbot, window)
+    assert job.state == JobState.FINISHED and (tmp_path / "tour" / "index.html").is_file()
+    window.dialogs_script.save_answer = "discard"
+    assert window.import_tour(tmp_path / "tour")
+    assert set(window.world.scenes) == {"s1", "s2"} and ("s1", "s2") in window.world.links
+    (tmp_path / "bad.json").write_text("{nope")
+    assert not window.import_tour(tmp_path / "bad.json")
+    assert "bad.json" in window.dialogs_script.errors[-1][1]
