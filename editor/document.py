@@ -275,7 +275,13 @@ class Document:
         This document stays as it was; the copy tracks its own saved state, so
         later saves into it are incremental. Used for crash-recovery autosaves.
         """
-        path = Path(path)
+        copy = self._backup_to(world, Path(path))
+        copy.backs_refs = False
+        return copy
+
+    def _backup_to(self, world: World, path: Path) -> "Document":
+        """Copy this file with SQLite's backup API into a temporary file beside `path`,
+        save the world's changes into it, rename it over `path`; the copy's document."""
         with self._lock:
             tmp = _temp_path(path)
             try:
@@ -283,7 +289,6 @@ class Document:
                 try:
                     self._conn.backup(new)
                     copy = Document(tmp, new)
-                    copy.backs_refs = False
                     copy._saved_rows = dict(self._saved_rows)
                     copy._saved_tokens = dict(self._saved_tokens)
                     copy._saved_links = self._saved_links
@@ -386,31 +391,17 @@ class Document:
             conn.execute(f"PRAGMA user_version = {version}")
 
     def save_as(self, world: World, path) -> None:
-        """Write a consistent copy to `path` (atomically) and continue editing that file."""
-        path = Path(path)
+        """Write a consistent copy to `path` (atomically) and continue editing that file.
+
+        Images this document loads lazily are in the copy under the same keys, so
+        their loaders keep working against the new file.
+        """
         with self._lock:
-            tmp = _temp_path(path)
-            try:
-                new = _connect(tmp, "rwc")
-                try:
-                    self._conn.backup(new)
-                    saved = (self._saved_rows, self._saved_tokens, self._saved_links,
-                             self._saved_meta)
-                    try:
-                        self._save_into(new, world)
-                    except BaseException:
-                        (self._saved_rows, self._saved_tokens, self._saved_links,
-                         self._saved_meta) = saved
-                        raise
-                finally:
-                    new.close()
-                _commit_file(tmp, path)
-            finally:
-                if tmp.exists():
-                    tmp.unlink()
+            copy = self._backup_to(world, Path(path))
             self._conn.close()
-            self._conn = _connect(path, "rw")
-            self.path = path
+            self._conn, self.path = copy._conn, copy.path
+            self._saved_rows, self._saved_tokens = copy._saved_rows, copy._saved_tokens
+            self._saved_links, self._saved_meta = copy._saved_links, copy._saved_meta
 
     @classmethod
     def create(cls, world: World, path, progress=None, back_refs: bool = True) -> "Document":

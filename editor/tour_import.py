@@ -143,9 +143,10 @@ def _skip_string_or_comment(text: str, i: int) -> int:
     return i
 
 
-def balanced(text: str, start: int) -> str:
-    """The bracketed expression starting at text[start] ('{' or '[')."""
-    depth, i = 0, start
+def _scan(text: str, i: int, stop_at_comma: bool) -> int:
+    """Walk code from i, skipping strings and comments: the index of the bracket that
+    closes the one at i, or (stop_at_comma) of the first comma at depth 0."""
+    depth = 0
     while i < len(text):
         j = _skip_string_or_comment(text, i)
         if j != i:
@@ -156,10 +157,17 @@ def balanced(text: str, start: int) -> str:
             depth += 1
         elif c in "}])":
             depth -= 1
-            if depth == 0:
-                return text[start:i + 1]
+            if depth == 0 and not stop_at_comma:
+                return i
+        elif c == "," and depth == 0 and stop_at_comma:
+            return i
         i += 1
     raise TourImportError("unbalanced brackets in the page's script")
+
+
+def balanced(text: str, start: int) -> str:
+    """The bracketed expression starting at text[start] ('{' or '[')."""
+    return text[start:_scan(text, start, False) + 1]
 
 
 def parse_js_object(literal: str, what: str):
@@ -207,20 +215,7 @@ def _code_matches(script: str, pattern: str):
 
 def _config_in_script(script: str, what: str):
     for m in _code_matches(script, r"pannellum\s*\.\s*viewer\s*\("):
-        i, depth = m.end(), 0
-        while i < len(script):  # skip the first argument (container id or element)
-            j = _skip_string_or_comment(script, i)
-            if j != i:
-                i = j
-                continue
-            c = script[i]
-            if c in "([{":
-                depth += 1
-            elif c in ")]}":
-                depth -= 1
-            elif c == "," and depth == 0:
-                break
-            i += 1
+        i = _scan(script, m.end(), True)  # skip the first argument (container id or element)
         rest = script[i + 1:]
         k = len(rest) - len(rest.lstrip())
         if rest[k:k + 1] == "{":

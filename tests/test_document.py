@@ -42,7 +42,8 @@ def test_round_trip(tmp_path, small_world):
     world, doc = document.open_world(path)
     same_world(small_world, world)
     assert world.scenes["s2"].lineage.parent == "s1"
-    assert world.scenes["s2"].lineage.backend == "classical"
+    from editor.restore import resolve_backend
+    assert world.scenes["s2"].lineage.backend == resolve_backend("auto")
     doc.close()
 
 

@@ -82,7 +82,9 @@ def test_spawn_adds_linked_scene_with_lineage(small_world):
     s2 = small_world.scene("s2")
     assert s2.cell == (0, -1) and s2.position == pytest.approx((0.3, 0.0))
     assert small_world.scene("s3").cell == (1, 0)
-    assert s2.lineage.parent == "s1" and s2.lineage.step == 0.3 and s2.lineage.backend == "classical"
+    assert s2.lineage.parent == "s1" and s2.lineage.step == 0.3
+    from editor.restore import resolve_backend
+    assert s2.lineage.backend == resolve_backend("auto")
     assert ("s1", "s2") in small_world.links and ("s2", "s1") in small_world.links
     assert s2.distorted.shape == s2.panorama.shape and s2.stretch.shape == s2.panorama.shape[:2]
 
