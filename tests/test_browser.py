@@ -113,3 +113,27 @@ def test_deep_link_opens_the_scene_and_keys_turn(browser, bundle):
         assert not page.errors, page.errors
     finally:
         page.close()
+
+
+FIREFOX = shutil.which("firefox-esr") or shutil.which("firefox")
+
+
+@pytest.mark.skipif(FIREFOX is None, reason="needs Debian's firefox-esr")
+def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
+    """Firefox headless (here without WebGL, so on the viewer's CPU fallback)."""
+    import subprocess
+
+    import cv2
+    world, out = bundle
+    profile = tmp_path / "profile"
+    profile.mkdir()
+    shot = tmp_path / "shot.png"
+    subprocess.run([FIREFOX, "--headless", "--no-remote", "--profile", str(profile),
+                    "--window-size=800,500", "--screenshot", str(shot),
+                    (out / "index.html").as_uri()], capture_output=True, timeout=120,
+                   check=True)
+    img = cv2.imread(str(shot))
+    assert img is not None and img.std() > 10
+    expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, 0.0, 90.0, 800, 500)
+    band = (slice(200, 300), slice(450, 600))
+    assert np.abs(img[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 15

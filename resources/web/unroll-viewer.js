@@ -54,9 +54,10 @@
   var canvas = document.getElementById("unroll-canvas");
   var gl = canvas.getContext("webgl", {preserveDrawingBuffer: true}) ||
            canvas.getContext("experimental-webgl", {preserveDrawingBuffer: true});
+  var ctx2d = gl ? null : canvas.getContext("2d");  // CPU fallback without WebGL
   var view = {yaw: 0, pitch: 0, hfov: 90};
   var current = null, walking = null, textures = {}, prog = null, uni = {};
-  var maxTexture = gl ? gl.getParameter(gl.MAX_TEXTURE_SIZE) : 0;
+  var maxTexture = gl ? gl.getParameter(gl.MAX_TEXTURE_SIZE) : 2048;
 
   function shader(type, src) {
     var s = gl.createShader(type);
@@ -67,10 +68,7 @@
   }
 
   function setup() {
-    if (!gl) {
-      document.getElementById("unroll-status").textContent = "This browser has no WebGL.";
-      return;
-    }
+    if (!gl) return;  // drawn by draw2d instead
     prog = gl.createProgram();
     gl.attachShader(prog, shader(gl.VERTEX_SHADER, VS));
     gl.attachShader(prog, shader(gl.FRAGMENT_SHADER, FS));
@@ -148,7 +146,8 @@
   }
 
   function draw() {
-    if (!gl || !current || !images[current]) return;
+    if (!current || !images[current]) return;
+    if (!gl) { draw2d(); return; }
     var w = canvas.clientWidth, h = canvas.clientHeight, dpr = window.devicePixelRatio || 1;
     if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(h * dpr)) {
       canvas.width = Math.round(w * dpr); canvas.height = Math.round(h * dpr);
@@ -174,6 +173,63 @@
     }
     gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
     placeHotspots(b, tanX, tanY, w, h);
+  }
+
+  // -- the CPU fallback: the same geometry, per pixel, at a reduced resolution ------------
+  var pixels = {};
+  function pixelsOf(id) {
+    if (pixels[id]) return pixels[id];
+    var img = images[id], c = document.createElement("canvas");
+    c.width = img.width; c.height = img.height;
+    var g = c.getContext("2d");
+    g.drawImage(img, 0, 0);
+    var kept = {};  // hold at most the scenes on screen
+    [current, walking && walking.target].forEach(function (k) { if (k && pixels[k]) kept[k] = pixels[k]; });
+    pixels = kept;
+    return (pixels[id] = {data: g.getImageData(0, 0, c.width, c.height).data, w: c.width, h: c.height});
+  }
+  function hitJS(d, cx, cy, out) {
+    var b = cx * d[0] + cy * d[1], t = -b + Math.sqrt(Math.max(b * b - cx * cx - cy * cy + 1, 0));
+    var px = cx + t * d[0], py = cy + t * d[1], pz = t * d[2], h = world.camera_height || 0;
+    if (h > 0 && d[2] < 0) {
+      var tf = h / -d[2], qx = cx + tf * d[0], qy = cy + tf * d[1];
+      if (qx * qx + qy * qy + h * h <= 1) { px = qx; py = qy; pz = -h; }
+    }
+    out[0] = Math.atan2(py, px); out[1] = Math.atan2(pz, Math.sqrt(px * px + py * py));
+  }
+  function draw2d() {
+    var w = canvas.clientWidth, h = canvas.clientHeight, scale = 0.5;
+    var W = Math.max(2, Math.round(w * scale)), H = Math.max(2, Math.round(h * scale));
+    if (canvas.width !== W || canvas.height !== H) { canvas.width = W; canvas.height = H; }
+    var b = basis(), tanX = Math.tan(view.hfov * DEG / 2), tanY = tanX * h / Math.max(w, 1);
+    var A = pixelsOf(current), B = walking ? pixelsOf(walking.target) : null;
+    var out = ctx2d.createImageData(W, H), o = out.data, d = [0, 0, 0], ang = [0, 0];
+    var s = walking ? walking.s : 0, m = walking ? walking.mix : 0, D = walking ? walking.d : [0, 0];
+    for (var y = 0; y < H; y++) {
+      var vy = 1 - 2 * (y + 0.5) / H;
+      for (var x = 0; x < W; x++) {
+        var vx = 2 * (x + 0.5) / W - 1;
+        d[0] = b.fwd[0] + vx * tanX * b.right[0] + vy * tanY * b.up[0];
+        d[1] = b.fwd[1] + vx * tanX * b.right[1] + vy * tanY * b.up[1];
+        d[2] = b.fwd[2] + vx * tanX * b.right[2] + vy * tanY * b.up[2];
+        var n = Math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        d[0] /= n; d[1] /= n; d[2] /= n;
+        var k = 4 * (y * W + x);
+        hitJS(d, s * D[0], s * D[1], ang);
+        sample(A, ang, o, k, 1 - m, false);
+        if (B && m > 0) { hitJS(d, (s - 1) * D[0], (s - 1) * D[1], ang); sample(B, ang, o, k, m, true); }
+        o[k + 3] = 255;
+      }
+    }
+    ctx2d.putImageData(out, 0, 0);
+    placeHotspots(b, tanX, tanY, w, h);
+  }
+  function sample(P, ang, o, k, weight, add) {
+    var u = Math.floor((ang[0] / (2 * PI) + 0.5) * P.w) % P.w, v = Math.floor((0.5 - ang[1] / PI) * P.h);
+    if (u < 0) u += P.w;
+    v = Math.min(Math.max(v, 0), P.h - 1);
+    var i = 4 * (v * P.w + u);
+    for (var c = 0; c < 3; c++) o[k + c] = (add ? o[k + c] : 0) + P.data[i + c] * weight;
   }
 
   var pending = false;
@@ -202,6 +258,7 @@
       label.textContent = scenes[l.to].title;
       btn.appendChild(label);
       btn.addEventListener("click", function (e) { e.stopPropagation(); walkTo(l); });
+      btn.style.display = "none";  // until the first frame places it
       layer.appendChild(btn);
       var pitch = -Math.atan2(world.camera_height || 0.3, Math.max(l.distance, 1e-3)) / DEG;
       return {el: btn, yaw: l.yaw, pitch: pitch};
