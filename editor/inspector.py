@@ -75,6 +75,11 @@ class SpawnPanel(QGroupBox):
         self.backend.setToolTip("auto: diffusion if a model folder is configured, else the "
                                 "shipped learned model, else classical")
         form.addRow("Restoration", self.backend)
+        self.backend_info = QLabel()
+        self.backend_info.setWordWrap(True)
+        self.backend_info.setStyleSheet("color: gray;")
+        form.addRow("", self.backend_info)
+        self.backend.currentTextChanged.connect(self._describe_backend)
         self.model = QLineEdit()
         self.model.setPlaceholderText("shipped model (learned) / none")
         self.model.setToolTip("learned: an .onnx file of our or LaMa's contract; diffusion: a "
@@ -114,6 +119,7 @@ class SpawnPanel(QGroupBox):
         self.preview.toggled.connect(self.previewToggled)
         self.button.clicked.connect(self.spawnClicked)
         self.browse.clicked.connect(self._browse)
+        self._describe_backend(self.backend.currentText())
 
     def _set_yaw(self, yaw: float, from_dial=False, from_box=False) -> None:
         yaw %= 360.0
@@ -142,6 +148,26 @@ class SpawnPanel(QGroupBox):
     def follow_view(self, yaw: float) -> None:
         if self.follow.isChecked():
             self._set_yaw(yaw)
+
+    def _describe_backend(self, name: str) -> None:
+        """Say what the chosen backend will run on (the execution provider for ONNX)."""
+        from .restore import RestoreError, resolve_backend
+        try:
+            concrete = resolve_backend(name)
+        except RestoreError as exc:
+            self.backend_info.setText(str(exc))
+            return
+        text = {"classical": "OpenCV guided-filter detail recovery",
+                "none": "no restoration: the warp as it is"}.get(concrete, "")
+        if concrete in ("learned", "diffusion"):
+            try:
+                from .restore_onnx import available_providers
+                provider = available_providers()[0].replace("ExecutionProvider", "")
+            except ImportError:
+                provider = "unavailable (no onnxruntime)"
+            text = ("shipped model (or Model below)" if concrete == "learned"
+                    else "Stable Diffusion folder in Model") + f" · runs on {provider}"
+        self.backend_info.setText(f"{concrete}: {text}" if name == "auto" else text)
 
     def _browse(self) -> None:
         from PySide6.QtWidgets import QFileDialog
