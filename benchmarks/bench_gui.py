@@ -53,7 +53,7 @@ def heartbeat(app, window, spawns=4):
     for yaw in (0.0, 90.0, 180.0, 270.0)[:spawns]:
         window.spawn("s1", yaw, 0.35)
     t = time.perf_counter()
-    while window.jobs.active() or window._autosave_job is not None:
+    while window.jobs.active() or window.autosaver.busy:
         app.processEvents()
         time.sleep(0.001)
     for _ in range(30):

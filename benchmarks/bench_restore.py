@@ -11,7 +11,6 @@ Run: python benchmarks/bench_restore.py [--data ../shared/data/panoramas]
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np

@@ -8,7 +8,6 @@ unsaved marker, autosave and crash recovery in step.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import sys
 import traceback
@@ -23,6 +22,7 @@ from PySide6.QtWidgets import (QApplication, QDockWidget, QFileDialog, QInputDia
                                QWidget)
 
 from . import images, spawn
+from .autosave import Autosaver
 from .bridge import WorldBridge
 from .cache import ImageBudget
 from .commands import (AddSceneCommand, ConnectCommand, DisconnectCommand, RemoveSceneCommand,
@@ -36,7 +36,7 @@ from .jobs_panel import JobsPanel
 from .model import ImageRef, Lineage, Scene, World
 from .paths import resource
 from .pano_view import Hotspot, PanoView, hotspot_pitch
-from .recovery import RecoverySlot, find_recoverable
+from .recovery import find_recoverable
 from .restore import get_restorer, resolve_backend
 from .warp import Proxy, warp_panorama
 
@@ -94,9 +94,7 @@ class MainWindow(QMainWindow):
         self.undo_stack = QUndoStack(self)
         self.jobs = JobManager(max_workers=1, parent=self)
         self.previews = JobManager(max_workers=1, parent=self)
-        self.autosaver = JobManager(max_workers=1, parent=self)
-        self._autosave_job = None
-        self._autosave_pending = False
+        self.autosaver = Autosaver(recovery_folder, self)
         self._closed = False
         self.budget = ImageBudget()
         self.document: Document | None = None
@@ -106,9 +104,7 @@ class MainWindow(QMainWindow):
         self.candidates: dict[str, tuple] = {}
         self._preview_job = None
         self._compare_dialogs = []
-        self.recovery = RecoverySlot(recovery_folder)
-        self.recovery_document: Document | None = None
-        self._autosaved_index = None
+        self.recovery = self.autosaver.slot
 
         self.grid = GridView(self.bridge)
         self.pano = PanoView()
@@ -248,7 +244,6 @@ class MainWindow(QMainWindow):
         self.jobs.jobEnded.connect(self._job_ended)
         self.jobs.jobChanged.connect(self._job_changed)
         self.jobs.jobEnded.connect(lambda _: self.autosave())
-        self.autosaver.jobEnded.connect(self._autosave_ended)
         self._preview_timer = QTimer(self)
         self._preview_timer.setSingleShot(True)
         self._preview_timer.setInterval(40)
@@ -270,7 +265,7 @@ class MainWindow(QMainWindow):
         self.budget.clear()
         if old_doc is not None and old_doc is not document:
             old_doc.close()
-        self._reset_recovery()
+        self.autosaver.reset()
         self._modified_without_undo = modified
         self.grid.select(world.start, center=True)
         QTimer.singleShot(0, self.grid.fit_all)
@@ -279,15 +274,6 @@ class MainWindow(QMainWindow):
         self._update_title()
         if self.path:
             self._add_recent(self.path)
-
-    def _reset_recovery(self) -> None:
-        self.wait_for_autosave()
-        self._autosave_pending = False
-        if self.recovery_document is not None:
-            self.recovery_document.close()
-            self.recovery_document = None
-        self.recovery.discard()
-        self._autosaved_index = None
 
     def is_modified(self) -> bool:
         return not self.undo_stack.isClean() or self._modified_without_undo
@@ -637,7 +623,7 @@ class MainWindow(QMainWindow):
         self.path = path
         self._modified_without_undo = False
         self.undo_stack.setClean()
-        self._reset_recovery()
+        self.autosaver.reset()
         self._add_recent(path)
         self._update_title()
         self.statusBar().showMessage(f"Saved {path}", 4000)
@@ -731,63 +717,14 @@ class MainWindow(QMainWindow):
 
     # -- autosave and recovery ---------------------------------------------------------------
     def autosave(self) -> None:
-        """Write unsaved work to this session's recovery file, on a worker thread.
-
-        The world is snapshotted (scenes, links and immutable image refs) on the
-        GUI thread; encoding and writing happen in the background, incrementally
-        after the first time, so editing never waits for an autosave.
-        """
-        if self._closed or not self.is_modified() or not self.world.scenes:
+        """Write unsaved work to this session's recovery file (in the background)."""
+        if self._closed or not self.is_modified():
             return
         marker = (self.undo_stack.index(), len(self.world.scenes), id(self.world))
-        if marker == self._autosaved_index:
-            return
-        if self._autosave_job is not None:
-            self._autosave_pending = True
-            return
-        snapshot = self.world.copy_structure()
-        main_doc, rec_doc, slot = self.document, self.recovery_document, self.recovery
-        original = str(self.path) if self.path else None
-
-        def run(progress, cancel):
-            doc = rec_doc
-            if doc is None:
-                slot.folder.mkdir(parents=True, exist_ok=True)
-                if main_doc is not None:
-                    doc = main_doc.copy_to(snapshot, slot.world_path)
-                else:
-                    doc = Document.create(snapshot, slot.world_path, back_refs=False)
-            else:
-                doc.save(snapshot)
-            slot.write_note(original, snapshot.title)
-            return doc
-
-        job = self.autosaver.submit("autosave", run)
-        self._autosave_job = job.id
-        job.meta["marker"] = marker
-
-    def _autosave_ended(self, job_id: int) -> None:
-        job = self.autosaver.jobs.pop(job_id, None)
-        if job is None or job_id != self._autosave_job:
-            return
-        self._autosave_job = None
-        if job.state.value == "finished":
-            self.recovery_document = job.result
-            self._autosaved_index = job.meta["marker"]
-        elif job.state.value == "failed":
-            log.error("autosave failed: %s", job.error)
-        if self._autosave_pending:
-            self._autosave_pending = False
-            self.autosave()
+        self.autosaver.request(self.world, self.document, self.path, marker)
 
     def wait_for_autosave(self, timeout: float = 30.0) -> None:
-        job = self.autosaver.jobs.get(self._autosave_job) if self._autosave_job else None
-        if job is not None and job.future is not None:
-            try:
-                job.future.result(timeout=timeout)
-            except Exception:  # noqa: BLE001 — its failure is reported by the job
-                pass
-            QApplication.processEvents()
+        self.autosaver.wait(timeout)
 
     def offer_recovery(self) -> bool:
         """At start: offer the newest recovery file left by a crash. True if recovered."""
@@ -849,9 +786,7 @@ class MainWindow(QMainWindow):
         self.jobs.shutdown()
         self.previews.shutdown()
         self.autosave_timer.stop()
-        self.wait_for_autosave()
         self.autosaver.shutdown()
-        self._reset_recovery()
         if getattr(self, "_recovered_from", None) is not None:
             self._recovered_from.close()
             for f in self._recovered_files:

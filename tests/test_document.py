@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from editor import document, images
-from editor.document import Document, WorldFileError
+from editor.document import WorldFileError
 from editor.model import ImageRef, Scene
 
 from conftest import noisy_pano

@@ -13,7 +13,6 @@ from PySide6.QtCore import QPoint, QPointF, Qt  # noqa: E402
 
 from editor import restore, spawn  # noqa: E402
 from editor.app import MainWindow  # noqa: E402
-from editor.compare import CompareDialog  # noqa: E402
 from editor.document import Document  # noqa: E402
 from editor.jobs import JobManager, JobState  # noqa: E402
 from editor.pano_view import Hotspot, PanoView  # noqa: E402
@@ -225,7 +224,7 @@ def test_autosave_and_recovery_after_a_crash(qtbot, tmp_path, small_demo_pano):
     crashed.wait_for_autosave()
     crashed.autosave()  # (the timer's job)
     crashed.wait_for_autosave()
-    qtbot.waitUntil(lambda: crashed._autosave_job is None, timeout=5000)
+    qtbot.waitUntil(lambda: not crashed.autosaver.busy, timeout=5000)
     assert crashed.recovery.world_path.exists()
     # The "crash": the window is never closed cleanly. A new session starts.
     dialogs = ScriptedDialogs()
@@ -239,7 +238,7 @@ def test_autosave_and_recovery_after_a_crash(qtbot, tmp_path, small_demo_pano):
     dialogs.paths = [str(out)]
     assert fresh.save()
     fresh.close()
-    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.shutdown()
+    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.jobs.shutdown()
     world, doc = Document.open(out)
     assert world.scenes["s2"].title == "Precious"
     doc.close()

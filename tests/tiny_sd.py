@@ -50,7 +50,6 @@ def _save(model, path: Path):
 
 
 def build(folder: Path, dialect: str = "diffusers", seed: int = 0, dim: int = 8) -> Path:
-    import onnx
     from onnx import TensorProto as T
     from onnx import helper as h
     from onnx import numpy_helper as nh
