@@ -93,7 +93,9 @@ def main():
             app.processEvents()
         worst, p99, secs = heartbeat(app, window)
         print(f"editor responsiveness — {machine()}")
-        print(f"  4 spawns of 2048×1024 (warp + classical + add + autosave) in {secs:.1f} s:")
+        from editor.restore import resolve_backend
+        print(f"  4 spawns of 2048×1024 (warp + {resolve_backend('auto')} restoration + add + "
+              f"autosave) in {secs:.1f} s:")
         print(f"  worst event-loop stall {worst} ms, 99th percentile {p99:.0f} ms "
               f"(target < 50 ms)")
 
