@@ -232,6 +232,7 @@ WEB_PAGE = """<!doctype html>
 <div id="unroll-status" role="status"></div>
 <script id="unroll-world" type="application/json">{world}</script>
 <script src="unroll-viewer.js"></script>
+<script src="{first}"></script>
 </body>
 </html>
 """
@@ -251,8 +252,12 @@ def _web(world, writer, max_width, progress, cancel):
         levels[scene.id] = entries
     for asset in ("unroll-viewer.js", "unroll-viewer.css"):
         writer.write(asset, resource(f"web/{asset}").read_bytes())
-    page = WEB_PAGE.format(title=html.escape(world.title),
-                           world=json_for_html(world_json(world, levels)))
+    data = world_json(world, levels)
+    # The start scene's panorama loads with the page (a level most devices can hold).
+    start_levels = levels[data["start"]]
+    first = next((l for l in start_levels if l["width"] <= 4096), start_levels[-1])["file"]
+    page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data),
+                           first=html.escape(first))
     writer.write("index.html", page)
 
 

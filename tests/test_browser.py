@@ -48,7 +48,7 @@ class Page:
         self.page.on("request", lambda r: self.requests.append(r.url))
         self.page.on("dialog", lambda d: (self.dialogs.append(d.message), d.dismiss()))
         self.page.goto(url)
-        self.page.wait_for_function("document.body.dataset.scene !== undefined")
+        self.page.wait_for_function("document.readyState === 'complete'")
         time.sleep(0.3)
 
     def screenshot(self):
@@ -137,3 +137,61 @@ def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
     expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, 0.0, 90.0, 800, 500)
     band = (slice(200, 300), slice(450, 600))
     assert np.abs(img[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 15
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory, bundle):
+    """Pannellum and Marzipano exports behind a loopback web server (they need http)."""
+    import functools
+    import http.server
+    import threading
+    world, _ = bundle
+    root = tmp_path_factory.mktemp("served")
+    for fmt in ("pannellum", "marzipano"):
+        export.export_world(world, root / fmt, fmt)
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(root))
+    handler.log_message = lambda *a: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield world, f"http://127.0.0.1:{server.server_address[1]}"
+    server.shutdown()
+    server.server_close()
+
+
+def real_errors(page):
+    return [e for e in page.errors if "favicon" not in e and "404" not in e]
+
+
+def test_marzipano_export_runs_in_marzipano(browser, served):
+    world, base = served
+    page = Page(browser, f"{base}/marzipano/index.html")
+    try:
+        time.sleep(1.0)
+        shot = page.screenshot()
+        assert shot.std() > 10
+        # Marzipano's fov is vertical: 90° here is a 116° horizontal view on 800×500.
+        expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, 0.0, 116.0, 800, 500)
+        band = (slice(200, 300), slice(300, 500))
+        assert np.abs(shot[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 15
+        hotspot = page.page.locator('button.link-hotspot[data-scene="s2"]')
+        box = hotspot.bounding_box()
+        assert box["y"] > 250  # on the floor: Marzipano's positive pitch looks down
+        hotspot.click()
+        page.page.wait_for_function("document.body.dataset.scene === 's2'", timeout=5000)
+        assert not real_errors(page), page.errors
+    finally:
+        page.close()
+
+
+def test_pannellum_export_runs_in_pannellum(browser, served):
+    world, base = served
+    page = Page(browser, f"{base}/pannellum/index.html")
+    try:
+        page.page.wait_for_selector(".pnlm-hotspot-base", timeout=10000)
+        time.sleep(0.5)
+        assert page.screenshot().std() > 10
+        assert page.page.locator(".pnlm-title-box").text_content() == "Start"
+        assert not real_errors(page), page.errors
+    finally:
+        page.close()

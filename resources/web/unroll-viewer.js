@@ -96,12 +96,18 @@
 
   window.UnrollViewer = {
     image: function (id, width, uri) {
-      var img = new Image();
+      // A document image: while the page loads, it holds the load event until decoded.
+      var img = document.createElement("img");
+      img.hidden = true;
+      img.alt = "";
       img.onload = function () {
+        if (images[id] && images[id].width >= img.width) return;
         images[id] = img;
         (waiting[id] || []).forEach(function (f) { f(img); });
         delete waiting[id];
+        img.remove();
       };
+      document.body.appendChild(img);
       img.src = uri;
     }
   };
@@ -110,9 +116,10 @@
     if (images[id]) { done(images[id]); return; }
     var first = !waiting[id];
     (waiting[id] = waiting[id] || []).push(done);
-    if (first) {
+    var file = level(scenes[id]).file;
+    if (first && !document.querySelector('script[src="' + file + '"]')) {
       var s = document.createElement("script");
-      s.src = level(scenes[id]).file;
+      s.src = file;
       document.head.appendChild(s);
     }
   }
@@ -297,7 +304,7 @@
       });
       makeHotspots();
       drawMinimap();
-      redraw();
+      draw();  // at once: the first frame is there by the time the page has loaded
       linksFrom(id).forEach(function (l) { if (scenes[l.to]) load(l.to, function () {}); });
     });
   }
