@@ -92,6 +92,19 @@ def _to_bgr8(im: Image.Image) -> np.ndarray:
     return np.ascontiguousarray(rgb[:, :, ::-1])
 
 
+def load_tile(path: str | os.PathLike, max_pixels: int = PIXEL_LIMIT) -> np.ndarray:
+    """Read any image file (no aspect rule) as 8-bit BGR, with the same size checks."""
+    width, height, _ = probe(path)
+    if width * height > max_pixels:
+        raise ImageLoadError(f"{path}: the image is {width}×{height}, above the limit")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            return _to_bgr8(im)
+    except (OSError, ValueError, SyntaxError) as exc:
+        raise ImageLoadError(f"{path}: the image is damaged or truncated ({exc})") from None
+
+
 def from_array(array: np.ndarray, what: str = "panorama") -> np.ndarray:
     """Normalise an in-memory image to 8-bit BGR with the same rules as files."""
     if not isinstance(array, np.ndarray) or array.ndim not in (2, 3) or array.size == 0:

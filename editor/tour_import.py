@@ -30,6 +30,7 @@ import zipfile
 from collections import deque
 from pathlib import Path, PurePosixPath
 
+import cv2
 import numpy as np
 
 from . import PIXEL_LIMIT, gpano, images
@@ -437,6 +438,35 @@ def from_unroll_bundle(root: Path, page: str, what: str) -> World:
     return world
 
 
+def _marzipano_cube(root: Path, scene: dict, what: str) -> np.ndarray | None:
+    """The panorama of a Marzipano Tool scene, from its largest level of cube tiles."""
+    from .cubemap import FACES, equirect_from_faces
+    levels = scene.get("levels") or []
+    base = root / "tiles" / str(scene.get("id"))
+    if not levels or not base.is_dir():
+        return None
+    z = max(range(len(levels)), key=lambda i: int(levels[i].get("size", 0)))
+    size, tile = int(levels[z]["size"]), int(levels[z].get("tileSize", levels[z]["size"]))
+    if not (0 < tile <= size <= 16384) or size % tile:
+        raise TourImportError(f"{what}: scene {scene.get('id')!r} has an unusable level "
+                              f"{levels[z]}")
+    faces = {}
+    for f in FACES:
+        face = np.zeros((size, size, 3), np.uint8)
+        for y in range(size // tile):
+            for x in range(size // tile):
+                rel = f"tiles/{scene['id']}/{z}/{f}/{y}/{x}.jpg"
+                try:
+                    img = images.load_tile(_inside(root, rel, what))
+                except images.ImageLoadError as exc:
+                    raise TourImportError(f"{what}: {exc}") from None
+                if img.shape[:2] != (tile, tile):
+                    img = cv2.resize(img, (tile, tile), interpolation=cv2.INTER_AREA)
+                face[y * tile:(y + 1) * tile, x * tile:(x + 1) * tile] = img
+        faces[f] = face
+    return equirect_from_faces(faces, 4 * size)
+
+
 def from_marzipano(data_js: str, root: Path, what: str) -> World:
     m = re.search(r"APP_DATA\s*=\s*{", data_js)
     if not m:
@@ -445,14 +475,16 @@ def from_marzipano(data_js: str, root: Path, what: str) -> World:
     b = _Builder(str(data.get("name") or root.name or "Imported"))
     for sc in data.get("scenes", []):
         sid = str(sc.get("id"))
-        rel = sc.get("equirect") or f"images/{sid}.jpg"
-        if not (root / rel).is_file():
-            raise TourImportError(f"{what}: scene {sid!r} has no equirectangular image "
-                                  f"({rel}); cube-tiled Marzipano tours are not supported")
-        try:
-            pano = load_gpano_image(_inside(root, rel, what))
-        except images.ImageLoadError as exc:
-            raise TourImportError(f"{what}: scene {sid!r}: {exc}") from None
+        pano = _marzipano_cube(root, sc, what)
+        if pano is None:
+            rel = sc.get("equirect") or f"images/{sid}.jpg"
+            if not (root / rel).is_file():
+                raise TourImportError(f"{what}: scene {sid!r} has neither cube tiles "
+                                      f"(tiles/{sid}/…) nor an equirectangular image ({rel})")
+            try:
+                pano = load_gpano_image(_inside(root, rel, what))
+            except images.ImageLoadError as exc:
+                raise TourImportError(f"{what}: scene {sid!r}: {exc}") from None
         b.add(sid, str(sc.get("name") or sid), pano, "import:marzipano")
         for h in sc.get("linkHotspots", []):
             b.link(sid, str(h["target"]), math.degrees(float(h["yaw"])))

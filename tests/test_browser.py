@@ -164,19 +164,25 @@ def real_errors(page):
 
 
 def test_marzipano_export_runs_in_marzipano(browser, served):
+    """Marzipano itself renders our cube tiles as our own renderer sees the panorama."""
+    import math
     world, base = served
     page = Page(browser, f"{base}/marzipano/index.html")
     try:
         time.sleep(1.0)
-        shot = page.screenshot()
-        assert shot.std() > 10
-        # Marzipano's fov is vertical: 90° here is a 116° horizontal view on 800×500.
-        expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, 0.0, 116.0, 800, 500)
-        band = (slice(200, 300), slice(300, 500))
-        assert np.abs(shot[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 15
         hotspot = page.page.locator('button.link-hotspot[data-scene="s2"]')
-        box = hotspot.bounding_box()
-        assert box["y"] > 250  # on the floor: Marzipano's positive pitch looks down
+        assert hotspot.bounding_box()["y"] > 250  # on the floor: Marzipano's + pitch is down
+        page.page.add_style_tag(content=".link-hotspot, #title { display: none !important; }")
+        pano = world.scenes["s1"].panorama.get()
+        hfov = math.degrees(2 * math.atan(math.tan(math.radians(45)) * 800 / 500))
+        for yaw, pitch in [(0, 0), (90, 0), (200, 10), (30, 70), (-40, -80)]:
+            page.page.evaluate(f"tour.scenes.s1.view.setParameters({{yaw: {math.radians(yaw)}, "
+                               f"pitch: {-math.radians(pitch)}, fov: {math.pi / 2}}})")
+            time.sleep(0.6)
+            shot = page.screenshot().astype(int)
+            expected = perspective_view(pano, yaw, pitch, hfov, 800, 500)
+            assert np.abs(shot - expected).mean() < 4, (yaw, pitch)  # faces oriented right
+        page.page.locator("style").last.evaluate("s => s.remove()")
         hotspot.click()
         page.page.wait_for_function("document.body.dataset.scene === 's2'", timeout=5000)
         assert not real_errors(page), page.errors

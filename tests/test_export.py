@@ -104,6 +104,9 @@ def test_marzipano_data_fields(tmp_path, tour_world):
     s1 = data["scenes"][0]
     assert s1["id"] == "s1" and s1["name"] == "Start"
     assert set(s1["initialViewParameters"]) == {"yaw", "pitch", "fov"}
+    assert s1["faceSize"] == 512 and s1["levels"][0]["fallbackOnly"]
+    assert (out / "tiles" / "s1" / "1" / "f" / "0" / "0.jpg").is_file()
+    assert (out / "tiles" / "s1" / "preview.jpg").is_file()
     h = next(h for h in s1["linkHotspots"] if h["target"] == "s3")
     assert h["yaw"] == pytest.approx(math.pi / 2) and h["pitch"] > 0  # Marzipano: + is down
     assert set(h) == {"yaw", "pitch", "rotation", "target"}
