@@ -26,11 +26,12 @@ from .autosave import Autosaver
 from .bridge import WorldBridge
 from .cache import ImageBudget
 from .commands import (AddSceneCommand, ConnectCommand, DisconnectCommand, RemoveSceneCommand,
+                       SetWorldCommand,
                        SetStartCommand, UpdateSceneCommand)
 from .compare import CompareDialog
 from .document import Document, WorldFileError
 from .grid_view import GridView
-from .inspector import SceneInspector, SpawnPanel
+from .inspector import SceneInspector, SpawnPanel, WorldPanel
 from .jobs import JobManager
 from .jobs_panel import JobsPanel
 from .model import ImageRef, Lineage, Scene, World
@@ -116,10 +117,12 @@ class MainWindow(QMainWindow):
 
         self.spawn_panel = SpawnPanel()
         self.inspector = SceneInspector()
+        self.world_panel = WorldPanel()
         side = QWidget()
         col = QVBoxLayout(side)
         col.addWidget(self.spawn_panel)
         col.addWidget(self.inspector)
+        col.addWidget(self.world_panel)
         col.addStretch(1)
         scroll = QScrollArea()
         scroll.setWidget(side)
@@ -239,6 +242,8 @@ class MainWindow(QMainWindow):
         self.inspector.compareRequested.connect(self.compare)
         self.inspector.rerunRequested.connect(self.rerun_restoration)
         self.inspector.keepVersionRequested.connect(self.keep_version)
+        self.world_panel.changeRequested.connect(
+            lambda values: self.push(SetWorldCommand(self.world, **values)))
         self.undo_stack.cleanChanged.connect(self._update_title)
         self.undo_stack.indexChanged.connect(self._update_title)
         self.jobs.jobEnded.connect(self._job_ended)
@@ -259,6 +264,7 @@ class MainWindow(QMainWindow):
         self.bridge.detach()
         self.bridge = WorldBridge(world, self)
         self.bridge.changed.connect(self._update_title)
+        self.bridge.worldChanged.connect(self._world_settings_changed)
         self.grid.set_bridge(self.bridge)
         self.undo_stack.clear()
         self.candidates.clear()
@@ -267,6 +273,8 @@ class MainWindow(QMainWindow):
             old_doc.close()
         self.autosaver.reset()
         self._modified_without_undo = modified
+        self.world_panel.show_world(world)
+        self.spawn_panel.height.setValue(world.camera_height)
         self.grid.select(world.start, center=True)
         QTimer.singleShot(0, self.grid.fit_all)
         if world.start is None:
@@ -274,6 +282,12 @@ class MainWindow(QMainWindow):
         self._update_title()
         if self.path:
             self._add_recent(self.path)
+
+    def _world_settings_changed(self, field: str) -> None:
+        self.world_panel.show_world(self.world)
+        if field == "camera_height":
+            self.spawn_panel.height.setValue(self.world.camera_height)
+            self.show_scene(self.grid.current() or "")  # hotspots stand on the floor
 
     def is_modified(self) -> bool:
         return not self.undo_stack.isClean() or self._modified_without_undo

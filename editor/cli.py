@@ -99,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="txt2img seed")
     p.add_argument("--guidance", type=float, default=7.5, help="txt2img guidance scale")
     p.add_argument("--negative-prompt", default="", help="txt2img negative prompt")
+    p.add_argument("--camera-height", type=float, default=None,
+                   help="the world's default floor camera height (0..1, default 0.3)")
     p.add_argument("--force", action="store_true", help="replace an existing file")
 
     p = sub.add_parser("spawn", help="warp + restore + add a linked neighbour; prints its id")
@@ -225,6 +227,8 @@ def cmd_new(args) -> int:
         world = spawn.demo_world(args.width, title=args.title or "Demo world")
         if args.prompt is not None:
             world.prompt = args.prompt
+    if args.camera_height is not None:
+        world.set_camera_height(args.camera_height)
     _saved(document.save_world, world, path).close()
     print(f"created {path} with scene {world.start}")
     return 0

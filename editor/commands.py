@@ -76,18 +76,20 @@ class SetStartCommand(QUndoCommand):
 
 
 class SetWorldCommand(QUndoCommand):
-    def __init__(self, world: World, title: str | None = None, prompt: str | None = None):
-        super().__init__("Edit world")
+    """Change the world's title, prompt or default camera height."""
+
+    SETTERS = {"title": "set_title", "prompt": "set_prompt", "camera_height": "set_camera_height"}
+
+    def __init__(self, world: World, **values):
+        super().__init__("Edit world settings")
         self.world = world
-        self.new = (title if title is not None else world.title,
-                    prompt if prompt is not None else world.prompt)
-        self.old = (world.title, world.prompt)
+        self.new = {k: v for k, v in values.items() if v is not None}
+        self.old = {k: getattr(world, k) for k in self.new}
 
     def _apply(self, values):
-        if values[0] != self.world.title:
-            self.world.set_title(values[0])
-        if values[1] != self.world.prompt:
-            self.world.set_prompt(values[1])
+        for key, value in values.items():
+            if getattr(self.world, key) != value:
+                getattr(self.world, self.SETTERS[key])(value)
 
     def redo(self):
         self._apply(self.new)

@@ -191,6 +191,42 @@ class SpawnPanel(QGroupBox):
         return kind, (round(self.height.value(), 3) if kind == "floor" else None)
 
 
+class WorldPanel(QGroupBox):
+    """The world's title, default prompt and default floor camera height."""
+
+    changeRequested = Signal(dict)
+
+    def __init__(self, parent=None):
+        super().__init__("World", parent)
+        form = QFormLayout(self)
+        self.title = QLineEdit()
+        self.prompt = QLineEdit()
+        self.prompt.setPlaceholderText("used by prompt-driven restoration and new scenes")
+        self.height = QDoubleSpinBox()
+        self.height.setRange(0.05, 0.95)
+        self.height.setSingleStep(0.05)
+        self.height.setToolTip("Default camera height above the floor (floor proxy, walking)")
+        form.addRow("Title", self.title)
+        form.addRow("Prompt", self.prompt)
+        form.addRow("Camera height", self.height)
+        self.title.editingFinished.connect(lambda: self._edited("title", self.title))
+        self.prompt.editingFinished.connect(lambda: self._edited("prompt", self.prompt))
+        self.height.editingFinished.connect(
+            lambda: self.changeRequested.emit({"camera_height": round(self.height.value(), 3)}))
+
+    def _edited(self, key, edit):
+        if edit.isModified():
+            edit.setModified(False)
+            self.changeRequested.emit({key: edit.text()})
+
+    def show_world(self, world: World) -> None:
+        self.title.setText(world.title)
+        self.prompt.setText(world.prompt)
+        self.height.blockSignals(True)
+        self.height.setValue(world.camera_height)
+        self.height.blockSignals(False)
+
+
 class SceneInspector(QGroupBox):
     """Title, prompt, position and lineage of the selected scene."""
 

@@ -234,6 +234,14 @@ class World:
         self.prompt = str(prompt)
         self._emit(kind="world_changed", field="prompt")
 
+    def set_camera_height(self, height: float) -> None:
+        """The floor proxy's default camera height for this world (0 < h < 1)."""
+        height = float(height)
+        if not 0.0 < height < 1.0:
+            raise WorldError(f"camera height must be in (0, 1), got {height}")
+        self.camera_height = height
+        self._emit(kind="world_changed", field="camera_height")
+
     def set_start(self, scene_id: str | None) -> None:
         if scene_id is not None:
             self.scene(scene_id)

@@ -458,3 +458,18 @@ def test_export_in_a_job_and_import_tour(qtbot, window, tmp_path):
     (tmp_path / "bad.json").write_text("{nope")
     assert not window.import_tour(tmp_path / "bad.json")
     assert "bad.json" in window.dialogs_script.errors[-1][1]
+
+
+def test_world_settings_are_undoable(qtbot, window):
+    panel = window.world_panel
+    panel.title.setText("Crystal caves")
+    panel.title.setModified(True)
+    panel.title.editingFinished.emit()
+    panel.height.setValue(0.45)
+    panel.height.editingFinished.emit()
+    assert window.world.title == "Crystal caves" and window.world.camera_height == 0.45
+    assert window.spawn_panel.height.value() == pytest.approx(0.45)
+    window.undo_stack.undo()
+    window.undo_stack.undo()
+    assert window.world.title == "GUI world" and window.world.camera_height == 0.3
+    assert panel.title.text() == "GUI world"
