@@ -387,16 +387,13 @@ class MainWindow(QMainWindow):
         request = spawn.SpawnRequest(parent_id, round(yaw % 360.0, 3), round(step, 4), proxy,
                                      height, self.spawn_panel.settings(self.world),
                                      cell=tuple(cell) if cell is not None else None)
-        try:
-            pano = parent.panorama.get()
-        except (WorldFileError, OSError) as exc:
-            self.dialogs.error("Spawn", str(exc))
-            return None
+        source = parent.panorama  # decoded in the worker if it is not in memory yet
+
+        def run(progress, cancel):
+            return spawn.spawn_scene(source.get(), request, progress, cancel)
+
         job = self.jobs.submit(f"Spawn from {parent.title} → yaw {request.yaw:.0f}°, "
-                               f"step {request.step:.2f}",
-                               lambda progress, cancel: spawn.spawn_scene(pano, request, progress,
-                                                                          cancel),
-                               kind="spawn")
+                               f"step {request.step:.2f}", run, kind="spawn")
         factor = step / max(self.spawn_panel.step.value(), 1e-6)
         self.grid.add_placeholder(job.id, parent_id, request.yaw, factor, request.cell,
                                   "Spawning…")
@@ -434,11 +431,12 @@ class MainWindow(QMainWindow):
         if scene is None or scene.distorted is None or scene.stretch is None:
             return
         settings = self.spawn_panel.settings(self.world)
-        distorted, stretch = scene.distorted.get(), scene.stretch.get()
+        distorted, stretch = scene.distorted, scene.stretch
         backend = resolve_backend(settings.backend)
 
         def run(progress, cancel):
-            return get_restorer(backend).restore(distorted, stretch, settings, progress, cancel)
+            return get_restorer(backend).restore(distorted.get(), stretch.get(), settings,
+                                                 progress, cancel)
 
         job = self.jobs.submit(f"Restore {scene.title} again ({backend})", run, kind="restore")
         job.meta["on_done"] = lambda image: self._candidate_ready(sid, image, backend, settings)
