@@ -260,3 +260,54 @@ def test_atomic_save_survives_kill_9_at_random_moments(tmp_path):
         assert any(s.startswith("x") for s in world.scenes) == bool(n % 2)
         doc.close()
     assert kills == 25
+
+
+class FailingConnection:
+    """Wraps a connection; the k-th execute/executemany raises a disk I/O error."""
+
+    def __init__(self, conn, fail_at):
+        self.conn, self.fail_at, self.calls = conn, fail_at, 0
+
+    def _tick(self, sql):
+        self.calls += 1
+        if self.calls == self.fail_at and not sql.startswith("ROLLBACK"):
+            raise sqlite3.OperationalError("disk I/O error (injected)")
+
+    def execute(self, sql, *args):
+        self._tick(sql)
+        return self.conn.execute(sql, *args)
+
+    def executemany(self, sql, *args):
+        self._tick(sql)
+        return self.conn.executemany(sql, *args)
+
+    @property
+    def in_transaction(self):
+        return self.conn.in_transaction
+
+
+def test_an_io_error_at_any_step_of_a_save_changes_nothing(tmp_path, small_world):
+    path = tmp_path / "w.world"
+    document.save_world(small_world, path).close()
+    reference = path.read_bytes()
+    k = 1
+    while True:
+        world, doc = document.open_world(path)
+        world.update_scene("s2", title="changed", panorama=ImageRef(noisy_pano(128)))
+        world.remove_scene("s3")
+        failing = FailingConnection(doc._conn, k)
+        try:
+            doc._save_into(failing, world)
+        except sqlite3.OperationalError:
+            pass
+        else:
+            doc.close()
+            break  # k is past the last statement: the save went through
+        doc.close()
+        assert path.read_bytes() == reference, f"failure at statement {k} changed the file"
+        again, d = document.open_world(path)
+        assert again.scenes["s2"].title != "changed" and "s3" in again.scenes
+        d.close()
+        k += 1
+    assert k > 5  # the save has several statements, and each one was made to fail
+    assert sorted(os.listdir(tmp_path)) == ["w.world"]

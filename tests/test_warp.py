@@ -250,3 +250,23 @@ def test_perspective_view_across_seam_and_pole():
         view = warp.perspective_view(pano, yaw, pitch, 100.0, 64, 48)
         d = warp.view_directions(yaw, pitch, 100.0, 64, 48)
         assert np.abs(view - (0.5 + 0.4 * d)).max() < 0.02
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(yaw=st.floats(-720, 720, allow_nan=False), step=st.floats(0, 0.99),
+       floor=st.booleans(), height=st.floats(0.05, 0.95))
+def test_any_move_gives_finite_maps_and_a_positive_stretch(yaw, step, floor, height):
+    shape = (32, 64)
+    proxy = "floor" if floor else "sphere"
+    h = height if floor else None
+    src_yaw, src_pitch = warp.source_directions(shape, yaw, step, proxy, h)
+    s = warp.stretch_map(shape, yaw, step, proxy, h)
+    assert np.isfinite(src_yaw).all() and np.isfinite(src_pitch).all()
+    assert np.isfinite(s).all() and (s > 0).all()
+    assert (np.abs(src_pitch) <= 90.0001).all()
+    out = warp.warp_panorama(gradient_pano(32), yaw, step, proxy, h)
+    assert out.shape == (32, 64, 3) and out.dtype == np.uint8
