@@ -3,7 +3,14 @@ import os
 import numpy as np
 import pytest
 
+import tempfile
+
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+# Keep the tests out of the user's settings (Open Recent) and recovery folder.
+_SANDBOX = tempfile.mkdtemp(prefix="unroll-tests-")
+os.environ["XDG_CONFIG_HOME"] = os.path.join(_SANDBOX, "config")
+os.environ["XDG_DATA_HOME"] = os.path.join(_SANDBOX, "data")
+os.environ["UNROLL_RECOVERY_DIR"] = os.path.join(_SANDBOX, "recovery")
 
 
 @pytest.fixture(scope="session")
