@@ -177,13 +177,24 @@ def parse_js_object(literal: str, what: str):
     def no_constant(value):
         raise TourImportError(f"{what}: {value} is not allowed")
     try:
-        data = json5.loads(literal, parse_constant=no_constant)
+        data = json5.loads(literal, parse_constant=no_constant,
+                           object_pairs_hook=lambda pairs: _unique(pairs, what))
     except TourImportError:
         raise
     except Exception as exc:  # noqa: BLE001 — json5 raises ValueError subclasses and others
         raise TourImportError(f"{what}: not a readable object literal ({exc})") from None
     _reject_non_finite(data, what)
     return data
+
+
+def _unique(pairs, what):
+    """An object without duplicate keys (JSON parsers silently keep the last one)."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise TourImportError(f"{what}: the key {key!r} appears twice in one object")
+        out[key] = value
+    return out
 
 
 def _reject_non_finite(value, what):
@@ -410,8 +421,9 @@ def from_pannellum(config: dict, root: Path, what: str) -> World:
 def from_unroll_bundle(root: Path, page: str, what: str) -> World:
     m = re.search(r'<script id="unroll-world" type="application/json">(.*?)</script>', page,
                   re.S)
-    data = json.loads(m.group(1), parse_constant=lambda c: (_ for _ in ()).throw(
-        TourImportError(f"{what}: {c} is not allowed")))
+    if not m:
+        raise TourImportError(f"{what}: the page holds no Unroll world data")
+    data = parse_js_object(m.group(1), what)
     b = _Builder(str(data.get("title", "Imported")))
     b.world.prompt = str(data.get("prompt", ""))
     b.world.camera_height = float(data.get("camera_height", 0.3))

@@ -115,6 +115,9 @@ def test_nan_and_garbage_json(tmp_path):
     (tmp_path / "nan.json").write_text('{"scenes": {"a": {"yaw": NaN}}}')
     with pytest.raises(TourImportError, match="NaN"):
         tour_import.import_tour(tmp_path / "nan.json")
+    (tmp_path / "dup.json").write_text('{"scenes": {"a": {}, "a": {}}}')
+    with pytest.raises(TourImportError, match="appears twice"):
+        tour_import.import_tour(tmp_path / "dup.json")
     (tmp_path / "junk.json").write_text("{{{ not json")
     with pytest.raises(TourImportError, match="junk.json"):
         tour_import.import_tour(tmp_path / "junk.json")
