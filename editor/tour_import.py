@@ -20,7 +20,6 @@ directions are placed off-grid at their yaw.
 from __future__ import annotations
 
 import base64
-import json
 import math
 import re
 import shutil
