@@ -9,8 +9,8 @@ Mouse: click selects; drag a scene to move it to another cell; Ctrl+drag from a
 scene to an empty cell, or click a "+" cell next to the selection, spawns a
 neighbour there (yaw and step from the offset); Shift+drag from one scene to
 another connects them; Alt+click on empty space spawns off-grid in that
-direction; drag on the background pans; the wheel zooms. Keys: Delete, F2
-(rename), F (fit all), Home (go to the start scene).
+direction; drag on the background pans; the wheel zooms. Keys: arrows (select the
+neighbour that way), Delete, F2 (rename), F (fit all), Home (the start scene).
 """
 
 from __future__ import annotations
@@ -527,12 +527,31 @@ class GridView(QGraphicsView):
             self.fit_all()
         elif key == Qt.Key_Home and self.world.start:
             self.select(self.world.start, center=True)
+        elif key in (Qt.Key_Left, Qt.Key_Right, Qt.Key_Up, Qt.Key_Down) and sid:
+            self._step_selection(sid, {Qt.Key_Left: (-1, 0), Qt.Key_Right: (1, 0),
+                                       Qt.Key_Up: (0, -1), Qt.Key_Down: (0, 1)}[key])
         elif key in (Qt.Key_Plus, Qt.Key_Equal):
             self.zoom(1.25)
         elif key == Qt.Key_Minus:
             self.zoom(0.8)
         else:
             super().keyPressEvent(event)
+
+    def _step_selection(self, sid: str, delta: tuple[int, int]) -> None:
+        """Arrow keys: select the nearest scene in that direction on the grid."""
+        here = self.nodes[sid].pos()
+        best, best_d = None, None
+        for other, node in self.nodes.items():
+            d = node.pos() - here
+            along = d.x() * delta[0] + d.y() * delta[1]
+            if other == sid or along <= 1:
+                continue
+            across = abs(d.x() * delta[1]) + abs(d.y() * delta[0])
+            score = along + 2 * across
+            if best_d is None or score < best_d:
+                best, best_d = other, score
+        if best is not None:
+            self.select(best, center=True)
 
     def contextMenuEvent(self, event):
         item = self.itemAt(event.pos())

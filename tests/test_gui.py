@@ -473,3 +473,16 @@ def test_world_settings_are_undoable(qtbot, window):
     window.undo_stack.undo()
     assert window.world.title == "GUI world" and window.world.camera_height == 0.3
     assert panel.title.text() == "GUI world"
+
+
+def test_arrow_keys_walk_the_grid_selection(qtbot, window):
+    for yaw in (0.0, 90.0):
+        window.spawn("s1", yaw, 0.3)
+    wait_jobs(qtbot, window)
+    window.grid.select("s1")
+    window.grid.setFocus()
+    qtbot.keyClick(window.grid, Qt.Key_Up)
+    assert window.grid.current() == "s2"  # north is up
+    qtbot.keyClick(window.grid, Qt.Key_Down)
+    qtbot.keyClick(window.grid, Qt.Key_Right)
+    assert window.grid.current() == "s3"
