@@ -81,6 +81,7 @@ class Dialogs:
         return text if ok else None
 
 
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp")
 IMAGE_FILTER = "Panoramas (*.jpg *.jpeg *.png *.webp *.tif *.tiff *.bmp);;All files (*)"
 WORLD_FILTER = "Unroll worlds (*.world)"
 
@@ -833,7 +834,13 @@ def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
     window.show()
     recovered = window.offer_recovery()
     if not recovered:
-        if path:
+        if path and Path(path).suffix.lower() in IMAGE_SUFFIXES:
+            try:  # `unroll pano.jpg`: a new world on that panorama
+                window.set_world(spawn.world_from_image(path), modified=True)
+            except images.ImageLoadError as exc:
+                window.dialogs.error("Cannot use this image", str(exc))
+                return 1
+        elif path:
             if not window.open(path):
                 return 1
         else:

@@ -1,7 +1,8 @@
 """Entry point: `unroll` (and `python -m editor`).
 
 With a subcommand it runs headless (see `editor.cli`); otherwise it opens the
-editor window on FILE.world, or on the built-in demo world.
+editor window on FILE.world, on a new world made from a panorama image, or on
+the built-in demo world.
 """
 
 from __future__ import annotations
