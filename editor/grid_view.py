@@ -22,7 +22,7 @@ from PySide6.QtCore import QLineF, QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import (QAction, QColor, QFont, QImage, QPainter, QPainterPath,
                            QPen, QPixmap)
 from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject,
-                               QGraphicsScene, QGraphicsView, QMenu)
+                               QGraphicsScene, QGraphicsView, QMenu, QWidget)
 
 from .bridge import WorldBridge
 from .model import CARDINALS, Scene, yaw_of_cell_offset
@@ -249,6 +249,71 @@ class GhostCell(QGraphicsObject):
             self.grid.request_spawn_at(self.parent_id, self.cell)
 
 
+class GridMinimap(QWidget):
+    """An overview of the whole grid in the corner: scenes, links, the visible area.
+
+    Click or drag in it to move the view there. Drawn from node positions only (no
+    thumbnails), so it stays cheap for large worlds.
+    """
+
+    SIZE = 150
+
+    def __init__(self, grid: "GridView"):
+        super().__init__(grid)
+        self.grid = grid
+        self.setFixedSize(self.SIZE, self.SIZE)
+        self.setCursor(Qt.PointingHandCursor)
+        self.setToolTip("Overview: click or drag to move the view")
+
+    def _frame(self):
+        view = self.grid.mapToScene(self.grid.viewport().rect()).boundingRect()
+        rect = self.grid.scene().itemsBoundingRect().adjusted(-CELL / 2, -CELL / 2, CELL / 2,
+                                                              CELL / 2).united(view)
+        scale = min((self.width() - 8) / max(rect.width(), 1), (self.height() - 8) / max(rect.height(), 1))
+        ox = (self.width() - rect.width() * scale) / 2 - rect.left() * scale
+        oy = (self.height() - rect.height() * scale) / 2 - rect.top() * scale
+        return scale, ox, oy
+
+    def paintEvent(self, event):
+        p = QPainter(self)
+        p.setRenderHint(QPainter.Antialiasing)
+        p.setBrush(QColor(12, 13, 16, 210))
+        p.setPen(QPen(QColor(90, 95, 105), 1))
+        p.drawRoundedRect(QRectF(self.rect()).adjusted(0.5, 0.5, -0.5, -0.5), 6, 6)
+        scale, ox, oy = self._frame()
+
+        def at(pt: QPointF) -> QPointF:
+            return QPointF(pt.x() * scale + ox, pt.y() * scale + oy)
+
+        p.setPen(QPen(QColor(130, 135, 145), 1))
+        for item in self.grid.links.values():
+            line = item.line()
+            p.drawLine(at(line.p1()), at(line.p2()))
+        current = self.grid.current()
+        start = self.grid.world.start
+        r = max(1.5, min(5.0, NODE_W * scale / 2))
+        p.setPen(Qt.NoPen)
+        for sid, node in self.grid.nodes.items():
+            p.setBrush(ACCENT if sid == current else START if sid == start else QColor(210, 210, 210))
+            p.drawEllipse(at(node.pos()), r, r)
+        view = self.grid.mapToScene(self.grid.viewport().rect()).boundingRect()
+        p.setBrush(Qt.NoBrush)
+        p.setPen(QPen(QColor(255, 255, 255, 200), 1.5))
+        p.drawRect(QRectF(at(view.topLeft()), at(view.bottomRight())))
+
+    def _jump(self, pos) -> None:
+        scale, ox, oy = self._frame()
+        self.grid.centerOn(QPointF((pos.x() - ox) / scale, (pos.y() - oy) / scale))
+        self.update()
+
+    def mousePressEvent(self, event):
+        self._jump(event.position())
+
+    def mouseMoveEvent(self, event):
+        if event.buttons() & Qt.LeftButton:
+            self._jump(event.position())
+
+
 class GridView(QGraphicsView):
     currentChanged = Signal(str)               # scene id ("" for none)
     activated = Signal(str)                    # double click: look at / walk to
@@ -279,6 +344,23 @@ class GridView(QGraphicsView):
         self._bridge: WorldBridge | None = None
         self.set_bridge(bridge)
         self.scene().selectionChanged.connect(self._on_selection)
+        self.minimap = GridMinimap(self)
+        self.scene().changed.connect(self._refresh_minimap)
+        self.horizontalScrollBar().valueChanged.connect(self._refresh_minimap)
+        self.verticalScrollBar().valueChanged.connect(self._refresh_minimap)
+
+    def _refresh_minimap(self, *_):
+        """Shown only when part of the world is out of view."""
+        view = self.mapToScene(self.viewport().rect()).boundingRect()
+        items = self.scene().itemsBoundingRect()
+        self.minimap.setVisible(bool(self.nodes) and not view.contains(items))
+        self.minimap.update()
+
+    def resizeEvent(self, event):
+        super().resizeEvent(event)
+        m = self.minimap
+        m.move(self.viewport().width() - m.width() - 8, self.viewport().height() - m.height() - 8)
+        self._refresh_minimap()
 
     # -- model mirroring ---------------------------------------------------------------------
     @property
@@ -494,11 +576,13 @@ class GridView(QGraphicsView):
             if self.transform().m11() > 1.5:
                 self.resetTransform()
                 self.centerOn(rect.center())
+        self._refresh_minimap()
 
     def zoom(self, factor: float) -> None:
         scale = self.transform().m11() * factor
         if 0.05 <= scale <= 4.0:
             self.scale(factor, factor)
+            self._refresh_minimap()
 
     def wheelEvent(self, event):
         self.zoom(1.0015 ** event.angleDelta().y())

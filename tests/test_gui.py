@@ -486,3 +486,20 @@ def test_arrow_keys_walk_the_grid_selection(qtbot, window):
     qtbot.keyClick(window.grid, Qt.Key_Down)
     qtbot.keyClick(window.grid, Qt.Key_Right)
     assert window.grid.current() == "s3"
+
+
+def test_minimap_moves_the_view(qtbot, window):
+    for yaw in (0.0, 90.0, 180.0):
+        window.spawn("s1", yaw, 0.3)
+    wait_jobs(qtbot, window)
+    grid = window.grid
+    grid.zoom(3.0)
+    grid.centerOn(grid.nodes["s1"])
+    before = grid.mapToScene(grid.viewport().rect().center())
+    target = grid.nodes["s3"].pos()
+    scale, ox, oy = grid.minimap._frame()
+    qtbot.mouseClick(grid.minimap, Qt.LeftButton,
+                     pos=QPoint(int(target.x() * scale + ox), int(target.y() * scale + oy)))
+    after = grid.mapToScene(grid.viewport().rect().center())
+    assert (after - target).manhattanLength() < (before - target).manhattanLength()
+    assert grid.minimap.grab().width() == grid.minimap.SIZE
