@@ -688,7 +688,17 @@ class MainWindow(QMainWindow):
             self.import_images(paths, None)
 
     def import_images(self, paths: list, cell=None) -> None:
-        """Add panoramas as new unlinked scenes (one undo step each)."""
+        """Add panoramas as new unlinked scenes (one undo step each).
+
+        A dropped world file opens it; a dropped tour (.zip, .json, .html, .js) imports it.
+        """
+        if len(paths) == 1 and Path(paths[0]).suffix.lower() == ".world":
+            self.open(paths[0])
+            return
+        if len(paths) == 1 and Path(paths[0]).suffix.lower() in (".zip", ".json", ".html",
+                                                                 ".htm", ".js"):
+            self.import_tour(paths[0])
+            return
         for n, path in enumerate(paths):
             try:
                 pano = images.load_panorama(path)

@@ -503,3 +503,18 @@ def test_minimap_moves_the_view(qtbot, window):
     after = grid.mapToScene(grid.viewport().rect().center())
     assert (after - target).manhattanLength() < (before - target).manhattanLength()
     assert grid.minimap.grab().width() == grid.minimap.SIZE
+
+
+def test_dropping_files_on_the_grid(qtbot, window, tmp_path):
+    from PySide6.QtCore import QMimeData, QUrl
+    from PySide6.QtGui import QDropEvent
+    from PIL import Image
+    pano = tmp_path / "dropped.png"
+    Image.fromarray(np.zeros((64, 128, 3), np.uint8)).save(pano)
+    mime = QMimeData()
+    mime.setUrls([QUrl.fromLocalFile(str(pano))])
+    event = QDropEvent(QPointF(50, 50), Qt.CopyAction, mime, Qt.LeftButton, Qt.NoModifier)
+    window.grid.dropEvent(event)
+    assert any(s.title == "dropped" for s in window.world.scenes.values())
+    window.undo_stack.undo()
+    assert not any(s.title == "dropped" for s in window.world.scenes.values())
