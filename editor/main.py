@@ -7,6 +7,7 @@ the built-in demo world.
 
 from __future__ import annotations
 
+import os
 import sys
 
 from .cli import SUBCOMMANDS, run
@@ -18,6 +19,12 @@ def main(argv: list[str] | None = None) -> int:
         return run(argv)
     if len(argv) > 1:
         return run(argv)  # let argparse explain the mistake
+    if (sys.platform.startswith("linux") and not os.environ.get("QT_QPA_PLATFORM")
+            and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")):
+        print("unroll: no display to open the editor on (no DISPLAY or WAYLAND_DISPLAY). "
+              "Use the subcommands (unroll --help), or QT_QPA_PLATFORM=offscreen.",
+              file=sys.stderr)
+        return 1
     try:
         from .app import run_editor
     except ImportError as exc:

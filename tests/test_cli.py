@@ -85,3 +85,12 @@ def test_every_subcommand_has_help():
         assert r.returncode == 0 and "usage: unroll" in r.stdout
     r = unroll("warp")
     assert r.returncode == 2 and "required" in r.stderr
+
+
+def test_no_display_gives_a_clear_message(tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
+    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(__file__))
+    r = subprocess.run([sys.executable, "-m", "editor"], capture_output=True, text=True,
+                       env=env, timeout=60)
+    assert r.returncode == 1 and "no display" in r.stderr and "Traceback" not in r.stderr
