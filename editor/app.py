@@ -81,6 +81,16 @@ class Dialogs:
         return text if ok else None
 
 
+HELP_TEXT = """Grid: click selects · drag a scene to another cell · click a + cell or Ctrl+drag \
+into an empty cell to spawn there · Alt+click empty space to spawn off-grid · Shift+drag \
+between scenes to connect · right click for rename / start / disconnect / delete · arrows \
+select neighbours · F fits · Home goes to the start scene · wheel zooms.
+
+Viewer: drag to look · wheel or +/- zooms · arrows turn · Space toggles the flat view · \
+click a hotspot to walk there.
+
+Ctrl+Return spawns from the selected scene in the panel's direction; Ctrl+K compares the \
+distorted and restored panoramas; Ctrl+M shows the stretch map."""
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp")
 IMAGE_FILTER = "Panoramas (*.jpg *.jpeg *.png *.webp *.tif *.tiff *.bmp);;All files (*)"
 WORLD_FILTER = "Unroll worlds (*.world)"
@@ -218,6 +228,10 @@ class MainWindow(QMainWindow):
         m.addSeparator()
         m.addAction(dock.toggleViewAction())
         m.addAction(jobs_dock.toggleViewAction())
+
+        m = self.menuBar().addMenu("&Help")
+        act(m, "&Keys and mouse", self.show_help, QKeySequence.HelpContents)
+        act(m, "&About Unroll", self.show_about)
 
     def _connect(self) -> None:
         g = self.grid
@@ -775,6 +789,17 @@ class MainWindow(QMainWindow):
         _remove(None, rec.note)
         self._recovered_files = (rec.world,)
         return True
+
+    def show_help(self) -> None:
+        QMessageBox.information(self, "Keys and mouse", HELP_TEXT)
+
+    def show_about(self) -> None:
+        from . import __version__
+        QMessageBox.about(self, "About Unroll",
+                          f"Unroll {__version__}\n\nGrow navigable 360° worlds from one "
+                          "panorama: move, reproject exactly, restore, repeat.\nAfter "
+                          "“Unrolling Virtual Worlds for Immersive Experiences” (Tikhonov & "
+                          "Repushko, 2023).")
 
     # -- compare -----------------------------------------------------------------------------
     def compare(self, sid: str | None) -> None:
