@@ -80,6 +80,10 @@ class Dialogs:
         text, ok = QInputDialog.getText(self.parent, title, label, text=value)
         return text if ok else None
 
+    def integer(self, title: str, label: str, value: int, lo: int, hi: int) -> int | None:
+        number, ok = QInputDialog.getInt(self.parent, title, label, value, lo, hi)
+        return number if ok else None
+
 
 HELP_TEXT = """Grid: click selects · drag a scene to another cell · click a + cell or Ctrl+drag \
 into an empty cell to spawn there · Alt+click empty space to spawn off-grid · Shift+drag \
@@ -209,6 +213,8 @@ class MainWindow(QMainWindow):
         m.addAction(redo)
         m.addSeparator()
         act(m, "&Spawn neighbour", self.spawn_from_panel, "Ctrl+Return")
+        act(m, "&Grow around selection…", self.grow_dialog, "Ctrl+Shift+G",
+            "Fill the grid breadth-first around the selected scene (one undo step)")
         act(m, "Re&name scene…", lambda: self.rename_dialog(self.grid.current()), "F2")
         act(m, "Set as s&tart scene", lambda: self.set_start(self.grid.current()))
         act(m, "&Delete scene", lambda: self.delete_scene(self.grid.current()))
@@ -439,6 +445,63 @@ class MainWindow(QMainWindow):
         scene = spawn.make_spawned_scene(self.world, result)
         pairs = spawn.links_for(self.world, scene, result.request.parent, grid_neighbours=True)
         self.push(AddSceneCommand(self.world, scene, pairs, f"Spawn {scene.title}"))
+
+    # -- growing ---------------------------------------------------------------------------
+    def grow_dialog(self) -> None:
+        sid = self.grid.current()
+        if not sid:
+            self.dialogs.error("Grow", "Select the scene to grow around first.")
+            return
+        rings = self.dialogs.integer("Grow", "Rings of neighbours (4-neighbour moves):", 1, 1, 6)
+        if rings:
+            self.grow(sid, rings)
+
+    def grow(self, sid: str, rings: int):
+        """Spawn every missing cell within `rings` moves, in one job and one undo step."""
+        try:
+            plan = spawn.plan_grow(self.world, sid, rings)
+        except Exception as exc:  # noqa: BLE001 — e.g. an off-grid centre
+            self.dialogs.error("Grow", str(exc))
+            return None
+        if not plan:
+            self.statusBar().showMessage("Nothing to grow: those cells are filled", 4000)
+            return None
+        step = round(self.spawn_panel.step.value(), 4)
+        proxy, height = self.spawn_panel.proxy_params()
+        settings = self.spawn_panel.settings(self.world)
+        sources = {s.cell: s.panorama for s in self.world.scenes.values() if s.cell is not None}
+
+        def run(progress, cancel):
+            made, results = {}, []
+            for k, g in enumerate(plan):
+                parent = made.get(g.parent_cell)
+                pano = parent.panorama if parent is not None else sources[g.parent_cell].get()
+                request = spawn.SpawnRequest("?", g.yaw, step, proxy, height, settings,
+                                             cell=g.cell)
+                result = spawn.spawn_scene(pano, request, None, cancel)
+                made[g.cell] = result
+                results.append((g, result))
+                progress(k + 1, len(plan))
+            return results
+
+        job = self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
+                               f"({len(plan)} scenes)", run, kind="grow")
+        job.meta["on_done"] = self._grow_done
+        return job
+
+    def _grow_done(self, results) -> None:
+        self.undo_stack.beginMacro(f"Grow {len(results)} scenes")
+        try:
+            for g, result in results:
+                parent = self.world.scene_at(g.parent_cell)
+                if parent is None or self.world.scene_at(g.cell) is not None:
+                    continue  # the grid changed while the job ran
+                result = replace(result, request=replace(result.request, parent=parent.id))
+                scene = spawn.make_spawned_scene(self.world, result)
+                pairs = spawn.links_for(self.world, scene, parent.id, grid_neighbours=True)
+                self.push(AddSceneCommand(self.world, scene, pairs, f"Spawn {scene.title}"))
+        finally:
+            self.undo_stack.endMacro()
 
     # -- re-running restoration --------------------------------------------------------------
     def rerun_restoration(self, sid: str) -> None:

@@ -49,6 +49,9 @@ class ScriptedDialogs:
     def text(self, title, label, value):
         return self.paths.pop(0) if self.paths else None
 
+    def integer(self, title, label, value, lo, hi):
+        return self.paths.pop(0) if self.paths else value
+
 
 class SlowRestorer:
     """Ten steps of 0.2 s, cancellable between steps; can be told to fail."""
@@ -518,3 +521,16 @@ def test_dropping_files_on_the_grid(qtbot, window, tmp_path):
     assert any(s.title == "dropped" for s in window.world.scenes.values())
     window.undo_stack.undo()
     assert not any(s.title == "dropped" for s in window.world.scenes.values())
+
+
+def test_grow_in_one_job_and_one_undo_step(qtbot, window):
+    job = window.grow("s1", 1)
+    wait_jobs(qtbot, window)
+    assert job.state == JobState.FINISHED
+    assert len(window.world.scenes) == 5 and window.undo_stack.count() == 1
+    cells = {s.cell for s in window.world.scenes.values()}
+    assert cells == {(0, 0), (0, -1), (1, 0), (0, 1), (-1, 0)}
+    assert all(("s1", s) in window.world.links for s in window.world.scenes if s != "s1")
+    window.undo_stack.undo()
+    assert set(window.world.scenes) == {"s1"} and not window.world.links
+    assert window.grow("s1", 0) is None
