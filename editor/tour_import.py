@@ -143,25 +143,31 @@ def _skip_string_or_comment(text: str, i: int) -> int:
     return i
 
 
-def _scan(text: str, i: int, stop_at_comma: bool) -> int:
-    """Walk code from i, skipping strings and comments: the index of the bracket that
-    closes the one at i, or (stop_at_comma) of the first comma at depth 0."""
-    depth = 0
+def _code(text: str, i: int = 0):
+    """Indices of code characters from i on: string literals and comments are skipped."""
     while i < len(text):
         j = _skip_string_or_comment(text, i)
         if j != i:
             i = j
             continue
-        c = text[i]
+        yield i
+        i += 1
+
+
+def _scan(text: str, i: int, stop_at_comma: bool) -> int:
+    """The index of the bracket that closes the one at i, or (stop_at_comma) of the
+    first comma at depth 0, walking code only."""
+    depth = 0
+    for k in _code(text, i):
+        c = text[k]
         if c in "{[(":
             depth += 1
         elif c in "}])":
             depth -= 1
             if depth == 0 and not stop_at_comma:
-                return i
+                return k
         elif c == "," and depth == 0 and stop_at_comma:
-            return i
-        i += 1
+            return k
     raise TourImportError("unbalanced brackets in the page's script")
 
 
@@ -208,20 +214,15 @@ def _reject_non_finite(value, what):
 
 
 def _code_matches(script: str, pattern: str):
-    """Matches of `pattern` in code, skipping string literals and comments."""
+    """Matches of `pattern` that start in code (not in a string literal or a comment)."""
     rx = re.compile(pattern)
-    i = 0
-    while i < len(script):
-        j = _skip_string_or_comment(script, i)
-        if j != i:
-            i = j
-            continue
-        m = rx.match(script, i)
-        if m:
-            yield m
-            i = m.end()
-        else:
-            i += 1
+    after = 0
+    for k in _code(script):
+        if k >= after:
+            m = rx.match(script, k)
+            if m:
+                yield m
+                after = m.end()
 
 
 def _config_in_script(script: str, what: str):
