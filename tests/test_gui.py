@@ -534,3 +534,32 @@ def test_grow_in_one_job_and_one_undo_step(qtbot, window):
     window.undo_stack.undo()
     assert set(window.world.scenes) == {"s1"} and not window.world.links
     assert window.grow("s1", 0) is None
+
+
+def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, small_world):
+    from editor import document
+    path = tmp_path / "opened.world"
+    document.save_world(small_world, path).close()
+    folder = tmp_path / "recovery"
+    crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
+    qtbot.addWidget(crashed)
+    assert crashed.open(path)
+    original = path.read_bytes()
+    crashed.rename("s3", "Renamed before the crash")
+    crashed.autosave()
+    crashed.wait_for_autosave()
+    qtbot.waitUntil(lambda: not crashed.autosaver.busy, timeout=5000)
+    assert path.read_bytes() == original  # autosave never touches the user's file
+    fresh = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
+    qtbot.addWidget(fresh)
+    assert fresh.offer_recovery()
+    assert fresh.world.scenes["s3"].title == "Renamed before the crash"
+    assert fresh.path == path  # saving goes back to the original file
+    # Lazily loaded images came through the copy.
+    assert fresh.world.scenes["s2"].panorama.get().shape == (128, 256, 3)
+    assert fresh.save()
+    again, doc = document.open_world(path)
+    assert again.scenes["s3"].title == "Renamed before the crash"
+    doc.close()
+    fresh.close()
+    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.jobs.shutdown()
