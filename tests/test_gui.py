@@ -94,7 +94,9 @@ def test_core_imports_without_qt():
     code = ("import sys; sys.modules['PySide6'] = None; "
             "import editor.model, editor.warp, editor.synth, editor.document, editor.spawn, "
             "editor.restore, editor.images, editor.cli, editor.walk, editor.recovery, "
-            "editor.cache; print('ok')")
+            "editor.cache, editor.export, editor.tour_import, editor.gpano, editor.cubemap, "
+            "editor.pairs, editor.diffusion, editor.restore_onnx, editor.paths, "
+            "editor.perspective, editor.equirect; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=os.getcwd()))
     assert r.stdout.strip() == "ok", r.stderr
