@@ -8,7 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 if { ! command -v chromium || ! command -v firefox-esr; } >/dev/null 2>&1 \
         && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    (apt-get update -qq && apt-get install -y -qq chromium firefox-esr >/dev/null) \
+    (export DEBIAN_FRONTEND=noninteractive; apt-get update -qq \
+        && apt-get install -y -qq chromium firefox-esr >/dev/null) \
         || echo "tools/test.sh: could not install the browsers; their tests will be skipped" >&2
 fi
 python -m pip install -q -e '.[test]'
