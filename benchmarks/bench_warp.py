@@ -64,9 +64,12 @@ def main():
     }
     warp.warp_panorama(image, yaw, step)
     results["cached, sphere"] = timeit(lambda: warp.warp_panorama(image, yaw, step), repeat=10)[0]
-    warp.warp_panorama(image, yaw, step)
-    results["new yaw from cached yaw-0 map, sphere"] = timeit(
-        lambda: (warp._sampling_cache.clear(), warp.warp_panorama(image, 180.0, step)))[0]
+    # A yaw never used before, with the yaw-0 tables of (size, step, proxy) cached:
+    # whole-column yaws are the yaw-0 tables rolled.
+    warp.warp_panorama(image, 0.0, step)
+    fresh = iter(k * 360.0 / 64 for k in range(1, 64))
+    results["new yaw, (size, step, proxy) cached"] = timeit(
+        lambda: warp.warp_panorama(image, next(fresh), step), repeat=8)[0]
     print(f"warp {w}×{w // 2} RGB uint8 — {machine()}")
     for name, secs in results.items():
         ratio = naive / secs

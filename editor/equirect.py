@@ -117,6 +117,32 @@ def sample(image: np.ndarray, smap: SamplingMap,
     return out
 
 
+def sample_shifted(image: np.ndarray, smap: SamplingMap, shift: int,
+                   interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+    """`sample` with tables for yaw 0, as if source and output were rolled by `shift` columns.
+
+    out[x] = image[table(x - shift) + shift]: the source is padded to twice its width, so a
+    view starting at `shift` is the rolled source, and the two parts of the output are
+    remapped straight into place. No table is copied.
+    """
+    h, w = image.shape[:2]
+    shift %= w
+    if shift == 0:
+        return sample(image, smap, interpolation)
+    half = w // 2
+    top = np.roll(image[PAD - 1::-1], half, axis=1)
+    bottom = np.roll(image[: h - PAD - 1: -1], half, axis=1)
+    tall = np.concatenate([top, image, bottom], axis=0)
+    wide = np.concatenate([tall[:, w - PAD:], tall, tall, tall[:, :PAD]], axis=1)
+    src = wide[:, shift:shift + w + 2 * PAD]
+    out = np.empty_like(image)
+    for dst, cols in ((out[:, shift:], slice(0, w - shift)), (out[:, :shift], slice(w - shift, w))):
+        part = cv2.remap(src, smap.map1[:, cols], smap.map2[:, cols], interpolation,
+                         borderMode=cv2.BORDER_REPLICATE)
+        dst[...] = part.reshape(dst.shape)
+    return out
+
+
 def sample_float(image: np.ndarray, u: np.ndarray, v: np.ndarray,
                  interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """Sample with float coordinate maps (for one-off views that are not cached)."""

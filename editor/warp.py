@@ -23,7 +23,8 @@ from threading import Lock
 import cv2
 import numpy as np
 
-from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample)
+from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
+                       sample_shifted)
 from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
 
 PROXIES = ("sphere", "floor")
@@ -188,12 +189,14 @@ class _LRU:
 
 _relative_cache = _LRU(400 * 2**20)
 _sampling_cache = _LRU(300 * 2**20)
+_seen_once: set = set()
 
 
 def clear_caches() -> None:
     """Forget every cached map (benchmarks use this to time a cold warp)."""
     _relative_cache.clear()
     _sampling_cache.clear()
+    _seen_once.clear()
 
 
 def _split_yaw(yaw_deg: float, width: int) -> tuple[int, float]:
@@ -217,17 +220,34 @@ def _relative(height, width, step, proxy, frac):
 
 def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
                       camera_height: float | None = None) -> SamplingMap:
-    """The cached remap tables of a warp for panoramas of `shape`."""
+    """The cached remap tables of a warp for panoramas of `shape`.
+
+    Tables for a whole-column yaw are the yaw-0 tables rolled: the fractional parts
+    (map2) move with the columns and the integer x (map1) gains the shift, so a new yaw
+    costs a few integer passes rather than a trace.
+    """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
     step = check_step(step)
     roll, frac = _split_yaw(yaw_deg, width)
     key = (height, width, step, prox, frac, roll)
     smap = _sampling_cache.get(key)
-    if smap is None:
+    if smap is not None:
+        return smap
+    base_key = (height, width, step, prox, frac, 0)
+    base = _sampling_cache.get(base_key)
+    if base is None:
         offset, src_pitch, _ = _relative(height, width, step, prox, frac)
-        smap = _sampling_map(offset, src_pitch, roll)
-        _sampling_cache.put(key, smap, smap.nbytes)
+        base = _sampling_map(offset, src_pitch, 0)
+        _sampling_cache.put(base_key, base, base.nbytes)
+    if roll == 0:
+        return base
+    map1 = np.roll(base.map1, roll, axis=1)
+    x = map1[..., 0]
+    x += np.int16(roll)
+    np.subtract(x, np.int16(width), out=x, where=x >= width + PAD)
+    smap = SamplingMap(map1, np.roll(base.map2, roll, axis=1), (height, width))
+    _sampling_cache.put(key, smap, smap.nbytes)
     return smap
 
 
@@ -253,6 +273,18 @@ def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "
         check_step(step)
         Proxy.make(proxy, camera_height)
         return image.copy()
+    height, width = image.shape[:2]
+    roll, frac = _split_yaw(yaw_deg, width)
+    key = (height, width, check_step(step), Proxy.make(proxy, camera_height), frac, roll)
+    if roll and _sampling_cache.get(key) is None and key not in _seen_once:
+        # A yaw met for the first time: the yaw-0 tables applied to the rolled source
+        # (no table copied). Met again, it gets rolled tables of its own (the fastest).
+        _seen_once.add(key)
+        if len(_seen_once) > 256:
+            _seen_once.clear()
+        base = warp_sampling_map(image.shape, (yaw_deg % 360.0) - roll * 360.0 / width,
+                                 step, proxy, camera_height)
+        return sample_shifted(image, base, roll)
     smap = warp_sampling_map(image.shape, yaw_deg, step, proxy, camera_height)
     return sample(image, smap)
 
