@@ -94,3 +94,22 @@ def test_no_display_gives_a_clear_message(tmp_path):
     r = subprocess.run([sys.executable, "-m", "editor"], capture_output=True, text=True,
                        env=env, timeout=60)
     assert r.returncode == 1 and "no display" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_readme_commands_exist():
+    """Every `unroll SUBCOMMAND --option` the README shows is accepted by the parser."""
+    import re
+    from pathlib import Path
+
+    from editor.cli import SUBCOMMANDS, build_parser
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    lines = re.findall(r"^unroll ([a-z]+)\b(.*)$", readme, re.M)
+    assert {cmd for cmd, _ in lines} >= {"warp", "demo", "new", "spawn", "grow", "info",
+                                         "restore", "models", "export", "import"}
+    parser = build_parser()
+    actions = parser._subparsers._group_actions[0].choices
+    for cmd, rest in lines:
+        assert cmd in SUBCOMMANDS, cmd
+        known = {o for a in actions[cmd]._actions for o in a.option_strings}
+        for option in re.findall(r"--[a-z][a-z-]*", rest):
+            assert option in known, (cmd, option)
