@@ -57,8 +57,9 @@ class WipeView(PanoView):
         x = self.split * self.width()
         p.setPen(QPen(QColor(255, 255, 255, 220), 2))
         p.drawLine(int(x), 0, int(x), self.height())
-        p.drawText(8, 20, "distorted")
-        p.drawText(self.width() - 70, 20, "restored")
+        # Labels at the bottom, clear of the compass in the top-right corner.
+        p.drawText(8, self.height() - 10, "distorted")
+        p.drawText(self.width() - 70, self.height() - 10, "restored")
 
     def set_split(self, fraction: float):
         self.split = min(max(fraction, 0.0), 1.0)
