@@ -74,12 +74,15 @@ def pixel_coords(yaw_deg, pitch_deg, width: int, height: int):
 
 def pad_for_sampling(image: np.ndarray, pad: int = PAD) -> np.ndarray:
     """Pad with the wrapped longitude left/right and across-the-pole rows top/bottom."""
+    return cv2.copyMakeBorder(_pad_poles(image, pad), 0, 0, pad, pad, cv2.BORDER_WRAP)
+
+
+def _pad_poles(image: np.ndarray, pad: int = PAD) -> np.ndarray:
+    """Rows past each pole: the rows before it, on the opposite meridian (half a turn)."""
     h, w = image.shape[:2]
-    half = w // 2
-    top = np.roll(image[pad - 1::-1], half, axis=1)
-    bottom = np.roll(image[: h - pad - 1: -1], half, axis=1)
-    tall = np.concatenate([top, image, bottom], axis=0)
-    return cv2.copyMakeBorder(tall, 0, 0, pad, pad, cv2.BORDER_WRAP)
+    top = np.roll(image[pad - 1::-1], w // 2, axis=1)
+    bottom = np.roll(image[: h - pad - 1: -1], w // 2, axis=1)
+    return np.concatenate([top, image, bottom], axis=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,10 +132,7 @@ def sample_shifted(image: np.ndarray, smap: SamplingMap, shift: int,
     shift %= w
     if shift == 0:
         return sample(image, smap, interpolation)
-    half = w // 2
-    top = np.roll(image[PAD - 1::-1], half, axis=1)
-    bottom = np.roll(image[: h - PAD - 1: -1], half, axis=1)
-    tall = np.concatenate([top, image, bottom], axis=0)
+    tall = _pad_poles(image)
     wide = np.concatenate([tall[:, w - PAD:], tall, tall, tall[:, :PAD]], axis=1)
     src = wide[:, shift:shift + w + 2 * PAD]
     out = np.empty_like(image)

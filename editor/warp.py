@@ -140,8 +140,8 @@ def _relative_maps(height: int, width: int, step: float, proxy: Proxy, shift: fl
     return offset, src_pitch, stretch
 
 
-def _sampling_map(offset, src_pitch, roll: int) -> SamplingMap:
-    """Fixed-point remap tables for the relative maps rolled by `roll` columns."""
+def _sampling_map(offset, src_pitch) -> SamplingMap:
+    """Fixed-point remap tables of the relative maps (motion along yaw 0)."""
     height, width = offset.shape
     map1 = np.empty((height, width, 2), np.int16)
     map2 = np.empty((height, width), np.uint16)
@@ -151,10 +151,10 @@ def _sampling_map(offset, src_pitch, roll: int) -> SamplingMap:
     w = np.float32(width)
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        u = columns + np.roll(offset[rows], roll, axis=1) * px_per_deg
+        u = columns + offset[rows] * px_per_deg
         u = np.where(u < 0, u + w, u)
         u = np.where(u >= w, u - w, u) + np.float32(PAD)
-        v = (np.float32(90.0) - np.roll(src_pitch[rows], roll, axis=1)) * rows_per_deg \
+        v = (np.float32(90.0) - src_pitch[rows]) * rows_per_deg \
             + np.float32(PAD - 0.5)
         map1[rows], map2[rows] = cv2.convertMaps(u, v, cv2.CV_16SC2)
     return SamplingMap(map1, map2, (height, width))
@@ -238,7 +238,7 @@ def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     base = _sampling_cache.get(base_key)
     if base is None:
         offset, src_pitch, _ = _relative(height, width, step, prox, frac)
-        base = _sampling_map(offset, src_pitch, 0)
+        base = _sampling_map(offset, src_pitch)
         _sampling_cache.put(base_key, base, base.nbytes)
     if roll == 0:
         return base
