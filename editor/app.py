@@ -34,9 +34,9 @@ from .grid_view import GridView
 from .inspector import SceneInspector, SpawnPanel, WorldPanel
 from .jobs import JobManager
 from .jobs_panel import JobsPanel
-from .model import ImageRef, Lineage, Scene, World
+from .model import ImageRef, Lineage, Scene, World, floor_pitch
 from .paths import resource
-from .pano_view import Hotspot, PanoView, hotspot_pitch
+from .pano_view import Hotspot, PanoView
 from .recovery import find_recoverable
 from .restore import get_restorer, resolve_backend
 from .warp import Proxy, warp_panorama
@@ -356,7 +356,7 @@ class MainWindow(QMainWindow):
             target = self.world.scenes.get(link.target)
             if target is not None:
                 out.append(Hotspot(link.target, link.yaw,
-                                   hotspot_pitch(link.distance, self.world.camera_height),
+                                   floor_pitch(link.distance, self.world.camera_height),
                                    target.title))
         return out
 

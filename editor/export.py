@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from . import gpano
-from .model import World
+from .model import World, floor_pitch, grid_step
 from .paths import resource
 from .restore import check_cancel
 
@@ -90,10 +90,6 @@ def json_for_html(data) -> str:
     """JSON safe inside <script type="application/json">: no </script>, no HTML parsing."""
     text = json.dumps(data, ensure_ascii=False, allow_nan=False)
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
-
-
-def hotspot_pitch(distance: float, camera_height: float) -> float:
-    return -math.degrees(math.atan2(camera_height, max(distance, 1e-3)))
 
 
 # -- writers ---------------------------------------------------------------------------------
@@ -190,16 +186,11 @@ def _scenes(world: World, max_width, progress, cancel):
             progress(n + 1, len(order))
 
 
-def _grid_step(world: World) -> float:
-    d = [l.distance for l in world.links.values() if l.distance > 0]
-    return float(np.median(d)) if d else 0.35
-
-
 def world_json(world: World, levels: dict) -> dict:
     return {
         "format": WEB_FORMAT, "title": world.title, "prompt": world.prompt,
         "start": world.start if world.start in world.scenes else scene_order(world)[0],
-        "camera_height": world.camera_height, "grid_step": _grid_step(world),
+        "camera_height": world.camera_height, "grid_step": grid_step(world),
         "scenes": [{"id": s.id, "title": s.title, "prompt": s.prompt,
                     "position": list(s.position), "cell": list(s.cell) if s.cell else None,
                     "levels": levels[s.id]}
@@ -271,7 +262,7 @@ def pannellum_config(world: World) -> dict:
         for l in world.links_from(sid):
             if l.target not in world.scenes:
                 continue
-            spots.append({"pitch": round(hotspot_pitch(l.distance, world.camera_height), 3),
+            spots.append({"pitch": round(floor_pitch(l.distance, world.camera_height), 3),
                           "yaw": round((l.yaw + 180) % 360 - 180, 3), "type": "scene",
                           "text": world.scenes[l.target].title, "sceneId": l.target,
                           "targetYaw": round((l.yaw + 180) % 360 - 180, 3), "targetPitch": 0})
@@ -343,7 +334,7 @@ def marzipano_data(world: World, face_sizes: dict) -> dict:
         for l in world.links_from(sid):
             if l.target in world.scenes:
                 yaw = math.radians((l.yaw + 180) % 360 - 180)
-                pitch = -math.radians(hotspot_pitch(l.distance, world.camera_height))
+                pitch = -math.radians(floor_pitch(l.distance, world.camera_height))
                 hotspots.append({"yaw": round(yaw, 6), "pitch": round(pitch, 6), "rotation": 0,
                                  "target": l.target})
         scenes.append({"id": sid, "name": s.title, "levels": marzipano_levels(face_sizes[sid]),

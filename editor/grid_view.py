@@ -25,7 +25,7 @@ from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject
                                QGraphicsScene, QGraphicsView, QMenu, QWidget)
 
 from .bridge import WorldBridge
-from .model import CARDINALS, Scene, yaw_of_cell_offset
+from .model import CARDINALS, Scene, grid_step, yaw_of_cell_offset
 
 CELL = 160.0
 NODE_W, NODE_H = 136.0, 104.0
@@ -389,17 +389,10 @@ class GridView(QGraphicsView):
                 (b.sceneChanged, self._scene_changed), (b.linkAdded, self._sync_link),
                 (b.linkRemoved, self._sync_link), (b.worldChanged, self._world_changed)]
 
-    def grid_step(self) -> float:
-        """World distance of one grid cell, for placing off-grid scenes."""
-        d = [l.distance for l in self.world.links.values()
-             if self.world.scenes[l.source].cell is not None
-             and self.world.scenes[l.target].cell is not None and l.distance > 0]
-        return float(np.median(d)) if d else 0.35
-
     def scene_pos(self, scene: Scene) -> QPointF:
         if scene.cell is not None:
             return cell_to_pos(scene.cell)
-        step = self.grid_step()
+        step = grid_step(self.world)
         return QPointF(scene.position[1] / step * CELL, -scene.position[0] / step * CELL)
 
     def _add_node(self, sid: str) -> None:

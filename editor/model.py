@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import statistics
 import threading
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -156,6 +157,20 @@ def offset(position: tuple[float, float], yaw_deg: float, step: float) -> tuple[
     """The position reached by moving `step` towards `yaw_deg`."""
     a = math.radians(yaw_deg)
     return (position[0] + step * math.cos(a), position[1] + step * math.sin(a))
+
+
+def floor_pitch(distance: float, camera_height: float) -> float:
+    """Pitch in degrees of the floor point below a viewpoint `distance` away (hotspots)."""
+    return -math.degrees(math.atan2(camera_height, max(distance, 1e-3)))
+
+
+def grid_step(world: "World") -> float:
+    """World distance of one grid cell: the median link length between on-grid scenes."""
+    d = [l.distance for l in world.links.values()
+         if l.distance > 0 and world.scenes.get(l.source) is not None
+         and world.scenes.get(l.target) is not None
+         and world.scenes[l.source].cell is not None and world.scenes[l.target].cell is not None]
+    return float(statistics.median(d)) if d else 0.35
 
 
 # Grid cells: (col, row) with north (yaw 0) up, i.e. row - 1, and east (yaw 90) col + 1.

@@ -39,11 +39,6 @@ class Hotspot:
     label: str
 
 
-def hotspot_pitch(distance: float, camera_height: float) -> float:
-    """Where a neighbour stands: the floor point below its viewpoint."""
-    return -math.degrees(math.atan2(camera_height, max(distance, 1e-3)))
-
-
 def _to_qimage(a: np.ndarray) -> QImage:
     a = np.ascontiguousarray(a)
     if a.ndim == 3 and a.shape[2] == 4:
