@@ -67,12 +67,7 @@ def load_panorama(path: str | os.PathLike, max_pixels: int = PIXEL_LIMIT) -> np.
     """Read a file as an 8-bit BGR H×2H panorama, or raise ImageLoadError."""
     width, height, _ = probe(path)
     needs_resize = check_size(path, width, height, max_pixels)
-    try:
-        with Image.open(path) as im:
-            im.load()
-            array = _to_bgr8(im)
-    except (OSError, ValueError, SyntaxError) as exc:
-        raise ImageLoadError(f"{path}: the image is damaged or truncated ({exc})") from None
+    array = _decode(path)
     if needs_resize:
         h = round((array.shape[1] / 2 + array.shape[0]) / 2)
         array = cv2.resize(array, (2 * h, h), interpolation=cv2.INTER_AREA)
@@ -97,6 +92,11 @@ def load_tile(path: str | os.PathLike, max_pixels: int = PIXEL_LIMIT) -> np.ndar
     width, height, _ = probe(path)
     if width * height > max_pixels:
         raise ImageLoadError(f"{path}: the image is {width}×{height}, above the limit")
+    return _decode(path)
+
+
+def _decode(path) -> np.ndarray:
+    """Decode a probed file with Pillow (truncation is an error, not half an image)."""
     try:
         with Image.open(path) as im:
             im.load()

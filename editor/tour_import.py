@@ -296,13 +296,7 @@ def load_gpano_image(path: Path) -> np.ndarray:
     if fw * fh > PIXEL_LIMIT or fw < 2 or fh < 1:
         raise images.ImageLoadError(f"{path}: GPano says the full panorama is {fw}×{fh}, "
                                     "outside the limits")
-    w, h, _ = images.probe(path)
-    if w * h > PIXEL_LIMIT:
-        raise images.ImageLoadError(f"{path}: the image is {w}×{h}, above the limit")
-    from PIL import Image
-    with Image.open(path) as im:
-        im.load()
-        crop = np.ascontiguousarray(np.asarray(im.convert("RGB"))[:, :, ::-1])
+    crop = images.load_tile(path)
     full = np.zeros((fh, fw, 3), np.uint8)
     top, left = max(0, info.top), info.left % fw
     rows = min(crop.shape[0], fh - top)
