@@ -23,18 +23,28 @@ def _check_view(hfov_deg: float, width: int, height: int) -> None:
         raise ValueError(f"view size must be positive, got {width}×{height}")
 
 
+def _camera_plane(pitch_deg: float, hfov_deg: float, width: int, height: int):
+    """The image plane of a view at yaw 0, one unit ahead: per column the rightward
+    offset (1, w); per row the forward and upward components (h, 1), pitch applied.
+
+    Camera basis at yaw 0: forward (cos p, 0, sin p), right (0, 1, 0), up (-sin p, 0, cos p).
+    """
+    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    right = ((np.arange(width, dtype=np.float32) + 0.5 - width / 2.0) / focal)[None, :]
+    up = ((height / 2.0 - np.arange(height, dtype=np.float32) - 0.5) / focal)[:, None]
+    p = math.radians(pitch_deg)
+    fwd = np.float32(math.cos(p)) - up * np.float32(math.sin(p))
+    vert = np.float32(math.sin(p)) + up * np.float32(math.cos(p))
+    return right, fwd, vert
+
+
 def view_directions(yaw_deg: float, pitch_deg: float, hfov_deg: float,
                     width: int, height: int) -> np.ndarray:
     """Unit ray directions (height, width, 3) of a pinhole view, world frame."""
     _check_view(hfov_deg, width, height)
-    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    right = ((np.arange(width, dtype=np.float32) + 0.5 - width / 2.0) / focal)[None, :]
-    up = ((height / 2.0 - np.arange(height, dtype=np.float32) - 0.5) / focal)[:, None]
-    p, y = math.radians(pitch_deg), math.radians(yaw_deg)
-    # Camera basis at yaw 0: forward (cos p, 0, sin p), right (0, 1, 0), up (-sin p, 0, cos p).
-    fx = math.cos(p) - up * math.sin(p)
-    fz = math.sin(p) + up * math.cos(p)
-    fx, fy, fz = np.broadcast_arrays(fx, right, fz)
+    right, fwd, vert = _camera_plane(pitch_deg, hfov_deg, width, height)
+    fx, fy, fz = np.broadcast_arrays(fwd, right, vert)
+    y = math.radians(yaw_deg)
     x = fx * math.cos(y) - fy * math.sin(y)
     yy = fx * math.sin(y) + fy * math.cos(y)
     d = np.stack([x, yy, fz], -1)
@@ -47,13 +57,8 @@ BAND = 64  # rows per band, so temporaries stay small and are reused
 @lru_cache(maxsize=8)
 def _yaw0_coords(pitch_deg: float, hfov_deg: float, width: int, height: int,
                  pano_w: int, pano_h: int):
-    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    right = ((np.arange(width, dtype=np.float32) + 0.5 - width / 2.0) / focal)[None, :]
+    right, fwd, vert = _camera_plane(pitch_deg, hfov_deg, width, height)
     right2 = right * right
-    up = ((height / 2.0 - np.arange(height, dtype=np.float32) - 0.5) / focal)[:, None]
-    p = math.radians(pitch_deg)
-    fwd = np.float32(math.cos(p)) - up * np.float32(math.sin(p))        # (h, 1)
-    vert = np.float32(math.sin(p)) + up * np.float32(math.cos(p))       # (h, 1)
     u = np.empty((height, width), np.float32)
     v = np.empty((height, width), np.float32)
     u_scale, u_zero = np.float32(pano_w / (2 * math.pi)), np.float32(pano_w / 2.0 - 0.5)
