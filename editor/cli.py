@@ -251,18 +251,22 @@ def _spawn_settings(args, world=None):
                            guidance=args.guidance, scheduler=args.scheduler)
 
 
-def _terminal_progress(label: str):
+def _terminal_progress(label: str, unit: str = "step"):
+    """A progress(done, total) callback drawing a tqdm bar on stderr; call .close() at the
+    end (it also closes itself when done reaches total)."""
     from tqdm import tqdm
     bar = {}
 
     def progress(done, total):
         if "bar" not in bar:
-            bar["bar"] = tqdm(total=total, desc=label, unit="step", file=sys.stderr)
+            bar["bar"] = tqdm(total=total, desc=label, unit=unit, file=sys.stderr)
         b = bar["bar"]
         b.total = total
         b.update(done - b.n)
         if done >= total:
             b.close()
+
+    progress.close = lambda: bar["bar"].close() if "bar" in bar else None
     return progress
 
 
@@ -382,24 +386,19 @@ def cmd_grow(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from tqdm import tqdm
-
     from . import document, export
     if args.max_width is not None and args.max_width < 64:
         raise CliError("--max-width must be at least 64")
     world, doc = document.open_world(args.world)
     try:
-        bar = tqdm(total=len(world.scenes), desc="exporting", unit="scene", file=sys.stderr)
-
-        def progress(done, total):
-            bar.update(done - bar.n)
+        progress = _terminal_progress("exporting", "scene")
         try:
             out = export.export_world(world, args.out, args.format, args.zip, args.max_width,
                                       progress, overwrite=args.force)
         except export.ExportError as exc:
             raise CliError(str(exc)) from None
         finally:
-            bar.close()
+            progress.close()
     finally:
         doc.close()
     print(out)
