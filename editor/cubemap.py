@@ -12,7 +12,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .equirect import pixel_coords, sample_float
+from .equirect import (angles, column_yaws, directions, pixel_coords, row_pitches,
+                       sample_float)
 
 FACES = "bdflru"  # Marzipano's order, also that of its cube-map preview strip
 
@@ -28,9 +29,7 @@ def _face_dirs(face: str, n: int):
 
 def face_from_equirect(pano: np.ndarray, face: str, n: int) -> np.ndarray:
     xm, ym, zm = _face_dirs(face, n)
-    x, y, z = -zm, xm, ym  # back to our frame
-    yaw = np.degrees(np.arctan2(y, x))
-    pitch = np.degrees(np.arctan2(z, np.hypot(x, y)))
+    yaw, pitch = angles(np.stack([-zm, xm, ym], -1))  # back to our frame
     u, v = pixel_coords(yaw, pitch, pano.shape[1], pano.shape[0])
     return sample_float(pano, u, v)
 
@@ -39,10 +38,8 @@ def equirect_from_faces(faces: dict, width: int) -> np.ndarray:
     """An equirectangular panorama (width × width/2) from the six face images."""
     h = width // 2
     n = next(iter(faces.values())).shape[0]
-    yaw = np.radians((np.arange(width) + 0.5) * (360.0 / width) - 180.0)[None, :]
-    pitch = np.radians(90.0 - (np.arange(h) + 0.5) * (180.0 / h))[:, None]
-    x, y, z = np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), \
-        np.broadcast_to(np.sin(pitch), (h, width))
+    d = directions(column_yaws(width)[None, :], row_pitches(h)[:, None])
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
     xm, ym, zm = y, z, -x
     ax, ay, az = np.abs(xm), np.abs(ym), np.abs(zm)
     out = np.zeros((h, width, 3), np.uint8)
