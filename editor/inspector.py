@@ -120,6 +120,7 @@ class SpawnPanel(QGroupBox):
         self.button.clicked.connect(self.spawnClicked)
         self.browse.clicked.connect(self._browse)
         self._describe_backend(self.backend.currentText())
+        self._set_yaw(0.0)  # put the dial's needle at north, where the box says we are
 
     def _set_yaw(self, yaw: float, from_dial=False, from_box=False) -> None:
         yaw %= 360.0

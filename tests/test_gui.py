@@ -565,3 +565,12 @@ def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, smal
     doc.close()
     fresh.close()
     crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.jobs.shutdown()
+
+
+def test_the_direction_dial_starts_at_north(qtbot):
+    from editor.inspector import SpawnPanel
+    panel = SpawnPanel()
+    qtbot.addWidget(panel)
+    assert panel.yaw == 0.0 and panel.dial.value() == 180  # QDial's 180 is at the top
+    panel.set_yaw(90.0)
+    assert panel.dial.value() == 270
