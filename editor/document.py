@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import images
-from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World
+from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World, check_scene_id
 
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x556E526C  # "UnRl" in the SQLite header, so `file` and we can tell
@@ -194,7 +194,7 @@ class Document:
         rows = conn.execute("SELECT id, title, prompt, x, y, col, row, width, height, lineage "
                             "FROM scenes ORDER BY ord")
         for sid, title, prompt, x, y, col, row, w, h, lineage in rows:
-            sid = _text(sid, "scene id")
+            sid = check_scene_id(_text(sid, "scene id"))
             cell = None
             if col is not None and row is not None:
                 cell = (int(col), int(row))

@@ -27,11 +27,12 @@ import html
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import zipfile
 from collections import deque
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import cv2
 import numpy as np
@@ -67,6 +68,38 @@ def scene_order(world: World) -> list[str]:
     return order + [s for s in world.scenes if s not in seen]
 
 
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+
+
+def file_names(order: list[str]) -> dict[str, str]:
+    """A file-name stem per scene id: the id itself when it is plainly safe (letters, digits,
+    - and _) and unique ignoring case, else `scene-N` by export order. Ids are data, never
+    paths: a hostile id (`../x`, `CON`, HTML) only ever reaches a file name through here."""
+    names, taken = {}, set()
+    for sid in order:  # plain ids first, so a fallback never takes a plain id's name
+        if SAFE_NAME.fullmatch(sid) and sid.lower() not in taken:
+            names[sid] = sid
+            taken.add(sid.lower())
+    k = 0
+    for sid in order:
+        while sid not in names:
+            k += 1
+            if f"scene-{k}" not in taken:
+                names[sid] = f"scene-{k}"
+                taken.add(names[sid])
+    return names
+
+
+def check_member(name: str) -> PurePosixPath:
+    """A bundle-relative path made by the exporter: relative, no '..', no hidden parts."""
+    path = PurePosixPath(name)
+    if path.is_absolute() or not path.parts or any(
+            p in ("", ".", "..") or p.startswith(".") or not re.fullmatch(r"[A-Za-z0-9._-]+", p)
+            for p in path.parts):
+        raise ExportError(f"refusing to write {name!r}: not a plain path inside the bundle")
+    return path
+
+
 def jpeg_with_gpano(image: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
@@ -100,7 +133,9 @@ class FolderWriter:
         os.chmod(self.tmp, 0o755)  # mkdtemp makes it private; a bundle is for sharing
 
     def write(self, name: str, data: bytes | str) -> None:
-        path = self.tmp / name
+        path = self.tmp / check_member(name)
+        if self.tmp.resolve() not in path.resolve().parents:
+            raise ExportError(f"refusing to write {name!r}: it leaves the bundle folder")
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
 
@@ -127,6 +162,7 @@ class ZipWriter:
         self.zip = zipfile.ZipFile(self.tmp, "w")
 
     def write(self, name: str, data: bytes | str) -> None:
+        check_member(name)
         raw = data.encode("utf-8") if isinstance(data, str) else data
         kind = zipfile.ZIP_STORED if name.endswith(".jpg") else zipfile.ZIP_DEFLATED
         self.zip.writestr(name, raw, compress_type=kind)
@@ -170,8 +206,9 @@ def export_world(world: World, out, fmt: str = "web", as_zip: bool = False,
 
 
 def _scenes(world: World, max_width, progress, cancel):
-    """(scene, panorama) in export order; one panorama in memory at a time."""
+    """(scene, file-name stem, panorama) in export order; one panorama in memory at a time."""
     order = scene_order(world)
+    names = file_names(order)
     for n, sid in enumerate(order):
         check_cancel(cancel)
         scene = world.scenes[sid]
@@ -179,7 +216,7 @@ def _scenes(world: World, max_width, progress, cancel):
             raise ExportError(f"scene {sid} ({scene.title}) has no panorama")
         was_loaded = scene.panorama.loaded
         pano = fit_width(scene.panorama.get(), max_width)
-        yield scene, pano
+        yield scene, names[sid], pano
         if not was_loaded:
             scene.panorama.release()
         if progress:
@@ -232,12 +269,12 @@ WEB_PAGE = """<!doctype html>
 
 def _web(world, writer, max_width, progress, cancel):
     levels = {}
-    for scene, pano in _scenes(world, max_width, progress, cancel):
+    for scene, stem, pano in _scenes(world, max_width, progress, cancel):
         entries = []
         for width in levels_for(pano.shape[1]):
             img = fit_width(pano, width)
             uri = "data:image/jpeg;base64," + base64.b64encode(jpeg_with_gpano(img)).decode()
-            name = f"scenes/{scene.id}-{img.shape[1]}.js"
+            name = f"scenes/{stem}-{img.shape[1]}.js"
             writer.write(name, f"UnrollViewer.image({json.dumps(scene.id)}, {img.shape[1]}, "
                                f"\"{uri}\");\n")
             entries.append({"width": img.shape[1], "file": name})
@@ -255,6 +292,7 @@ def _web(world, writer, max_width, progress, cancel):
 
 def pannellum_config(world: World) -> dict:
     order = scene_order(world)
+    names = file_names(order)
     scenes = {}
     for sid in order:
         s = world.scenes[sid]
@@ -267,9 +305,12 @@ def pannellum_config(world: World) -> dict:
                           "text": world.scenes[l.target].title, "sceneId": l.target,
                           "targetYaw": round((l.yaw + 180) % 360 - 180, 3), "targetPitch": 0})
         scenes[sid] = {"title": s.title, "type": "equirectangular",
-                       "panorama": f"images/{sid}.jpg", "yaw": 0, "northOffset": 0,
+                       "panorama": f"images/{names[sid]}.jpg", "yaw": 0, "northOffset": 0,
                        "hotSpots": spots}
-    return {"default": {"firstScene": order[0], "sceneFadeDuration": 800, "autoLoad": True,
+    # Pannellum puts titles and hotspot texts into innerHTML unless escapeHTML is set, and
+    # reads it from the top level of the configuration only (not from "default").
+    return {"escapeHTML": True,
+            "default": {"firstScene": order[0], "sceneFadeDuration": 800, "autoLoad": True,
                         "author": "Unroll", "title": world.title},
             "scenes": scenes}
 
@@ -297,8 +338,8 @@ pannellum.viewer("panorama", JSON.parse(document.getElementById("tour").textCont
 
 
 def _pannellum(world, writer, max_width, progress, cancel):
-    for scene, pano in _scenes(world, max_width, progress, cancel):
-        writer.write(f"images/{scene.id}.jpg", jpeg_with_gpano(pano))
+    for scene, stem, pano in _scenes(world, max_width, progress, cancel):
+        writer.write(f"images/{stem}.jpg", jpeg_with_gpano(pano))
     config = pannellum_config(world)
     writer.write("tour.json", json.dumps(config, indent=2, ensure_ascii=False))
     for name in ("pannellum.js", "pannellum.css", "LICENSE"):
@@ -327,8 +368,12 @@ def face_size_for(width: int) -> int:
 
 
 def marzipano_data(world: World, face_sizes: dict) -> dict:
+    """APP_DATA; a scene's Marzipano `id` is its file-name stem, since Marzipano's own page
+    builds the tile URLs from it (`tiles/ID/…`)."""
+    order = scene_order(world)
+    names = file_names(order)
     scenes = []
-    for sid in scene_order(world):
+    for sid in order:
         s = world.scenes[sid]
         hotspots = []
         for l in world.links_from(sid):
@@ -336,8 +381,9 @@ def marzipano_data(world: World, face_sizes: dict) -> dict:
                 yaw = math.radians((l.yaw + 180) % 360 - 180)
                 pitch = -math.radians(floor_pitch(l.distance, world.camera_height))
                 hotspots.append({"yaw": round(yaw, 6), "pitch": round(pitch, 6), "rotation": 0,
-                                 "target": l.target})
-        scenes.append({"id": sid, "name": s.title, "levels": marzipano_levels(face_sizes[sid]),
+                                 "target": names[l.target]})
+        scenes.append({"id": names[sid], "name": s.title,
+                       "levels": marzipano_levels(face_sizes[sid]),
                        "faceSize": face_sizes[sid],
                        "initialViewParameters": {"yaw": 0, "pitch": 0, "fov": math.pi / 2},
                        "linkHotspots": hotspots, "infoHotspots": []})
@@ -353,7 +399,7 @@ MARZIPANO_JS = """'use strict';
   var data = window.APP_DATA;
   var viewer = new Marzipano.Viewer(document.getElementById('pano'),
                                     {controls: {mouseViewMode: data.settings.mouseViewMode}});
-  var scenes = {};
+  var scenes = Object.create(null);  // keyed by id: no inherited names such as "constructor"
   data.scenes.forEach(function (s) {
     var source = Marzipano.ImageUrlSource.fromString('tiles/' + s.id + '/{z}/{f}/{y}/{x}.jpg',
       {cubeMapPreviewUrl: 'tiles/' + s.id + '/preview.jpg'});
@@ -432,11 +478,11 @@ def _marzipano_tiles(writer, sid: str, pano: np.ndarray, face_size: int) -> None
 
 def _marzipano(world, writer, max_width, progress, cancel):
     face_sizes = {}
-    for scene, pano in _scenes(world, max_width, progress, cancel):
+    for scene, stem, pano in _scenes(world, max_width, progress, cancel):
         face_sizes[scene.id] = face_size_for(pano.shape[1])
-        _marzipano_tiles(writer, scene.id, pano, face_sizes[scene.id])
+        _marzipano_tiles(writer, stem, pano, face_sizes[scene.id])
         # The panorama itself too, as a GPano JPEG for sharing.
-        writer.write(f"images/{scene.id}.jpg", jpeg_with_gpano(pano))
+        writer.write(f"images/{stem}.jpg", jpeg_with_gpano(pano))
     data = marzipano_data(world, face_sizes)
     writer.write("data.js", "var APP_DATA = " + json.dumps(data, indent=2, ensure_ascii=False)
                  + ";\n")

@@ -12,6 +12,7 @@ import itertools
 import math
 import statistics
 import threading
+import unicodedata
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -22,6 +23,21 @@ IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch")
 
 class WorldError(ValueError):
     """An edit that the world cannot accept (unknown scene, duplicate id, ...)."""
+
+
+MAX_ID_LENGTH = 128
+
+
+def check_scene_id(scene_id) -> str:
+    """A scene id is data, never a path: any text of 1..128 characters without control or
+    format characters. Exporters name files by a safe derived name (export.file_names)."""
+    if not isinstance(scene_id, str) or not scene_id.strip():
+        raise WorldError(f"scene id {scene_id!r} is not a non-empty text")
+    if len(scene_id) > MAX_ID_LENGTH:
+        raise WorldError(f"scene id {scene_id[:40]!r}… is longer than {MAX_ID_LENGTH} characters")
+    if any(unicodedata.category(c)[0] == "C" for c in scene_id):
+        raise WorldError(f"scene id {scene_id!r} contains control characters")
+    return scene_id
 
 
 class ImageRef:
@@ -264,6 +280,7 @@ class World:
         self._emit(kind="world_changed", field="start")
 
     def add_scene(self, scene: Scene) -> Scene:
+        check_scene_id(scene.id)
         if scene.id in self.scenes:
             raise WorldError(f"a scene {scene.id!r} already exists")
         if scene.cell is not None:

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from . import PIXEL_LIMIT, gpano, images
-from .model import CARDINALS, ImageRef, Lineage, Scene, World, offset
+from .model import CARDINALS, ImageRef, Lineage, Scene, World, WorldError, check_scene_id, offset
 
 MAX_ENTRIES = 20_000
 MAX_ENTRY_BYTES = 512 * 2**20
@@ -310,11 +310,18 @@ def load_gpano_image(path: Path) -> np.ndarray:
 class _Builder:
     """Collects scenes and hotspot links, then lays out the grid."""
 
-    def __init__(self, title: str):
+    def __init__(self, title: str, what: str):
+        self.what = what
         self.world = World(title)
         self.hotspots: list[tuple[str, str, float, float | None]] = []
 
     def add(self, sid: str, title: str, pano: np.ndarray, source: str, prompt: str = ""):
+        try:
+            check_scene_id(sid)
+        except WorldError as exc:
+            raise TourImportError(f"{self.what}: {exc}") from None
+        if sid in self.world.scenes:
+            raise TourImportError(f"{self.what}: scene {sid!r} appears twice")
         scene = Scene(sid, title or sid, (0.0, 0.0), None, prompt, Lineage(source=source),
                       ImageRef(pano), ImageRef(images.thumbnail(pano)))
         self.world.scenes[sid] = scene
@@ -384,7 +391,7 @@ def from_pannellum(config: dict, root: Path, what: str) -> World:
     scenes = config.get("scenes")
     if not isinstance(scenes, dict):  # a single-scene configuration
         scenes = {"scene": {**default, **{k: v for k, v in config.items() if k != "default"}}}
-    b = _Builder(str(default.get("title") or config.get("title") or root.name or "Imported"))
+    b = _Builder(str(default.get("title") or config.get("title") or root.name or "Imported"), what)
     for sid, sc in scenes.items():
         if not isinstance(sc, dict):
             raise TourImportError(f"{what}: scene {sid!r} is not an object")
@@ -418,7 +425,7 @@ def from_unroll_bundle(root: Path, page: str, what: str) -> World:
     if not m:
         raise TourImportError(f"{what}: the page holds no Unroll world data")
     data = parse_js_object(m.group(1), what)
-    b = _Builder(str(data.get("title", "Imported")))
+    b = _Builder(str(data.get("title", "Imported")), what)
     b.world.prompt = str(data.get("prompt", ""))
     b.world.camera_height = float(data.get("camera_height", 0.3))
     for sc in data.get("scenes", []):
@@ -478,7 +485,7 @@ def from_marzipano(data_js: str, root: Path, what: str) -> World:
     if not m:
         raise TourImportError(f"{what}: no APP_DATA = {{...}} found")
     data = parse_js_object(balanced(data_js, m.end() - 1), what)
-    b = _Builder(str(data.get("name") or root.name or "Imported"))
+    b = _Builder(str(data.get("name") or root.name or "Imported"), what)
     for sc in data.get("scenes", []):
         sid = str(sc.get("id"))
         pano = _marzipano_cube(root, sc, what)
@@ -499,7 +506,7 @@ def from_marzipano(data_js: str, root: Path, what: str) -> World:
 
 
 def from_jpegs(paths: list[Path]) -> World:
-    b = _Builder(paths[0].stem if len(paths) == 1 else "Imported panoramas")
+    b = _Builder(paths[0].stem if len(paths) == 1 else "Imported panoramas", str(paths[0]))
     for n, p in enumerate(paths):
         try:
             pano = load_gpano_image(p)

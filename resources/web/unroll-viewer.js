@@ -14,9 +14,11 @@
 (function () {
   "use strict";
   var world = JSON.parse(document.getElementById("unroll-world").textContent);
-  var scenes = {}, order = [];
+  // Maps keyed by scene id have no prototype, so an id such as "__proto__" is just a key.
+  function table() { return Object.create(null); }
+  var scenes = table(), order = [];
   world.scenes.forEach(function (s) { scenes[s.id] = s; order.push(s.id); });
-  var images = {}, waiting = {};
+  var images = table(), waiting = table();
   var PI = Math.PI, DEG = PI / 180;
 
   var VS = "attribute vec2 p; varying vec2 v; void main(){ v = p; gl_Position = vec4(p, 0.0, 1.0); }";
@@ -56,7 +58,7 @@
            canvas.getContext("experimental-webgl", {preserveDrawingBuffer: true});
   var ctx2d = gl ? null : canvas.getContext("2d");  // CPU fallback without WebGL
   var view = {yaw: 0, pitch: 0, hfov: 90};
-  var current = null, walking = null, textures = {}, prog = null, uni = {};
+  var current = null, walking = null, textures = table(), prog = null, uni = {};
   var maxTexture = gl ? gl.getParameter(gl.MAX_TEXTURE_SIZE) : 2048;
 
   function shader(type, src) {
@@ -117,7 +119,11 @@
     var first = !waiting[id];
     (waiting[id] = waiting[id] || []).push(done);
     var file = level(scenes[id]).file;
-    if (first && !document.querySelector('script[src="' + file + '"]')) {
+    // Compared as text, not put into a selector: ids and file names are data.
+    var present = Array.prototype.some.call(document.scripts, function (el) {
+      return el.getAttribute("src") === file;
+    });
+    if (first && !present) {
       var s = document.createElement("script");
       s.src = file;
       document.head.appendChild(s);
@@ -135,7 +141,7 @@
     gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
     gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
     textures[id] = t;
-    var keep = {}; keep[current] = 1; if (walking) keep[walking.target] = 1; keep[id] = 1;
+    var keep = table(); keep[current] = 1; if (walking) keep[walking.target] = 1; keep[id] = 1;
     Object.keys(textures).forEach(function (k) {  // free what is not on screen
       if (!keep[k]) { gl.deleteTexture(textures[k]); delete textures[k]; }
     });
@@ -183,14 +189,14 @@
   }
 
   // -- the CPU fallback: the same geometry, per pixel, at a reduced resolution ------------
-  var pixels = {};
+  var pixels = table();
   function pixelsOf(id) {
     if (pixels[id]) return pixels[id];
     var img = images[id], c = document.createElement("canvas");
     c.width = img.width; c.height = img.height;
     var g = c.getContext("2d");
     g.drawImage(img, 0, 0);
-    var kept = {};  // hold at most the scenes on screen
+    var kept = table();  // hold at most the scenes on screen
     [current, walking && walking.target].forEach(function (k) { if (k && pixels[k]) kept[k] = pixels[k]; });
     pixels = kept;
     return (pixels[id] = {data: g.getImageData(0, 0, c.width, c.height).data, w: c.width, h: c.height});
