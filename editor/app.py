@@ -29,7 +29,7 @@ from .commands import (AddSceneCommand, ConnectCommand, DisconnectCommand, Remov
                        SetWorldCommand,
                        SetStartCommand, UpdateSceneCommand)
 from .compare import CompareDialog
-from .document import Document, WorldFileError
+from .document import Document, WorldFileError, WorldLockedError
 from .grid_view import GridView
 from .inspector import SceneInspector, SpawnPanel, WorldPanel
 from .jobs import JobManager
@@ -45,6 +45,9 @@ log = logging.getLogger(__name__)
 AUTOSAVE_SECONDS = int(os.environ.get("UNROLL_AUTOSAVE_SECONDS", "60"))
 PREVIEW_WIDTH = 1024
 MAX_STEP = 0.95
+
+
+EDITOR_PROGRAM = "the Unroll editor"
 
 
 class Dialogs:
@@ -315,6 +318,8 @@ class MainWindow(QMainWindow):
 
     def _update_title(self, *_) -> None:
         name = self.path.name if self.path else f"{self.world.title} (not saved)"
+        if self.document is not None and self.document.read_only:
+            name += " [read-only]"
         self.setWindowTitle(f"{name}[*] — Unroll")
         self.setWindowModified(self.is_modified())
         n = len(self.world.scenes)
@@ -673,7 +678,14 @@ class MainWindow(QMainWindow):
         if not self.maybe_save():
             return False
         try:
-            world, doc = Document.open(path)
+            try:
+                world, doc = Document.open(path, lock=True, timeout=0, program=EDITOR_PROGRAM)
+            except WorldLockedError as exc:
+                # Open elsewhere: show it, but never write over the other writer's work.
+                world, doc = Document.open(path, read_only=True)
+                doc.locking, doc.program = True, EDITOR_PROGRAM  # Save As takes the new lock
+                self.dialogs.error("Opened read-only", f"{exc}.\n\nIt is open read-only "
+                                   "here; Save As keeps your changes in another file.")
         except WorldFileError as exc:
             self.dialogs.error("Cannot open world", str(exc))
             return False
@@ -681,7 +693,7 @@ class MainWindow(QMainWindow):
         return True
 
     def save(self) -> bool:
-        if self.path is None:
+        if self.path is None or (self.document is not None and self.document.read_only):
             return self.save_as_dialog()
         return self._save_to(self.path)
 
@@ -702,7 +714,8 @@ class MainWindow(QMainWindow):
             elif self.document is not None:
                 self.document.save_as(self.world, path)
             else:
-                self.document = Document.create(self.world, path)
+                self.document = Document.create(self.world, path, lock=True,
+                                                program=EDITOR_PROGRAM)
         except (OSError, WorldFileError, Exception) as exc:  # noqa: BLE001 — report, keep work
             log.error("save failed: %s", traceback.format_exc())
             self.dialogs.error("Save failed", f"{path}: {exc}\n\nYour work is still open and "

@@ -237,7 +237,7 @@ def cmd_new(args) -> int:
 def _saved(save, world, path, document=None):
     from .document import WorldFileError
     try:
-        return save(world, path, document)
+        return save(world, path, document, lock=document is None, program="unroll")
     except OSError as exc:
         raise WorldFileError(path, f"cannot save ({exc})") from None
 
@@ -319,9 +319,19 @@ def cmd_models(args) -> int:
     return 0
 
 
+def _open_to_change(args):
+    """Open a world for a read–modify–write, holding its writer lock throughout."""
+    from . import document
+    world, doc = document.open_world(args.world, lock=True, program=f"unroll {args.command}")
+    if doc.read_only:
+        doc.close()
+        raise CliError(f"{args.world}: cannot be changed here (read-only file or folder)")
+    return world, doc
+
+
 def cmd_spawn(args) -> int:
     from . import document, spawn, warp
-    world, doc = document.open_world(args.world)
+    world, doc = _open_to_change(args)
     try:
         parent = world.scene(args.source)
         warp.check_step(args.step)
@@ -358,7 +368,7 @@ def cmd_grow(args) -> int:
         raise CliError("--rings must be ≥ 0")
     warp.check_step(args.step)
     warp.Proxy.make(args.proxy, args.camera_height)
-    world, doc = document.open_world(args.world)
+    world, doc = _open_to_change(args)
     try:
         centre = args.source or world.start
         if centre is None:

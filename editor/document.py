@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import images
+from .world_lock import LockHeld, WorldLock, lock_timeout
 from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World, check_scene_id
 
 SCHEMA_VERSION = 1
@@ -58,6 +59,21 @@ class WorldFileError(Exception):
     def __init__(self, path, problem: str):
         super().__init__(f"{path}: {problem}")
         self.path, self.problem = Path(path), problem
+
+
+class WorldLockedError(WorldFileError):
+    """Another process is changing the world file."""
+
+
+def _take_lock(path: Path, program: str | None, timeout: float | None) -> WorldLock:
+    """The world's writer lock, or WorldLockedError naming who holds it (OSError when the
+    folder cannot hold a lock file)."""
+    wait = lock_timeout() if timeout is None else timeout
+    try:
+        return WorldLock(path, program).acquire(wait)
+    except LockHeld as exc:
+        raise WorldLockedError(path, f"is being changed by {exc.holder}"
+                               + (f"; waited {wait:g} s" if wait else "")) from None
 
 
 @dataclass(frozen=True)
@@ -122,15 +138,48 @@ class Document:
         self._saved_links: dict | None = None
         self._saved_meta: dict | None = None
         self._lazy: dict[tuple[str, str], weakref.ref] = {}
+        self.lock: WorldLock | None = None
+        self.locking = False  # hold the writer lock of whatever file this document is on
+        self.program: str | None = None
+        self.read_only = False
+        self._data_version: int | None = None
+
+    def _track_writes(self) -> None:
+        """Remember SQLite's data_version: it changes when another connection commits, so a
+        save can tell that someone else wrote the file since we read it (no lost update)."""
+        self._data_version = self._conn.execute("PRAGMA data_version").fetchone()[0]
 
     # -- opening -----------------------------------------------------------------------------
     @classmethod
-    def open(cls, path) -> tuple[World, "Document"]:
+    def open(cls, path, lock: bool = False, read_only: bool = False, program: str | None = None,
+             timeout: float | None = None) -> tuple[World, "Document"]:
+        """Read a world file. With `lock`, hold its writer lock until close (waiting up to
+        `timeout` seconds for another writer, then WorldLockedError); a folder where no
+        lock file can be made opens read-only. `read_only` never writes the file."""
         path = Path(path)
         if not path.is_file():
-            raise WorldFileError(path, "no such file")
+            raise WorldFileError(path, "no such file" if not path.exists() else
+                                 "not a regular file")
+        held = None
+        read_only = read_only or not os.access(path, os.W_OK)
+        if lock and not read_only:
+            try:
+                held = _take_lock(path, program, timeout)
+            except OSError:
+                read_only = True  # no lock file here (a read-only folder): nobody can save
         try:
-            conn = _connect(path, "rw" if os.access(path, os.W_OK) else "ro")
+            world, doc = cls._open(path, read_only)
+        except BaseException:
+            if held:
+                held.release()
+            raise
+        doc.lock, doc.locking, doc.program = held, lock, program
+        return world, doc
+
+    @classmethod
+    def _open(cls, path: Path, read_only: bool) -> tuple[World, "Document"]:
+        try:
+            conn = _connect(path, "ro" if read_only else "rw")
         except sqlite3.DatabaseError as exc:
             raise WorldFileError(path, f"not an Unroll world ({exc})") from None
         except sqlite3.Error as exc:
@@ -144,6 +193,8 @@ class Document:
         except (sqlite3.Error, ValueError, TypeError, KeyError) as exc:
             conn.close()
             raise WorldFileError(path, f"the world file is damaged ({exc})") from None
+        doc.read_only = read_only
+        doc._track_writes()
         return world, doc
 
     def _read(self) -> World:
@@ -264,6 +315,8 @@ class Document:
 
     def save(self, world: World, progress=None) -> None:
         """Write what changed since the last save, in one transaction."""
+        if self.read_only:
+            raise WorldFileError(self.path, "was opened read-only; save it under another name")
         with self._lock:
             self._save_into(self._conn, world, progress, back_refs=self.backs_refs)
 
@@ -301,6 +354,7 @@ class Document:
                 if tmp.exists():
                     tmp.unlink()
         copy.path, copy._conn = path, _connect(path, "rw")
+        copy._track_writes()
         return copy
 
     def _encode(self, kind: str, array: np.ndarray) -> tuple[str, bytes]:
@@ -351,6 +405,10 @@ class Document:
         meta = self._meta(world)
         conn.execute("BEGIN IMMEDIATE")
         try:
+            if conn is self._conn and self._data_version is not None and \
+                    conn.execute("PRAGMA data_version").fetchone()[0] != self._data_version:
+                raise WorldFileError(self.path, "was changed by another program since it was "
+                                     "opened; not saved (save it under another name)")
             self._upgrade_schema(conn)
             conn.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
                              list(meta.items()))
@@ -397,20 +455,43 @@ class Document:
         their loaders keep working against the new file.
         """
         with self._lock:
-            copy = self._backup_to(world, Path(path))
+            new_lock = _take_lock(Path(path), self.program, 0) if self.locking else None
+            try:
+                copy = self._backup_to(world, Path(path))
+            except BaseException:
+                if new_lock:
+                    new_lock.release()
+                raise
             self._conn.close()
             self._conn, self.path = copy._conn, copy.path
             self._saved_rows, self._saved_tokens = copy._saved_rows, copy._saved_tokens
             self._saved_links, self._saved_meta = copy._saved_links, copy._saved_meta
+            self._track_writes()
+            if self.lock:
+                self.lock.release()
+            self.lock, self.read_only = new_lock, False
 
     @classmethod
-    def create(cls, world: World, path, progress=None, back_refs: bool = True) -> "Document":
+    def create(cls, world: World, path, progress=None, back_refs: bool = True,
+               lock: bool = False, program: str | None = None) -> "Document":
         """Save a world that has no file yet (atomically) and return its document.
 
         With `back_refs` False (autosave copies) the world's images stay in memory
         rather than being re-pointed at the new file.
         """
         path = Path(path)
+        held = _take_lock(path, program, None) if lock else None
+        try:
+            doc = cls._create(world, path, progress, back_refs)
+        except BaseException:
+            if held:
+                held.release()
+            raise
+        doc.lock, doc.locking, doc.program = held, lock, program
+        return doc
+
+    @classmethod
+    def _create(cls, world: World, path: Path, progress, back_refs: bool) -> "Document":
         tmp = _temp_path(path)
         try:
             conn = _connect(tmp, "rwc")
@@ -435,11 +516,15 @@ class Document:
                 tmp.unlink()
         doc.path = path
         doc._conn = _connect(path, "rw")
+        doc._track_writes()
         return doc
 
     def close(self) -> None:
         with self._lock:
             self._conn.close()
+            if self.lock:
+                self.lock.release()
+                self.lock = None
 
 
 def _temp_path(path: Path) -> Path:
@@ -466,12 +551,14 @@ def _commit_file(tmp: Path, path: Path) -> None:
     _fsync_dir(path.parent)
 
 
-def open_world(path) -> tuple[World, Document]:
-    return Document.open(path)
+def open_world(path, **options) -> tuple[World, Document]:
+    return Document.open(path, **options)
 
 
-def save_world(world: World, path, document: Document | None = None, progress=None) -> Document:
-    """Save to `path`: incrementally if `document` is that file, else as a new file."""
+def save_world(world: World, path, document: Document | None = None, progress=None,
+               lock: bool = False, program: str | None = None) -> Document:
+    """Save to `path`: incrementally if `document` is that file, else as a new file (holding
+    its writer lock with `lock`)."""
     path = Path(path)
     if document is not None and document.path.resolve() == path.resolve():
         document.save(world, progress)
@@ -479,4 +566,4 @@ def save_world(world: World, path, document: Document | None = None, progress=No
     if document is not None:
         document.save_as(world, path)
         return document
-    return Document.create(world, path, progress)
+    return Document.create(world, path, progress, lock=lock, program=program)

@@ -574,3 +574,28 @@ def test_the_direction_dial_starts_at_north(qtbot):
     assert panel.yaw == 0.0 and panel.dial.value() == 180  # QDial's 180 is at the top
     panel.set_yaw(90.0)
     assert panel.dial.value() == 270
+
+
+def test_a_world_open_elsewhere_opens_read_only(qtbot, window, tmp_path, small_world):
+    from editor import document
+    from editor.world_lock import WorldLock
+    path = tmp_path / "shared.world"
+    document.save_world(small_world, path).close()
+    other = WorldLock(path, "unroll grow").acquire(0)  # another process is changing it
+    try:
+        assert window.open(path)
+        title, text = window.dialogs_script.errors[-1]
+        assert title == "Opened read-only" and "unroll grow" in text
+        assert window.document.read_only and "[read-only]" in window.windowTitle()
+        window.rename("s2", "mine")
+        copy = tmp_path / "mine.world"
+        window.dialogs_script.paths = [str(copy)]
+        assert window.save()  # goes through Save As, never onto the locked file
+        assert window.path == copy and not window.document.read_only
+    finally:
+        other.release()
+    assert document.open_world(path)[0].scenes["s2"].title != "mine"
+    assert document.open_world(copy)[0].scenes["s2"].title == "mine"
+    # The editor holds the lock of the world it has open.
+    with pytest.raises(Exception, match="Unroll editor"):
+        document.open_world(copy, lock=True, timeout=0)

@@ -1,0 +1,117 @@
+"""One writer at a time: an OS-level lock beside a world file (pure Python, POSIX).
+
+A process that changes a world (the editor while the world is open, `unroll spawn` and
+`grow` for their whole read–modify–write) holds an exclusive `flock` on `.NAME.world.lock`
+next to the file. A second writer waits a bounded time, then fails naming the holder,
+whose pid, host and program are written into the lock file. The lock lives on a file of
+its own, never on the world file: SQLite keeps POSIX locks on that one, and a second
+handle on it could drop them (sqlite.org/howtocorrupt.html). The kernel releases a dead
+holder's lock, so a lock file left by a crash is never in the way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # Windows: no flock; SQLite's own locking and the save check remain
+    fcntl = None
+
+DEFAULT_TIMEOUT = 10.0
+
+
+class LockHeld(Exception):
+    """Another process holds the lock; `holder` describes it."""
+
+    def __init__(self, holder: str):
+        super().__init__(holder)
+        self.holder = holder
+
+
+def lock_timeout() -> float:
+    """Seconds a writer waits for another one: $UNROLL_LOCK_TIMEOUT, else 10."""
+    try:
+        return max(0.0, float(os.environ.get("UNROLL_LOCK_TIMEOUT", DEFAULT_TIMEOUT)))
+    except ValueError:
+        return DEFAULT_TIMEOUT
+
+
+def lock_path(world_path: Path) -> Path:
+    return Path(world_path).with_name(f".{Path(world_path).name}.lock")
+
+
+def _describe(raw: str) -> str:
+    try:
+        info = json.loads(raw)
+        return (f"{info['program']} (pid {int(info['pid'])} on {info['host']}, "
+                f"since {info['since']})")
+    except (ValueError, KeyError, TypeError):
+        return "another process"
+
+
+class WorldLock:
+    """An exclusive lock on one world file, held until `release`."""
+
+    def __init__(self, world_path, program: str | None = None):
+        self.path = lock_path(Path(world_path))
+        self.program = program or Path(sys.argv[0]).name or "unroll"
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def acquire(self, timeout: float | None = None) -> "WorldLock":
+        """Take the lock, waiting up to `timeout` seconds; LockHeld names who has it.
+        OSError when the lock file cannot be made (a read-only folder)."""
+        if fcntl is None or self._fd is not None:
+            return self
+        deadline = time.monotonic() + (lock_timeout() if timeout is None else timeout)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 4096, 0).decode("utf-8", "replace")
+                os.close(fd)
+                if time.monotonic() >= deadline:
+                    raise LockHeld(_describe(holder)) from None
+                time.sleep(0.05)
+                continue
+            except BaseException:
+                os.close(fd)
+                raise
+            # A holder that released unlinks the file: if ours was unlinked meanwhile, the
+            # lock we got guards nothing, so take the new file's instead.
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            self._fd = fd
+            info = {"program": self.program, "pid": os.getpid(), "host": socket.gethostname(),
+                    "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, json.dumps(info).encode(), 0)
+            except OSError:
+                pass  # the lock holds without its note (a full disk)
+            return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            os.unlink(self.path)  # while still holding it: waiters re-check the inode
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
