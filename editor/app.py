@@ -656,14 +656,13 @@ class MainWindow(QMainWindow):
     def new_from_prompt(self, prompt: str, folder, width: int = 1024):
         if not self.maybe_save():
             return None
-        from . import diffusion
-        seed, steps = self.spawn_panel.seed.value(), self.spawn_panel.steps.value()
+        from .restore import RestoreSettings
+        settings = RestoreSettings(backend="diffusion", seed=self.spawn_panel.seed.value(),
+                                   steps=self.spawn_panel.steps.value())
 
         def run(progress, cancel):
-            pipe = diffusion.load_pipeline(folder)
-            ds = diffusion.DiffusionSettings(prompt=prompt, steps=steps, seed=seed)
-            pano = diffusion.txt2img(pipe, ds, width, progress, cancel)
-            return spawn.world_from_panorama(pano, prompt[:40], prompt, f"prompt:seed={seed}")
+            return spawn.world_from_prompt(prompt, folder, width, settings, None, progress,
+                                           cancel)
 
         job = self.jobs.submit(f"Generate “{prompt[:30]}”", run, kind="world")
         job.meta["on_done"] = lambda world: self.set_world(world, modified=True)

@@ -215,14 +215,11 @@ def cmd_new(args) -> int:
     elif args.model:
         if not args.prompt:
             raise CliError("--model generates the first panorama from --prompt; give one")
-        from . import diffusion
-        pipe = diffusion.load_pipeline(args.model)
-        ds = diffusion.DiffusionSettings(prompt=args.prompt, negative_prompt=args.negative_prompt,
-                                         steps=args.steps, guidance=args.guidance,
-                                         seed=args.seed)
-        pano = diffusion.txt2img(pipe, ds, args.width, _terminal_progress("generating"))
-        world = spawn.world_from_panorama(pano, args.title or args.prompt[:40], args.prompt,
-                                          f"prompt:seed={args.seed}", "Start")
+        from .restore import RestoreSettings
+        settings = RestoreSettings(backend="diffusion", negative_prompt=args.negative_prompt,
+                                   steps=args.steps, guidance=args.guidance, seed=args.seed)
+        world = spawn.world_from_prompt(args.prompt, args.model, args.width, settings,
+                                        args.title, _terminal_progress("generating"))
     else:
         world = spawn.demo_world(args.width, title=args.title or "Demo world")
         if args.prompt is not None:
@@ -330,15 +327,13 @@ def _open_to_change(args):
 
 
 def cmd_spawn(args) -> int:
-    from . import document, spawn, warp
+    from . import document, spawn
     world, doc = _open_to_change(args)
     try:
         parent = world.scene(args.source)
-        warp.check_step(args.step)
-        warp.Proxy.make(args.proxy, args.camera_height)
-        request = spawn.SpawnRequest(args.source, args.yaw, args.step, args.proxy,
-                                     _height(args, world), _spawn_settings(args, world),
-                                     title=args.title)
+        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
+        request = spawn.SpawnRequest(args.source, args.yaw, step, proxy, height,
+                                     _spawn_settings(args, world), title=args.title)
         result = spawn.spawn_scene(parent.panorama.get(), request)
         scene = spawn.apply_spawn(world, result)
         _saved(document.save_world, world, doc.path, doc)
@@ -348,50 +343,39 @@ def cmd_spawn(args) -> int:
     return 0
 
 
-def _step_progress(bar):
-    def progress(done, total):
-        bar.set_postfix_str(f"step {done}/{total}")
-    return progress
-
-
-def _height(args, world):
-    if args.proxy != "floor":
-        return None
-    return args.camera_height if args.camera_height is not None else world.camera_height
-
-
 def cmd_grow(args) -> int:
     from tqdm import tqdm
 
-    from . import document, spawn, warp
+    from . import document, spawn
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
-    warp.check_step(args.step)
-    warp.Proxy.make(args.proxy, args.camera_height)
+    spawn.check_spawn(args.step, args.proxy, args.camera_height)
     world, doc = _open_to_change(args)
     try:
+        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
         centre = args.source or world.start
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")
-        plan = spawn.plan_grow(world, centre, args.rings)
         settings = _spawn_settings(args, world)
-        bar = tqdm(plan, desc="growing", unit="scene", file=sys.stderr, disable=not plan)
-        for step in bar:
-            parent = world.scene_at(step.parent_cell)
-            request = spawn.SpawnRequest(parent.id, step.yaw, args.step, args.proxy,
-                                         _height(args, world), settings, cell=step.cell)
-            result = spawn.spawn_scene(parent.panorama.get(), request,
-                                       _step_progress(bar) if settings.backend == "diffusion"
-                                       else None)
-            scene = spawn.apply_spawn(world, result, grid_neighbours=True)
+        total = len(spawn.plan_grow(world, centre, args.rings))
+        bar = tqdm(total=total, desc="growing", unit="scene", file=sys.stderr, disable=not total)
+
+        def step_progress(done, steps):
+            bar.set_postfix_str(f"step {done}/{steps}")
+
+        for grown in spawn.grow_scenes(world, centre, args.rings, step, proxy, height, settings,
+                                       spawn_progress=step_progress
+                                       if settings.backend == "diffusion" else None):
+            scene = spawn.add_placed(world, *grown.placed(world))
             # Save after every scene: an interrupted grow resumes where it stopped.
             _saved(document.save_world, world, doc.path, doc)
-            parent.panorama.release()
+            world.scene_at(grown.step.parent_cell).panorama.release()
+            bar.update()
             bar.set_postfix_str(scene.id)
         bar.close()
     finally:
         doc.close()
-    print(f"{len(plan)} new scene(s); the world has {len(world.scenes)}")
+    print(f"{total} new scene(s); the world has {len(world.scenes)}")
     return 0
 
 

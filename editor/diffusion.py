@@ -30,7 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .restore import RestoreError, check_cancel, register_backend
+from .restore import RestoreError, RestoreSettings, check_cancel, register_backend
 from .restore_onnx import _run, make_session, LoadedModel
 
 VAE_SCALE = 0.18215
@@ -378,24 +378,12 @@ def decode_latents(pipe: Pipeline, latents: np.ndarray, cancel=None) -> np.ndarr
     return np.rint(img * 255).astype(np.uint8)
 
 
-@dataclass(frozen=True)
-class DiffusionSettings:
-    prompt: str = ""
-    negative_prompt: str = ""
-    steps: int = 20
-    strength: float = 0.5
-    guidance: float = 7.5
-    seed: int = 0
-    scheduler: str = "ddim"
-    roll: bool = True
-
-
 def img2img_steps(steps: int, strength: float) -> int:
     """The torch pipeline's rule: how many of the N steps run (the first is noised at)."""
     return min(int(steps * float(strength)), steps)
 
 
-def denoise(pipe: Pipeline, settings: DiffusionSettings, shape, init_latents=None,
+def denoise(pipe: Pipeline, settings: RestoreSettings, shape, init_latents=None,
             progress=None, cancel=None) -> np.ndarray:
     """Run the sampler; with `init_latents` it is img2img at `settings.strength`."""
     rng = np.random.default_rng(settings.seed)
@@ -418,7 +406,7 @@ def denoise(pipe: Pipeline, settings: DiffusionSettings, shape, init_latents=Non
         out = _unet(pipe, sched.scale_input(x, i), sched.timesteps[i], context,
                     settings.guidance, cancel)
         x = sched.step(out, i, x, rng).astype(np.float32)
-        if settings.roll and x.shape[3] > 1:
+        if settings.extra.get("roll", True) and x.shape[3] > 1:
             # Seamless 360°: move the seam to a new column after every step.
             shift = int(rng.integers(0, x.shape[3]))
             x = np.roll(x, shift, axis=3)
@@ -434,14 +422,14 @@ def working_size(width: int, height: int, max_width: int = 1024) -> tuple[int, i
     return w, w // 2
 
 
-def txt2img(pipe: Pipeline, settings: DiffusionSettings, width: int = 1024, progress=None,
+def txt2img(pipe: Pipeline, settings: RestoreSettings, width: int = 1024, progress=None,
             cancel=None) -> np.ndarray:
     w, h = working_size(width, width // 2, width)
     latents = denoise(pipe, settings, (1, 4, h // 8, w // 8), None, progress, cancel)
     return decode_latents(pipe, latents, cancel)
 
 
-def img2img(pipe: Pipeline, image: np.ndarray, settings: DiffusionSettings, max_width=1024,
+def img2img(pipe: Pipeline, image: np.ndarray, settings: RestoreSettings, max_width=1024,
             progress=None, cancel=None) -> np.ndarray:
     h0, w0 = image.shape[:2]
     w, h = working_size(w0, h0, max_width)
@@ -467,15 +455,8 @@ class DiffusionRestorer:
             raise ModelFolderError("the diffusion backend needs a model folder (--model DIR, "
                                    "or UNROLL_DIFFUSION_MODEL)")
         pipe = load_pipeline(folder)
-        return img2img(pipe, image, diffusion_settings(settings),
+        return img2img(pipe, image, settings,
                        int((settings.extra or {}).get("max_width", 1024)), progress, cancel)
-
-
-def diffusion_settings(settings) -> DiffusionSettings:
-    return DiffusionSettings(prompt=settings.prompt, negative_prompt=settings.negative_prompt,
-                             steps=int(settings.steps), strength=float(settings.strength),
-                             guidance=float(settings.guidance), seed=int(settings.seed),
-                             scheduler=settings.scheduler)
 
 
 register_backend("diffusion", DiffusionRestorer,

@@ -189,6 +189,37 @@ def grid_step(world: "World") -> float:
     return float(statistics.median(d)) if d else 0.35
 
 
+@dataclass(frozen=True)
+class Hotspot:
+    """A linked scene as seen from another: where to put its marker (on the floor)."""
+
+    target: str
+    yaw: float
+    pitch: float
+    label: str
+
+
+def hotspots(world: "World", scene_id: str) -> list[Hotspot]:
+    """One hotspot per link leaving `scene_id`, on the floor below the target (the viewer,
+    the web tour and the Pannellum and Marzipano exports all place them so)."""
+    return [Hotspot(l.target, l.yaw, floor_pitch(l.distance, world.camera_height),
+                    world.scenes[l.target].title)
+            for l in world.links_from(scene_id) if l.target in world.scenes]
+
+
+def free_cell(world: "World", near: tuple[int, int] | None = None) -> tuple[int, int]:
+    """`near` if it is free, else the first free cell of the row two below the grid (where
+    imported, unlinked scenes go)."""
+    taken = {s.cell for s in world.scenes.values() if s.cell is not None}
+    if near is not None and tuple(near) not in taken:
+        return tuple(near)
+    row = max((c[1] for c in taken), default=-2) + 2
+    col = min((c[0] for c in taken), default=0)
+    while (col, row) in taken:
+        col += 1
+    return (col, row)
+
+
 # Grid cells: (col, row) with north (yaw 0) up, i.e. row - 1, and east (yaw 90) col + 1.
 CARDINALS = {0: (0, -1), 90: (1, 0), 180: (0, 1), 270: (-1, 0)}
 

@@ -1,22 +1,27 @@
-"""Growing a world: spawn a neighbour (warp + restore), plan breadth-first growth.
+"""The operations both the CLI and the editor use to grow a world (no Qt here).
 
-`spawn_scene` is the worker half: a frozen request and the parent's pixels in,
-a finished `SpawnResult` out; it touches no world. `apply_spawn` is the model
-half, run on the owner's side (the CLI, or an undo command in the editor).
+- `check_spawn` validates what a user asked for (step, proxy, camera height);
+- `spawn_scene` is the worker half: a frozen request and the parent's pixels in, a
+  finished `SpawnResult` out; it touches no world;
+- `place_spawn` is the owner's half: the new scene and the links it gets, built but not
+  added (the CLI adds them with `apply_spawn`, the editor through an undo command);
+- `grow_scenes` yields the results of a breadth-first grow one by one, from a snapshot
+  (the CLI saves after each, the editor collects them into one undo step);
+- `root_scene`, `world_from_panorama`, `world_from_prompt`, `demo_world` start worlds.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from . import images, synth, warp
 from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, cell_towards,
-                    offset)
+                    free_cell, offset)
 from .restore import RestoreSettings, check_cancel, get_restorer, resolve_backend
 
 DEMO_PROMPT = "a sunlit stone plaza with pillars, boxes and rocks under a clear sky"
@@ -69,6 +74,17 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
                        time.perf_counter() - t0)
 
 
+def check_spawn(step: float, proxy: str = "sphere", camera_height: float | None = None,
+                world: World | None = None) -> tuple[float, str, float | None]:
+    """(step, proxy, camera height) checked for a spawn; WarpParameterError names what is
+    wrong. The floor's height defaults to the world's."""
+    step = warp.check_step(step)
+    if proxy == "floor" and camera_height is None and world is not None:
+        camera_height = world.camera_height
+    made = warp.Proxy.make(proxy, camera_height)
+    return step, made.kind, made.camera_height
+
+
 def target_cell(world: World, parent: Scene, request: SpawnRequest):
     """The grid cell a spawn lands in: the requested one, the cardinal neighbour, or off-grid."""
     if request.cell is not None:
@@ -110,13 +126,30 @@ def links_for(world: World, scene: Scene, parent: str, grid_neighbours: bool = F
     return pairs
 
 
-def apply_spawn(world: World, result: SpawnResult, grid_neighbours: bool = False) -> Scene:
-    """Add the spawned scene and its links to the world."""
+def place_spawn(world: World, result: SpawnResult, grid_neighbours: bool = True):
+    """The scene a finished spawn makes and the (a, b) links it gets, not yet added; None
+    when its parent was deleted while it ran (a cell filled meanwhile puts it off-grid)."""
+    req = result.request
+    if req.parent not in world.scenes:
+        return None
     scene = make_spawned_scene(world, result)
+    return scene, links_for(world, scene, req.parent, grid_neighbours)
+
+
+def add_placed(world: World, scene: Scene, pairs) -> Scene:
     world.add_scene(scene)
-    for a, b in links_for(world, scene, result.request.parent, grid_neighbours):
+    for a, b in pairs:
         world.add_link(a, b)
     return scene
+
+
+def apply_spawn(world: World, result: SpawnResult, grid_neighbours: bool = False) -> Scene:
+    """Add the spawned scene and its links to the world."""
+    placed = place_spawn(world, result, grid_neighbours)
+    if placed is None:
+        raise WorldError(f"cannot place the spawn from {result.request.parent!r}: the world "
+                         "changed while it ran")
+    return add_placed(world, *placed)
 
 
 def _compass(yaw: float) -> str:
@@ -161,15 +194,71 @@ def plan_grow(world: World, start: str, rings: int) -> list[GrowStep]:
     return steps
 
 
+@dataclass(frozen=True)
+class Grown:
+    step: GrowStep
+    result: SpawnResult
+
+    def placed(self, world: World):
+        """Into `world` as it is now: the parent found by its cell; None if gone or taken."""
+        parent = world.scene_at(self.step.parent_cell)
+        if parent is None or world.scene_at(self.step.cell) is not None:
+            return None
+        request = replace(self.result.request, parent=parent.id)
+        return place_spawn(world, replace(self.result, request=request), grid_neighbours=True)
+
+
+def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str = "sphere",
+                camera_height: float | None = None, settings: RestoreSettings | None = None,
+                progress=None, cancel=None, spawn_progress=None):
+    """Yield a `Grown` per missing cell within `rings` of `centre`, breadth first.
+
+    Reads only the world's panoramas (by cell, as planned at the start), so it runs on a
+    snapshot in a worker; the scenes it made so far feed the next steps.
+    """
+    plan = plan_grow(world, centre, rings)
+    sources = {s.cell: s.panorama for s in world.scenes.values() if s.cell is not None}
+    made: dict[tuple[int, int], np.ndarray] = {}
+    settings = settings or RestoreSettings()
+    for k, g in enumerate(plan):
+        check_cancel(cancel)
+        parent = world.scene_at(g.parent_cell)
+        pano = made[g.parent_cell] if g.parent_cell in made else sources[g.parent_cell].get()
+        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, proxy,
+                               camera_height, settings, cell=g.cell)
+        result = spawn_scene(pano, request, spawn_progress, cancel)
+        made[g.cell] = result.panorama
+        if progress:
+            progress(k + 1, len(plan))
+        yield Grown(g, result)
+
+
 # -- new worlds ------------------------------------------------------------------------------
+def root_scene(world: World, panorama: np.ndarray, title: str, source: str,
+               cell: tuple[int, int] | None = (0, 0), prompt: str | None = None) -> Scene:
+    """A scene with no parent (a world's first, or an imported panorama), not yet added:
+    the next free id, the given cell or the free cell below the grid."""
+    pano = images.from_array(panorama)
+    return Scene(world.new_scene_id(), title, (0.0, 0.0), free_cell(world, cell),
+                 world.prompt if prompt is None else prompt, Lineage(source=source),
+                 ImageRef(pano), ImageRef(images.thumbnail(pano)))
+
+
 def world_from_panorama(panorama: np.ndarray, title: str = "Untitled world", prompt: str = "",
                         source: str = "import", scene_title: str = "Start") -> World:
     world = World(title, prompt)
-    pano = images.from_array(panorama)
-    world.add_scene(Scene("s1", scene_title, (0.0, 0.0), (0, 0), prompt,
-                          Lineage(source=source), ImageRef(pano),
-                          ImageRef(images.thumbnail(pano))))
+    world.add_scene(root_scene(world, panorama, scene_title, source))
     return world
+
+
+def world_from_prompt(prompt: str, model, width: int = 1024, settings: RestoreSettings | None
+                      = None, title: str | None = None, progress=None, cancel=None) -> World:
+    """A new world whose first panorama a Stable Diffusion model generates (txt2img)."""
+    from . import diffusion
+    settings = replace(settings or RestoreSettings(), prompt=prompt)
+    pano = diffusion.txt2img(diffusion.load_pipeline(model), settings, width, progress, cancel)
+    return world_from_panorama(pano, title or prompt[:40], prompt,
+                               f"prompt:seed={settings.seed}")
 
 
 def world_from_image(path, title: str | None = None, prompt: str = "") -> World:

@@ -11,7 +11,7 @@ pytest.importorskip("onnx")
 pytest.importorskip("tokenizers")
 
 from editor import diffusion  # noqa: E402
-from editor.diffusion import DiffusionSettings, ModelFolderError  # noqa: E402
+from editor.diffusion import ModelFolderError  # noqa: E402
 from editor.restore import Cancelled, RestoreSettings  # noqa: E402
 
 import tiny_sd  # noqa: E402
@@ -72,11 +72,11 @@ def test_ddim_recovers_x0_with_a_perfect_noise_prediction():
 
 
 def test_txt2img_is_2_to_1_deterministic_and_seamless(pipe):
-    settings = DiffusionSettings(prompt="a cave", steps=6, seed=3)
+    settings = RestoreSettings(prompt="a cave", steps=6, seed=3)
     a = diffusion.txt2img(pipe, settings, 256)
     assert a.shape == (128, 256, 3) and a.dtype == np.uint8
     assert np.array_equal(a, diffusion.txt2img(pipe, settings, 256))
-    b = diffusion.txt2img(pipe, DiffusionSettings(prompt="a cave", steps=6, seed=4), 256)
+    b = diffusion.txt2img(pipe, RestoreSettings(prompt="a cave", steps=6, seed=4), 256)
     assert not np.array_equal(a, b)
     img = a.astype(float)
     seam = np.abs(img[:, 0] - img[:, -1]).mean()
@@ -85,9 +85,9 @@ def test_txt2img_is_2_to_1_deterministic_and_seamless(pipe):
 
 
 def test_prompt_and_guidance_matter(pipe):
-    base = DiffusionSettings(prompt="a cave", steps=4, seed=1)
+    base = RestoreSettings(prompt="a cave", steps=4, seed=1)
     a = diffusion.txt2img(pipe, base, 128)
-    b = diffusion.txt2img(pipe, DiffusionSettings(prompt="a beach", steps=4, seed=1), 128)
+    b = diffusion.txt2img(pipe, RestoreSettings(prompt="a beach", steps=4, seed=1), 128)
     assert not np.array_equal(a, b)
 
 
@@ -95,10 +95,10 @@ def test_img2img_strength(pipe):
     rng = np.random.default_rng(0)
     image = rng.integers(0, 255, (128, 256, 3), dtype=np.uint8)
     init = diffusion.encode_image(pipe, image, np.random.default_rng(1))
-    zero = diffusion.denoise(pipe, DiffusionSettings(strength=0.0, steps=10), init.shape, init)
+    zero = diffusion.denoise(pipe, RestoreSettings(strength=0.0, steps=10), init.shape, init)
     assert np.array_equal(zero, init)  # strength 0 returns the input's latents
-    weak = diffusion.img2img(pipe, image, DiffusionSettings(prompt="x", strength=0.2, steps=10))
-    strong = diffusion.img2img(pipe, image, DiffusionSettings(prompt="x", strength=1.0,
+    weak = diffusion.img2img(pipe, image, RestoreSettings(prompt="x", strength=0.2, steps=10))
+    strong = diffusion.img2img(pipe, image, RestoreSettings(prompt="x", strength=1.0,
                                                                steps=10))
     assert weak.shape == image.shape
     start = diffusion.decode_latents(pipe, init)
@@ -113,7 +113,7 @@ def test_cancel_between_steps(pipe):
         steps.append(done)
 
     with pytest.raises(Cancelled):
-        diffusion.txt2img(pipe, DiffusionSettings(steps=20), 128, progress,
+        diffusion.txt2img(pipe, RestoreSettings(steps=20), 128, progress,
                           cancel=lambda: len(steps) >= 3)
     assert len(steps) == 3
 
