@@ -714,7 +714,7 @@ class MainWindow(QMainWindow):
                 self.document.save_as(self.world, path)
             else:
                 self.document = Document.create(self.world, path, lock=True,
-                                                program=EDITOR_PROGRAM)
+                                                program=EDITOR_PROGRAM, timeout=0)
         except (OSError, WorldFileError, Exception) as exc:  # noqa: BLE001 — report, keep work
             log.error("save failed: %s", traceback.format_exc())
             self.dialogs.error("Save failed", f"{path}: {exc}\n\nYour work is still open and "

@@ -473,14 +473,15 @@ class Document:
 
     @classmethod
     def create(cls, world: World, path, progress=None, back_refs: bool = True,
-               lock: bool = False, program: str | None = None) -> "Document":
+               lock: bool = False, program: str | None = None,
+               timeout: float | None = None) -> "Document":
         """Save a world that has no file yet (atomically) and return its document.
 
         With `back_refs` False (autosave copies) the world's images stay in memory
         rather than being re-pointed at the new file.
         """
         path = Path(path)
-        held = _take_lock(path, program, None) if lock else None
+        held = _take_lock(path, program, timeout) if lock else None
         try:
             doc = cls._create(world, path, progress, back_refs)
         except BaseException:

@@ -552,6 +552,7 @@ def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, smal
     crashed.wait_for_autosave()
     qtbot.waitUntil(lambda: not crashed.autosaver.busy, timeout=5000)
     assert path.read_bytes() == original  # autosave never touches the user's file
+    crashed.document.lock.release()  # the crash: the kernel drops a dead process's lock
     fresh = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
     qtbot.addWidget(fresh)
     assert fresh.offer_recovery()
