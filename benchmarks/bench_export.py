@@ -14,7 +14,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
-from editor import export, synth  # noqa: E402
+from editor import synth, tours  # noqa: E402
 from editor.model import ImageRef, Scene, World  # noqa: E402
 
 
@@ -33,10 +33,10 @@ def main():
             world.connect(f"s{i}", f"s{i + 1}")
     print(f"export of {args.scenes} scenes of 2048×1024 — {machine()}")
     with tempfile.TemporaryDirectory() as tmp:
-        for fmt in export.FORMATS:
+        for fmt in tours.FORMATS:
             for as_zip in (False, True):
                 t = time.perf_counter()
-                out = export.export_world(world, Path(tmp) / f"{fmt}{'-zip' if as_zip else ''}",
+                out = tours.export_world(world, Path(tmp) / f"{fmt}{'-zip' if as_zip else ''}",
                                           fmt, as_zip)
                 secs = time.perf_counter() - t
                 size = sum(p.stat().st_size for p in ([out] if out.is_file() else out.rglob("*"))

@@ -51,9 +51,9 @@ def heartbeat(app, window, spawns=4):
     timer.timeout.connect(beat)
     timer.start()
     for yaw in (0.0, 90.0, 180.0, 270.0)[:spawns]:
-        window.spawn("s1", yaw, 0.35)
+        window.spawner.spawn("s1", yaw, 0.35)
     t = time.perf_counter()
-    while window.jobs.active() or window.autosaver.busy:
+    while window.jobs.active() or window.session.autosaver.busy:
         app.processEvents()
         time.sleep(0.001)
     for _ in range(30):
@@ -87,7 +87,7 @@ def main():
         window = MainWindow(dialogs=Quiet(), recovery_folder=Path(tmp) / "rec")
         window.resize(1500, 900)
         window.show()
-        window.set_world(spawn.demo_world(2048), modified=True)
+        window.session.set_world(spawn.demo_world(2048), modified=True)
         window.grid.select("s1")
         for _ in range(10):
             app.processEvents()
@@ -104,7 +104,7 @@ def main():
         large_world(path, args.scenes)
         made = time.perf_counter() - t
         t = time.perf_counter()
-        window.open(path)
+        window.session.open(path)
         window.grid.fit_all()
         window.grid.viewport().repaint()
         app.processEvents()

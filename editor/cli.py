@@ -24,9 +24,9 @@ def _known_errors():
     from .images import ImageLoadError
     from .model import WorldError
     from .restore import RestoreError
-    from .tour_import import TourImportError
+    from .tours import ExportError, TourImportError
     from .warp import WarpParameterError
-    return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError,
+    return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError, ExportError,
             RestoreError, WarpParameterError, TourImportError)
 
 
@@ -380,16 +380,16 @@ def cmd_grow(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from . import document, export
+    from . import document, tours
     if args.max_width is not None and args.max_width < 64:
         raise CliError("--max-width must be at least 64")
     world, doc = document.open_world(args.world)
     try:
         progress = _terminal_progress("exporting", "scene")
         try:
-            out = export.export_world(world, args.out, args.format, args.zip, args.max_width,
+            out = tours.export_world(world, args.out, args.format, args.zip, args.max_width,
                                       progress, overwrite=args.force)
-        except export.ExportError as exc:
+        except tours.ExportError as exc:
             raise CliError(str(exc)) from None
         finally:
             progress.close()
@@ -400,12 +400,12 @@ def cmd_export(args) -> int:
 
 
 def cmd_import(args) -> int:
-    from . import document, tour_import
+    from . import document, tours
     path = Path(args.world)
     if path.exists() and not args.force:
         raise CliError(f"{path}: already exists (use --force to replace it)")
     sources = args.source
-    world = tour_import.import_tour(sources[0] if len(sources) == 1 else sources)
+    world = tours.import_tour(sources[0] if len(sources) == 1 else sources)
     if args.title:
         world.title = args.title
     _saved(document.save_world, world, path).close()

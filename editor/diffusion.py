@@ -448,6 +448,8 @@ class DiffusionRestorer:
     """img2img with the world's prompt and a strength, as in the paper."""
 
     name = "diffusion"
+    uses = ("model", "prompt", "negative_prompt", "strength", "steps", "seed", "guidance",
+            "scheduler")
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):
         folder = settings.model or configured_model()

@@ -16,6 +16,7 @@ neighbour that way), Delete, F2 (rename), F (fit all), Home (the start scene).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from PySide6.QtCore import QLineF, QPointF, QRectF, Qt, Signal
@@ -32,6 +33,17 @@ NODE_W, NODE_H = 136.0, 104.0
 THUMB_H = 68.0
 ACCENT = QColor(64, 156, 255)
 START = QColor(255, 190, 40)
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A scene a job is making: where the grid draws its placeholder."""
+
+    parent: str
+    yaw: float
+    step_factor: float       # the move in cells (1 = one grid step)
+    cell: tuple[int, int] | None
+    title: str = "Spawning…"
 
 
 def bgr_to_qimage(array: np.ndarray) -> QImage:
@@ -535,6 +547,23 @@ class GridView(QGraphicsView):
         return None
 
     # -- placeholders for running jobs ------------------------------------------------------
+    def watch_jobs(self, jobs) -> None:
+        """Show a placeholder for every job that carries a `pending=Pending(...)`."""
+        def added(job_id):
+            pending = jobs.jobs[job_id].meta.get("pending")
+            if pending is not None:
+                self.add_placeholder(job_id, pending.parent, pending.yaw, pending.step_factor,
+                                     pending.cell, pending.title)
+
+        def changed(job_id):
+            job = jobs.jobs.get(job_id)
+            if job is not None and job_id in self.placeholders and job.total:
+                self.set_placeholder_progress(job_id, job.done / job.total)
+
+        jobs.jobAdded.connect(added)
+        jobs.jobChanged.connect(changed)
+        jobs.jobEnded.connect(self.remove_placeholder)
+
     def add_placeholder(self, job_id: int, parent_id: str, yaw: float, step_factor: float,
                         cell, title: str) -> None:
         node = SceneNode(self, None, title)

@@ -6,6 +6,8 @@ commands or jobs.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDial, QDoubleSpinBox, QFormLayout,
                                QGroupBox, QHBoxLayout, QLabel, QLineEdit, QPushButton,
@@ -13,7 +15,20 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDial, QDoubleSpinBox, QFor
 from superqt import QLabeledDoubleSlider
 
 from .model import Scene, World
-from .restore import RestoreSettings, backend_names
+from .restore import RestoreSettings, backend_names, settings_used
+
+
+@dataclass(frozen=True)
+class SpawnValues:
+    """What the spawn panel says, read at once (the spawn controller's only input from it).
+    An empty prompt in `settings` stands for the world's prompt."""
+
+    yaw: float
+    step: float
+    proxy: str
+    camera_height: float | None
+    settings: RestoreSettings
+    preview: bool
 
 
 def _labeled_slider(lo, hi, value, decimals=2):
@@ -103,6 +118,11 @@ class SpawnPanel(QGroupBox):
         self.seed = QSpinBox()
         self.seed.setRange(0, 2**31 - 1)
         form.addRow("Seed", self.seed)
+        self._form = form
+        # The settings each backend reads; the others are hidden (settings_used).
+        self._setting_rows = {"model": mrow, "steps": self.steps, "prompt": self.prompt,
+                              "strength": self.strength, "seed": self.seed}
+        self.dialogs = None  # set by the window: the model browser goes through it
         self.preview = QCheckBox("Live preview of the warp")
         self.preview.setToolTip("Show the distorted panorama in the viewer while you adjust")
         form.addRow(self.preview)
@@ -151,13 +171,17 @@ class SpawnPanel(QGroupBox):
             self._set_yaw(yaw)
 
     def _describe_backend(self, name: str) -> None:
-        """Say what the chosen backend will run on (the execution provider for ONNX)."""
+        """Say what the chosen backend will run on (the execution provider for ONNX), and
+        show only the settings it reads."""
         from .restore import RestoreError, resolve_backend
         try:
             concrete = resolve_backend(name)
         except RestoreError as exc:
             self.backend_info.setText(str(exc))
             return
+        used = settings_used(concrete)
+        for key, row in self._setting_rows.items():
+            self._form.setRowVisible(row, key in used)
         text = {"classical": "OpenCV guided-filter detail recovery",
                 "none": "no restoration: the warp as it is"}.get(concrete, "")
         if concrete in ("learned", "diffusion"):
@@ -171,21 +195,28 @@ class SpawnPanel(QGroupBox):
         self.backend_info.setText(f"{concrete}: {text}" if name == "auto" else text)
 
     def _browse(self) -> None:
-        from PySide6.QtWidgets import QFileDialog
+        from .dialogs import MODEL_FILTER
+        if self.dialogs is None:
+            return
         if self.backend.currentText() == "diffusion":
-            path = QFileDialog.getExistingDirectory(self, "Stable Diffusion ONNX folder")
+            path = self.dialogs.folder("Stable Diffusion ONNX folder")
         else:
-            path, _ = QFileDialog.getOpenFileName(self, "Restoration model", "",
-                                                  "ONNX models (*.onnx)")
+            path = self.dialogs.open_path("Restoration model", MODEL_FILTER)
         if path:
             self.model.setText(path)
 
-    def settings(self, world: World) -> RestoreSettings:
+    def settings(self, world: World | None = None) -> RestoreSettings:
         return RestoreSettings(backend=self.backend.currentText(),
-                               prompt=self.prompt.text().strip() or world.prompt,
+                               prompt=self.prompt.text().strip() or (world.prompt if world
+                                                                     else ""),
                                strength=round(self.strength.value(), 3), seed=self.seed.value(),
                                steps=self.steps.value(),
                                model=self.model.text().strip() or None)
+
+    def values(self) -> SpawnValues:
+        proxy, height = self.proxy_params()
+        return SpawnValues(self.yaw, self.step.value(), proxy, height, self.settings(),
+                           self.preview.isChecked())
 
     def proxy_params(self) -> tuple[str, float | None]:
         kind = self.proxy.currentText()

@@ -4,7 +4,10 @@ A job is a function `fn(progress, cancel) -> result` that touches no Qt object
 and no live model: it gets what it needs up front (frozen requests, pixel
 arrays). It runs on a worker thread; `progress(done, total)` and the outcome
 come back to the GUI thread as signals. Every job ends in exactly one of
-finished, failed or cancelled. Cancel is cooperative: queued jobs are dropped,
+finished, failed or cancelled. What to do with the result travels with the job:
+`submit(..., on_done=...)` is called on the GUI thread with it (napari's
+`thread_worker(...).returned.connect` in spirit); an `on_done` that raises turns
+the job into a failed one, so the error is shown like any other. Cancel is cooperative: queued jobs are dropped,
 running ones see `cancel()` turn true and stop at their next check.
 """
 
@@ -53,6 +56,7 @@ class Job:
     started: float | None = None
     ended_at: float | None = None
     meta: dict = field(default_factory=dict)
+    on_done: Callable[[Any], None] | None = None
     cancel_event: threading.Event = field(default_factory=threading.Event)
     future: Future | None = None
 
@@ -79,8 +83,9 @@ class JobManager(QObject):
         self.jobs: dict[int, Job] = {}
         self._report.connect(self._on_report, Qt.QueuedConnection)
 
-    def submit(self, title: str, fn: Callable, kind: str = "job", **meta) -> Job:
-        job = Job(next(self._ids), title, kind, fn, meta=meta)
+    def submit(self, title: str, fn: Callable, kind: str = "job",
+               on_done: Callable[[Any], None] | None = None, **meta) -> Job:
+        job = Job(next(self._ids), title, kind, fn, meta=meta, on_done=on_done)
         self.jobs[job.id] = job
         job.future = self._pool.submit(self._run, job)
         self.jobAdded.emit(job.id)
@@ -123,6 +128,12 @@ class JobManager(QObject):
             if what == "finished":
                 job.state, job.result = JobState.FINISHED, payload
                 job.done = job.total = max(job.total, 1)
+                if job.on_done is not None:
+                    try:
+                        job.on_done(payload)
+                    except Exception as exc:  # noqa: BLE001 — shown as the job's failure
+                        log.error("applying %s failed:\n%s", job.title, traceback.format_exc())
+                        job.state, job.error = JobState.FAILED, f"{type(exc).__name__}: {exc}"
             elif what == "failed":
                 job.state, job.error = JobState.FAILED, payload
             else:
@@ -135,7 +146,7 @@ class JobManager(QObject):
         elif job.state == JobState.CANCELLED:
             self.jobCancelled.emit(job_id)
         if job.state.ended:
-            job.fn = None  # drop the snapshot it held
+            job.fn = job.on_done = None  # drop the snapshot and the callback it held
             self.jobEnded.emit(job_id)
 
     def cancel(self, job_id: int) -> None:

@@ -30,7 +30,7 @@ MAX_ID_LENGTH = 128
 
 def check_scene_id(scene_id) -> str:
     """A scene id is data, never a path: any text of 1..128 characters without control or
-    format characters. Exporters name files by a safe derived name (export.file_names)."""
+    format characters. Exporters name files by a safe derived name (tours.bundle.file_names)."""
     if not isinstance(scene_id, str) or not scene_id.strip():
         raise WorldError(f"scene id {scene_id!r} is not a non-empty text")
     if len(scene_id) > MAX_ID_LENGTH:

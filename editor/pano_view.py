@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -21,6 +20,7 @@ from PySide6.QtWidgets import QSizePolicy, QWidget
 
 from . import walk
 from .equirect import directions
+from .model import Hotspot
 from .perspective import perspective_coords, view_directions
 from .restore import missing_detail
 from .warp import Proxy
@@ -29,14 +29,6 @@ MAX_RENDER_WIDTH = 1600
 WALK_RENDER_WIDTH = 800
 WALK_SECONDS = 0.9
 ACCENT = QColor(64, 156, 255)
-
-
-@dataclass(frozen=True)
-class Hotspot:
-    target: str
-    yaw: float
-    pitch: float
-    label: str
 
 
 def _to_qimage(a: np.ndarray) -> QImage:
@@ -90,6 +82,7 @@ class PanoView(QWidget):
         self._stretch_levels: list[np.ndarray] = []
         self._grid_levels: list[np.ndarray] = []
         self.hotspots: list[Hotspot] = []
+        self.banner = ""  # e.g. "Preview": says that what is shown is not the scene
         self._drag: tuple | None = None
         self._hover: str | None = None
         self._frame: QImage | None = None
@@ -102,13 +95,21 @@ class PanoView(QWidget):
 
     # -- content -----------------------------------------------------------------------------
     def set_panorama(self, pano: np.ndarray | None, hotspots: list[Hotspot] = (),
-                     stretch: np.ndarray | None = None) -> None:
+                     stretch: np.ndarray | None = None, banner: str = "") -> None:
         self._levels = _pyramid(pano) if pano is not None else []
         self._stretch_levels = (_pyramid(stretch_overlay(stretch))
                                 if stretch is not None and pano is not None else [])
         self._grid_levels = _pyramid(grid_overlay(pano.shape[0])) if pano is not None else []
         self.hotspots = list(hotspots)
+        self.banner = banner
         self._frame_key = None
+        self.update()
+
+    def set_hotspots(self, hotspots: list[Hotspot]) -> None:
+        """New hotspots on the same panorama (links added, removed or renamed)."""
+        self.hotspots = list(hotspots)
+        if self._hover not in {h.target for h in self.hotspots}:
+            self._hover = None
         self.update()
 
     @property
@@ -228,6 +229,21 @@ class PanoView(QWidget):
         self._paint_hotspots(p)
         if not self.flat:
             self._paint_compass(p)
+        if self.banner:
+            self._paint_banner(p)
+
+    def _paint_banner(self, p: QPainter) -> None:
+        font = QFont(p.font())
+        font.setPointSizeF(10)
+        font.setBold(True)
+        p.setFont(font)
+        width = p.fontMetrics().horizontalAdvance(self.banner) + 24
+        box = QRectF((self.width() - width) / 2, 10, width, 26)
+        p.setPen(QPen(QColor(255, 255, 255, 220), 1.5))
+        p.setBrush(QColor(200, 110, 0, 215))
+        p.drawRoundedRect(box, 8, 8)
+        p.setPen(QColor(255, 255, 255))
+        p.drawText(box, Qt.AlignCenter, self.banner)
 
     def project(self, yaw: float, pitch: float) -> QPointF | None:
         """Widget position of a direction, or None when it is behind the camera."""

@@ -44,9 +44,15 @@ class RestoreSettings:
         d["extra"] = dict(self.extra)
         return d
 
+    def used_by(self, backend: str) -> dict:
+        """What a scene's lineage records: only the settings `backend` reads."""
+        fields = settings_used(backend)
+        return {k: v for k, v in self.to_dict().items() if k in fields}
+
 
 class Restorer(Protocol):
     name: str
+    uses: tuple[str, ...]   # the RestoreSettings fields it reads
 
     def restore(self, image: np.ndarray, stretch: np.ndarray, settings: RestoreSettings,
                 progress: Progress | None = None, cancel: CancelCheck | None = None) -> np.ndarray:
@@ -72,6 +78,7 @@ class IdentityRestorer:
     """Leaves the warp as it is (useful for inspecting the geometry alone)."""
 
     name = "none"
+    uses: tuple[str, ...] = ()
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):
         check_cancel(cancel)
@@ -94,6 +101,7 @@ class ClassicalRestorer:
     """
 
     name = "classical"
+    uses = ("strength",)
     GAIN_PER_STRENGTH = 1.6   # strength 0.5 (the default) → detail × 1.8 where fully lost
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):
@@ -175,6 +183,11 @@ def resolve_backend(name: str) -> str:
         raise RestoreError(f"unknown restoration backend {name!r} "
                            f"(choose from {', '.join(backend_names())})")
     return name
+
+
+def settings_used(name: str) -> tuple[str, ...]:
+    """The settings fields backend `name` reads (so the editor shows only those)."""
+    return tuple(getattr(_BACKENDS[resolve_backend(name)], "uses", ()))
 
 
 def get_restorer(name: str) -> Restorer:

@@ -292,6 +292,7 @@ class LearnedRestorer:
     """The shipped network (or a user's model of its contract, or a LaMa model)."""
 
     name = "learned"
+    uses = ("model",)
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):
         check_cancel(cancel)

@@ -22,7 +22,8 @@ import numpy as np
 from . import images, synth, warp
 from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, cell_towards,
                     free_cell, offset)
-from .restore import RestoreSettings, check_cancel, get_restorer, resolve_backend
+from .restore import (RestoreSettings, check_cancel, get_restorer, resolve_backend,
+                      settings_used)
 
 DEMO_PROMPT = "a sunlit stone plaza with pillars, boxes and rocks under a clear sky"
 
@@ -104,8 +105,9 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
     lineage = Lineage(parent=req.parent, yaw=float(req.yaw) % 360.0, step=float(req.step),
                       proxy=req.proxy,
                       camera_height=req.camera_height if req.proxy == "floor" else None,
-                      backend=result.backend, settings=req.settings.to_dict(),
-                      seed=req.settings.seed, seconds=round(result.seconds, 3), source="spawn")
+                      backend=result.backend, settings=req.settings.used_by(result.backend),
+                      seed=req.settings.seed if "seed" in settings_used(result.backend) else None,
+                      seconds=round(result.seconds, 3), source="spawn")
     return Scene(
         id=sid, title=req.title or f"{parent.title} → {_compass(req.yaw)}",
         position=offset(parent.position, req.yaw, req.step),

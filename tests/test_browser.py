@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from editor import export, spawn
+from editor import spawn, tours
 from editor.perspective import perspective_view
 
 playwright = pytest.importorskip("playwright.sync_api")
@@ -27,7 +27,7 @@ def bundle(tmp_path_factory):
     for yaw in (0.0, 90.0):
         spawn.apply_spawn(world, spawn.spawn_scene(pano, spawn.SpawnRequest("s1", yaw, 0.35)))
     world.update_scene("s2", title=TITLE)
-    out = export.export_world(world, tmp_path_factory.mktemp("web") / "tour", "web")
+    out = tours.export_world(world, tmp_path_factory.mktemp("web") / "tour", "web")
     return world, out
 
 
@@ -148,7 +148,7 @@ def served(tmp_path_factory, bundle):
     world, _ = bundle
     root = tmp_path_factory.mktemp("served")
     for fmt in ("pannellum", "marzipano"):
-        export.export_world(world, root / fmt, fmt)
+        tours.export_world(world, root / fmt, fmt)
     handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(root))
     handler.log_message = lambda *a: None
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from editor import export, spawn
+from editor import spawn, tours
 from tests.test_browser import ARGS, CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")
@@ -38,7 +38,7 @@ def browser():
 
 
 def test_web_tour_walks_to_scenes_with_hostile_ids(browser, hostile_world, tmp_path):
-    out = export.export_world(hostile_world, tmp_path / "tour", "web")
+    out = tours.export_world(hostile_world, tmp_path / "tour", "web")
     page = Page(browser, (out / "index.html").as_uri())
     try:
         for sid in (QUOTE_ID, "__proto__"):
@@ -74,7 +74,7 @@ def served(tmp_path):
 
 
 def test_pannellum_tour_runs_no_script_from_titles(browser, hostile_world, tmp_path, served):
-    export.export_world(hostile_world, tmp_path / "tour", "pannellum")
+    tours.export_world(hostile_world, tmp_path / "tour", "pannellum")
     page = Page(browser, f"{served}/tour/index.html")
     try:
         page.page.wait_for_function(

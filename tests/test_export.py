@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from editor import export, gpano, spawn, tour_import
+from editor import gpano, spawn, tours
+from editor.tours import unroll_web
 from editor.restore import Cancelled
 
 HOSTILE_TITLE = '</script><script>alert("x")</script> & <b>bold</b>'
@@ -34,7 +35,7 @@ def web_world_json(folder):
 
 
 def test_web_bundle_layout_and_escaping(tmp_path, tour_world):
-    out = export.export_world(tour_world, tmp_path / "tour", "web")
+    out = tours.export_world(tour_world, tmp_path / "tour", "web")
     page, data = web_world_json(out)
     assert data["start"] == "s1" and [s["id"] for s in data["scenes"]][0] == "s1"
     assert data["scenes"][1]["title"] == HOSTILE_TITLE  # kept exactly, as data
@@ -53,9 +54,9 @@ def test_web_bundle_layout_and_escaping(tmp_path, tour_world):
 
 
 def test_zip_bundle_and_round_trip(tmp_path, tour_world):
-    out = export.export_world(tour_world, tmp_path / "tour", "web", as_zip=True)
+    out = tours.export_world(tour_world, tmp_path / "tour", "web", as_zip=True)
     assert out.name == "tour.zip" and out.is_file()
-    world = tour_import.import_tour(out)
+    world = tours.import_tour(out)
     assert list(world.scenes) == list(tour_world.scenes)
     assert world.start == "s1" and world.scenes["s2"].title == HOSTILE_TITLE
     assert set(world.links) == set(tour_world.links)
@@ -70,8 +71,8 @@ def test_zip_bundle_and_round_trip(tmp_path, tour_world):
 
 @pytest.mark.parametrize("fmt", ["pannellum", "marzipano"])
 def test_other_formats_round_trip(tmp_path, tour_world, fmt):
-    out = export.export_world(tour_world, tmp_path / fmt, fmt)
-    world = tour_import.import_tour(out)
+    out = tours.export_world(tour_world, tmp_path / fmt, fmt)
+    world = tours.import_tour(out)
     assert sorted(world.scenes) == sorted(tour_world.scenes)
     assert world.scenes["s2"].title == HOSTILE_TITLE
     assert set(world.links) == set(tour_world.links)
@@ -84,7 +85,7 @@ def test_other_formats_round_trip(tmp_path, tour_world, fmt):
 
 
 def test_pannellum_config_fields(tmp_path, tour_world):
-    out = export.export_world(tour_world, tmp_path / "p", "pannellum")
+    out = tours.export_world(tour_world, tmp_path / "p", "pannellum")
     tour = json.loads((out / "tour.json").read_text())
     assert tour["default"]["firstScene"] == "s1"
     s1 = tour["scenes"]["s1"]
@@ -98,7 +99,7 @@ def test_pannellum_config_fields(tmp_path, tour_world):
 
 
 def test_marzipano_data_fields(tmp_path, tour_world):
-    out = export.export_world(tour_world, tmp_path / "m", "marzipano")
+    out = tours.export_world(tour_world, tmp_path / "m", "marzipano")
     text = (out / "data.js").read_text()
     data = json.loads(text[text.index("{"):text.rindex("}") + 1])
     s1 = data["scenes"][0]
@@ -120,24 +121,24 @@ def test_cancelled_export_leaves_nothing(tmp_path, tour_world):
         return len(calls) > 2
 
     with pytest.raises(Cancelled):
-        export.export_world(tour_world, tmp_path / "t", "web", cancel=cancel)
+        tours.export_world(tour_world, tmp_path / "t", "web", cancel=cancel)
     with pytest.raises(Cancelled):
         calls.clear()
-        export.export_world(tour_world, tmp_path / "t", "web", as_zip=True, cancel=cancel)
+        tours.export_world(tour_world, tmp_path / "t", "web", as_zip=True, cancel=cancel)
     assert os.listdir(tmp_path) == []
 
 
 def test_existing_target_and_bad_format(tmp_path, tour_world):
     (tmp_path / "t").mkdir()
-    with pytest.raises(export.ExportError, match="already exists"):
-        export.export_world(tour_world, tmp_path / "t", "web", overwrite=False)
-    with pytest.raises(export.ExportError, match="unknown export format"):
-        export.export_world(tour_world, tmp_path / "x", "flash")
+    with pytest.raises(tours.ExportError, match="already exists"):
+        tours.export_world(tour_world, tmp_path / "t", "web", overwrite=False)
+    with pytest.raises(tours.ExportError, match="unknown export format"):
+        tours.export_world(tour_world, tmp_path / "x", "flash")
 
 
 def test_max_width_and_levels(tmp_path, tour_world):
-    out = export.export_world(tour_world, tmp_path / "t", "web", max_width=128)
+    out = tours.export_world(tour_world, tmp_path / "t", "web", max_width=128)
     _, data = web_world_json(out)
     assert data["scenes"][0]["levels"][0]["width"] == 128
-    assert export.levels_for(8192) == [8192, 4096, 2048]
-    assert export.levels_for(2048) == [2048]
+    assert unroll_web.levels_for(8192) == [8192, 4096, 2048]
+    assert unroll_web.levels_for(2048) == [2048]

@@ -6,7 +6,7 @@ import zipfile
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from editor import document, images, tour_import
+from editor import document, images, tours
 
 SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -41,8 +41,8 @@ def test_tour_descriptions(tmp_path, text, kind):
     path = tmp_path / f"tour{kind}"
     path.write_text(text)
     try:
-        tour_import.import_tour(path)
-    except tour_import.TourImportError:
+        tours.import_tour(path)
+    except tours.TourImportError:
         pass
 
 
@@ -60,6 +60,6 @@ def test_zips(tmp_path, names, payload):
     path = tmp_path / "fuzz.zip"
     path.write_bytes(buf.getvalue())
     try:
-        tour_import.import_tour(path)
-    except tour_import.TourImportError:
+        tours.import_tour(path)
+    except tours.TourImportError:
         pass

@@ -77,7 +77,7 @@ def window(qtbot, tmp_path, small_demo_pano):
     qtbot.addWidget(w)
     w.resize(1200, 800)
     w.show()
-    w.set_world(spawn.world_from_panorama(small_demo_pano, "GUI world", "a plaza", "test"),
+    w.session.set_world(spawn.world_from_panorama(small_demo_pano, "GUI world", "a plaza", "test"),
                 modified=True)
     w.dialogs_script = dialogs
     yield w
@@ -94,7 +94,7 @@ def test_core_imports_without_qt():
     code = ("import sys; sys.modules['PySide6'] = None; "
             "import editor.model, editor.warp, editor.synth, editor.document, editor.spawn, "
             "editor.restore, editor.images, editor.cli, editor.walk, editor.recovery, "
-            "editor.cache, editor.export, editor.tour_import, editor.gpano, editor.cubemap, "
+            "editor.cache, editor.tours, editor.gpano, editor.cubemap, "
             "editor.pairs, editor.diffusion, editor.restore_onnx, editor.paths, "
             "editor.perspective, editor.equirect; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -108,7 +108,7 @@ def test_spawn_runs_in_a_worker_and_undo_removes_it(qtbot, window):
     window.grid.select("s1")
     window.spawn_panel.set_yaw(90.0)
     window.spawn_panel.follow.setChecked(False)
-    job = window.spawn("s1", 90.0, 0.3)
+    job = window.spawner.spawn("s1", 90.0, 0.3)
     assert job.id in window.grid.placeholders  # a placeholder shows while it runs
     wait_jobs(qtbot, window)
     assert job.state == JobState.FINISHED
@@ -140,7 +140,7 @@ def test_cancel_stops_promptly_and_leaves_world_unchanged(qtbot, window):
     restore.register_backend("slow", SlowRestorer)
     window.spawn_panel.backend.addItem("slow")
     window.spawn_panel.backend.setCurrentText("slow")
-    job = window.spawn("s1", 0.0, 0.3)
+    job = window.spawner.spawn("s1", 0.0, 0.3)
     qtbot.waitUntil(lambda: job.done >= 2, timeout=10000)
     t = time.perf_counter()
     window.jobs.cancel(job.id)
@@ -157,7 +157,7 @@ def test_failed_job_reports_and_leaves_world_unchanged(qtbot, window):
     restore.register_backend("failing", Failing)
     window.spawn_panel.backend.addItem("failing")
     window.spawn_panel.backend.setCurrentText("failing")
-    job = window.spawn("s1", 0.0, 0.3)
+    job = window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     assert job.state == JobState.FAILED and "model exploded" in job.error
     assert window.dialogs_script.errors and "model exploded" in window.dialogs_script.errors[-1][1]
@@ -165,7 +165,7 @@ def test_failed_job_reports_and_leaves_world_unchanged(qtbot, window):
 
 
 def test_queued_spawns_run_one_after_another(qtbot, window):
-    jobs = [window.spawn("s1", yaw, 0.3) for yaw in (0.0, 90.0, 180.0)]
+    jobs = [window.spawner.spawn("s1", yaw, 0.3) for yaw in (0.0, 90.0, 180.0)]
     assert len(window.grid.placeholders) == 3
     wait_jobs(qtbot, window)
     assert all(j.state == JobState.FINISHED for j in jobs)
@@ -173,7 +173,7 @@ def test_queued_spawns_run_one_after_another(qtbot, window):
 
 
 def test_edits_are_undoable(qtbot, window):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     window.rename("s2", "North hall")
     window.move_scene("s2", (3, 3))
@@ -188,7 +188,7 @@ def test_edits_are_undoable(qtbot, window):
 
 
 def test_drag_is_one_move_request(qtbot, window):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     node = window.grid.nodes["s2"]
     old = node.pos()
@@ -201,19 +201,19 @@ def test_drag_is_one_move_request(qtbot, window):
 
 
 def test_save_open_and_title(qtbot, window, tmp_path):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     path = tmp_path / "gui.world"
     window.dialogs_script.paths = [str(path)]
-    assert window.save()
+    assert window.session.save()
     assert not window.isWindowModified() and "gui.world" in window.windowTitle()
     window.rename("s2", "Renamed")
     assert window.isWindowModified()
-    assert window.save() and not window.isWindowModified()
+    assert window.session.save() and not window.isWindowModified()
     world, doc = Document.open(path)
     assert world.scenes["s2"].title == "Renamed" and world.scenes["s2"].distorted is not None
     doc.close()
-    assert window.open(path)
+    assert window.session.open(path)
     assert window.world.scenes["s2"].title == "Renamed"
 
 
@@ -221,29 +221,29 @@ def test_autosave_and_recovery_after_a_crash(qtbot, tmp_path, small_demo_pano):
     folder = tmp_path / "recovery"
     crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
     qtbot.addWidget(crashed)
-    crashed.set_world(spawn.world_from_panorama(small_demo_pano, "Lost?", "", "test"),
+    crashed.session.set_world(spawn.world_from_panorama(small_demo_pano, "Lost?", "", "test"),
                       modified=True)
-    crashed.spawn("s1", 90.0, 0.3)
+    crashed.spawner.spawn("s1", 90.0, 0.3)
     wait_jobs(qtbot, crashed)  # a finished job triggers an autosave
     crashed.rename("s2", "Precious")
-    crashed.wait_for_autosave()
-    crashed.autosave()  # (the timer's job)
-    crashed.wait_for_autosave()
-    qtbot.waitUntil(lambda: not crashed.autosaver.busy, timeout=5000)
-    assert crashed.recovery.world_path.exists()
+    crashed.session.wait_for_autosave()
+    crashed.session.autosave()  # (the timer's job)
+    crashed.session.wait_for_autosave()
+    qtbot.waitUntil(lambda: not crashed.session.autosaver.busy, timeout=5000)
+    assert crashed.session.autosaver.slot.world_path.exists()
     # The "crash": the window is never closed cleanly. A new session starts.
     dialogs = ScriptedDialogs()
     fresh = MainWindow(dialogs=dialogs, recovery_folder=folder)
     qtbot.addWidget(fresh)
-    assert fresh.offer_recovery()
+    assert fresh.session.offer_recovery()
     assert dialogs.confirms == ["Recover unsaved work?"]
     assert fresh.world.scenes["s2"].title == "Precious" and fresh.isWindowModified()
     assert fresh.world.scenes["s2"].panorama.get().shape == small_demo_pano.shape
     out = tmp_path / "saved.world"
     dialogs.paths = [str(out)]
-    assert fresh.save()
+    assert fresh.session.save()
     fresh.close()
-    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.jobs.shutdown()
+    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.session.autosaver.jobs.shutdown()
     world, doc = Document.open(out)
     assert world.scenes["s2"].title == "Precious"
     doc.close()
@@ -253,7 +253,7 @@ def test_close_with_running_job_asks_and_cancels(qtbot, window):
     restore.register_backend("slow", SlowRestorer)
     window.spawn_panel.backend.addItem("slow")
     window.spawn_panel.backend.setCurrentText("slow")
-    job = window.spawn("s1", 0.0, 0.3)
+    job = window.spawner.spawn("s1", 0.0, 0.3)
     qtbot.waitUntil(lambda: job.state == JobState.RUNNING, timeout=5000)
     window.dialogs_script.confirm_answer = False
     assert not window.close()
@@ -269,7 +269,7 @@ def test_import_panorama_adds_an_unlinked_scene(qtbot, window, tmp_path):
     good, bad = tmp_path / "hall.png", tmp_path / "square.png"
     Image.fromarray(np.zeros((64, 128, 3), np.uint8)).save(good)
     Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(bad)
-    window.import_images([str(good), str(bad)], (4, 4))
+    window._import_files([str(good), str(bad)], (4, 4))
     assert window.world.scenes["s2"].title == "hall" and window.world.scenes["s2"].cell == (4, 4)
     assert "twice as wide" in window.dialogs_script.errors[-1][1]
     assert len(window.world.scenes) == 2
@@ -321,7 +321,7 @@ def test_hotspot_click_and_drag_to_look(qtbot, small_demo_pano):
 
 
 def test_walking_between_linked_scenes(qtbot, window):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     window.grid.select("s1")
     assert [h.target for h in window.pano.hotspots] == ["s2"]
@@ -333,7 +333,7 @@ def test_walking_between_linked_scenes(qtbot, window):
 
 
 def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     window.grid.select("s2")
     dlg = window.compare("s2")
@@ -356,14 +356,14 @@ def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
 
 
 def test_rerun_restoration_keeps_old_until_chosen(qtbot, window):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     old = window.world.scenes["s2"].panorama
     window.spawn_panel.backend.setCurrentText("none")
-    window.rerun_restoration("s2")
+    window.spawner.rerun_restoration("s2")
     wait_jobs(qtbot, window)
-    assert "s2" in window.candidates and window.world.scenes["s2"].panorama is old
-    window.keep_version("s2", True)
+    assert "s2" in window.spawner.candidates and window.world.scenes["s2"].panorama is old
+    window.spawner.keep_version("s2", True)
     new = window.world.scenes["s2"]
     assert new.panorama is not old and new.lineage.backend == "none"
     assert np.array_equal(new.panorama.get(), new.distorted.get())
@@ -376,8 +376,8 @@ def test_live_preview_shows_the_warp(qtbot, window):
     window.spawn_panel.follow.setChecked(False)
     window.spawn_panel.set_yaw(90.0)
     window.spawn_panel.preview.setChecked(True)
-    qtbot.waitUntil(lambda: window._preview_job is not None
-                    and window.previews.jobs.get(window._preview_job) is None, timeout=5000)
+    qtbot.waitUntil(lambda: window.spawner._preview_job is not None
+                    and window.previews.jobs.get(window.spawner._preview_job) is None, timeout=5000)
     from editor.warp import warp_panorama
     expected = warp_panorama(window.world.scenes["s1"].panorama.get(), 90.0, 0.35)
     assert np.array_equal(window.pano.panorama, expected)
@@ -419,7 +419,7 @@ def test_the_real_app_starts_offscreen_on_the_demo_world(tmp_path):
         "    if w.jobs.active():\n"
         "        QTimer.singleShot(100, check); return\n"
         "    print('scenes', len(w.world.scenes), w.pano.panorama.shape, flush=True)\n"
-        "    w._closed = True; w.jobs.shutdown(); w.autosaver.shutdown(); app.quit()\n"
+        "    w._closed = True; w.jobs.shutdown(); w.session.autosaver.shutdown(); app.quit()\n"
         "QTimer.singleShot(200, check)\n"
         "sys.exit(run_editor(None))\n")
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen", PYTHONPATH=os.getcwd(),
@@ -445,23 +445,23 @@ def test_new_world_from_a_prompt_with_a_diffusion_model(qtbot, window, tmp_path)
     assert window.world.prompt == "a glowing cave"
     assert window.world.scenes["s1"].panorama.shape == (128, 256, 3)
     # Spawning heals with img2img from the same model.
-    job = window.spawn("s1", 0.0, 0.3)
+    job = window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     assert job.state == JobState.FINISHED, job.error
     assert window.world.scenes["s2"].lineage.backend == "diffusion"
 
 
 def test_export_in_a_job_and_import_tour(qtbot, window, tmp_path):
-    window.spawn("s1", 0.0, 0.3)
+    window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
-    job = window.export(tmp_path / "tour", "web")
+    job = window.session.export(tmp_path / "tour", "web")
     wait_jobs(qtbot, window)
     assert job.state == JobState.FINISHED and (tmp_path / "tour" / "index.html").is_file()
     window.dialogs_script.save_answer = "discard"
-    assert window.import_tour(tmp_path / "tour")
+    assert window.session.import_tour(tmp_path / "tour")
     assert set(window.world.scenes) == {"s1", "s2"} and ("s1", "s2") in window.world.links
     (tmp_path / "bad.json").write_text("{nope")
-    assert not window.import_tour(tmp_path / "bad.json")
+    assert not window.session.import_tour(tmp_path / "bad.json")
     assert "bad.json" in window.dialogs_script.errors[-1][1]
 
 
@@ -482,7 +482,7 @@ def test_world_settings_are_undoable(qtbot, window):
 
 def test_arrow_keys_walk_the_grid_selection(qtbot, window):
     for yaw in (0.0, 90.0):
-        window.spawn("s1", yaw, 0.3)
+        window.spawner.spawn("s1", yaw, 0.3)
     wait_jobs(qtbot, window)
     window.grid.select("s1")
     window.grid.setFocus()
@@ -495,7 +495,7 @@ def test_arrow_keys_walk_the_grid_selection(qtbot, window):
 
 def test_minimap_moves_the_view(qtbot, window):
     for yaw in (0.0, 90.0, 180.0):
-        window.spawn("s1", yaw, 0.3)
+        window.spawner.spawn("s1", yaw, 0.3)
     wait_jobs(qtbot, window)
     grid = window.grid
     grid.zoom(3.0)
@@ -526,7 +526,7 @@ def test_dropping_files_on_the_grid(qtbot, window, tmp_path):
 
 
 def test_grow_in_one_job_and_one_undo_step(qtbot, window):
-    job = window.grow("s1", 1)
+    job = window.spawner.grow("s1", 1)
     wait_jobs(qtbot, window)
     assert job.state == JobState.FINISHED
     assert len(window.world.scenes) == 5 and window.undo_stack.count() == 1
@@ -535,7 +535,7 @@ def test_grow_in_one_job_and_one_undo_step(qtbot, window):
     assert all(("s1", s) in window.world.links for s in window.world.scenes if s != "s1")
     window.undo_stack.undo()
     assert set(window.world.scenes) == {"s1"} and not window.world.links
-    assert window.grow("s1", 0) is None
+    assert window.spawner.grow("s1", 0) is None
 
 
 def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, small_world):
@@ -545,27 +545,27 @@ def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, smal
     folder = tmp_path / "recovery"
     crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
     qtbot.addWidget(crashed)
-    assert crashed.open(path)
+    assert crashed.session.open(path)
     original = path.read_bytes()
     crashed.rename("s3", "Renamed before the crash")
-    crashed.autosave()
-    crashed.wait_for_autosave()
-    qtbot.waitUntil(lambda: not crashed.autosaver.busy, timeout=5000)
+    crashed.session.autosave()
+    crashed.session.wait_for_autosave()
+    qtbot.waitUntil(lambda: not crashed.session.autosaver.busy, timeout=5000)
     assert path.read_bytes() == original  # autosave never touches the user's file
     crashed.document.lock.release()  # the crash: the kernel drops a dead process's lock
     fresh = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
     qtbot.addWidget(fresh)
-    assert fresh.offer_recovery()
+    assert fresh.session.offer_recovery()
     assert fresh.world.scenes["s3"].title == "Renamed before the crash"
     assert fresh.path == path  # saving goes back to the original file
     # Lazily loaded images came through the copy.
     assert fresh.world.scenes["s2"].panorama.get().shape == (128, 256, 3)
-    assert fresh.save()
+    assert fresh.session.save()
     again, doc = document.open_world(path)
     assert again.scenes["s3"].title == "Renamed before the crash"
     doc.close()
     fresh.close()
-    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.autosaver.jobs.shutdown()
+    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.session.autosaver.jobs.shutdown()
 
 
 def test_the_direction_dial_starts_at_north(qtbot):
@@ -584,14 +584,14 @@ def test_a_world_open_elsewhere_opens_read_only(qtbot, window, tmp_path, small_w
     document.save_world(small_world, path).close()
     other = WorldLock(path, "unroll grow").acquire(0)  # another process is changing it
     try:
-        assert window.open(path)
+        assert window.session.open(path)
         title, text = window.dialogs_script.errors[-1]
         assert title == "Opened read-only" and "unroll grow" in text
         assert window.document.read_only and "[read-only]" in window.windowTitle()
         window.rename("s2", "mine")
         copy = tmp_path / "mine.world"
         window.dialogs_script.paths = [str(copy)]
-        assert window.save()  # goes through Save As, never onto the locked file
+        assert window.session.save()  # goes through Save As, never onto the locked file
         assert window.path == copy and not window.document.read_only
     finally:
         other.release()

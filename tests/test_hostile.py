@@ -7,7 +7,8 @@ import sqlite3
 
 import pytest
 
-from editor import document, export, spawn, tour_import
+from editor import document, spawn, tours
+from editor.tours import bundle
 from editor.model import Scene, World, WorldError
 
 PATH_ID = "../../../../x/PWNED"
@@ -31,12 +32,12 @@ def hostile_world(small_demo_pano):
     return world
 
 
-@pytest.mark.parametrize("fmt", export.FORMATS)
+@pytest.mark.parametrize("fmt", tours.FORMATS)
 @pytest.mark.parametrize("as_zip", [False, True])
 def test_export_never_leaves_its_folder(tmp_path, hostile_world, fmt, as_zip):
     root = tmp_path / "a" / "b" / "c" / "d"
     root.mkdir(parents=True)
-    out = export.export_world(hostile_world, root / "tour", fmt, as_zip=as_zip)
+    out = tours.export_world(hostile_world, root / "tour", fmt, as_zip=as_zip)
     assert sorted(os.listdir(root)) == [out.name]
     assert files_under(tmp_path) == files_under(tmp_path)  # (listing itself works)
     assert not list(tmp_path.rglob("PWNED*")) and not (tmp_path / "x").exists()
@@ -46,10 +47,10 @@ def test_export_never_leaves_its_folder(tmp_path, hostile_world, fmt, as_zip):
             assert not p.name.startswith(".")
 
 
-@pytest.mark.parametrize("fmt", export.FORMATS)
+@pytest.mark.parametrize("fmt", tours.FORMATS)
 def test_hostile_ids_round_trip_as_data(tmp_path, hostile_world, fmt):
-    out = export.export_world(hostile_world, tmp_path / "tour", fmt)
-    world = tour_import.import_tour(out)
+    out = tours.export_world(hostile_world, tmp_path / "tour", fmt)
+    world = tours.import_tour(out)
     assert len(world.scenes) == 4 and len(world.links) == 4
     assert {s.title for s in world.scenes.values()} == {HTML_TITLE}
     if fmt != "marzipano":  # Marzipano's ids are its tile folder names
@@ -57,18 +58,18 @@ def test_hostile_ids_round_trip_as_data(tmp_path, hostile_world, fmt):
 
 
 def test_file_names_are_safe_unique_and_keep_plain_ids():
-    names = export.file_names(["s1", "S1", PATH_ID, "scene-2", "", "a" * 70, "ok_id-3"])
+    names = bundle.file_names(["s1", "S1", PATH_ID, "scene-2", "", "a" * 70, "ok_id-3"])
     assert names["s1"] == "s1" and names["ok_id-3"] == "ok_id-3" and names["scene-2"] == "scene-2"
     assert len({n.lower() for n in names.values()}) == len(names)
     for n in names.values():
-        assert export.SAFE_NAME.fullmatch(n)
+        assert bundle.SAFE_NAME.fullmatch(n)
 
 
 @pytest.mark.parametrize("name", ["../x", "/etc/x", "a/../../x", ".hidden", "a/.b/c", "", "a\\b"])
 def test_writers_refuse_paths_outside_the_bundle(tmp_path, name):
-    for writer in (export.FolderWriter(tmp_path / "out"), export.ZipWriter(tmp_path / "o.zip")):
+    for writer in (bundle.FolderWriter(tmp_path / "out"), bundle.ZipWriter(tmp_path / "o.zip")):
         try:
-            with pytest.raises(export.ExportError):
+            with pytest.raises(tours.ExportError):
                 writer.write(name, b"x")
         finally:
             writer.abort()
@@ -76,7 +77,7 @@ def test_writers_refuse_paths_outside_the_bundle(tmp_path, name):
 
 
 def test_pannellum_escapes_html(tmp_path, hostile_world):
-    out = export.export_world(hostile_world, tmp_path / "tour", "pannellum")
+    out = tours.export_world(hostile_world, tmp_path / "tour", "pannellum")
     config = json.loads((out / "tour.json").read_text())
     assert config["escapeHTML"] is True  # read from the top level only
     page = (out / "index.html").read_text()
@@ -84,13 +85,13 @@ def test_pannellum_escapes_html(tmp_path, hostile_world):
 
 
 def test_marzipano_page_uses_no_inherited_keys(tmp_path, hostile_world):
-    out = export.export_world(hostile_world, tmp_path / "tour", "marzipano")
+    out = tours.export_world(hostile_world, tmp_path / "tour", "marzipano")
     script = (out / "index.js").read_text()
     assert "Object.create(null)" in script and "innerHTML" not in script
     data = json.loads(re.search(r"APP_DATA = (.*);", (out / "data.js").read_text(), re.S)[1])
     for scene in data["scenes"]:
-        assert export.SAFE_NAME.fullmatch(scene["id"])
-        assert all(export.SAFE_NAME.fullmatch(h["target"]) for h in scene["linkHotspots"])
+        assert bundle.SAFE_NAME.fullmatch(scene["id"])
+        assert all(bundle.SAFE_NAME.fullmatch(h["target"]) for h in scene["linkHotspots"])
 
 
 @pytest.mark.parametrize("sid", ["", "   ", "a\x00b", "a\nb", "a\u202eb", "x" * 129, 5, None])
@@ -116,5 +117,5 @@ def test_an_imported_tour_with_a_bad_id_is_refused(tmp_path, small_demo_pano):
     config = {"default": {"firstScene": "a\u0007"},
               "scenes": {"a\u0007": {"type": "equirectangular", "panorama": "p.jpg"}}}
     (tmp_path / "tour.json").write_text(json.dumps(config))
-    with pytest.raises(tour_import.TourImportError, match=r"tour.json.*control characters"):
-        tour_import.import_tour(tmp_path / "tour.json")
+    with pytest.raises(tours.TourImportError, match=r"tour.json.*control characters"):
+        tours.import_tour(tmp_path / "tour.json")

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from editor import gpano, tour_import
-from editor.tour_import import TourImportError
+from editor import gpano, tours
+from editor.tours import bundle
+from editor.tours import TourImportError
 
 
 def pano_file(path, color, h=64):
@@ -71,7 +72,7 @@ def pannellum_page(tmp_path):
 
 
 def test_pannellum_page_with_js_dialect(pannellum_page):
-    world = tour_import.import_tour(pannellum_page)
+    world = tours.import_tour(pannellum_page)
     assert world.start == "hall" and world.scenes["hall"].title == "Great hall"
     assert set(world.scenes) == {"hall", "north", "east", "corner"}
     assert world.scenes["hall"].cell == (0, 0)
@@ -91,11 +92,11 @@ def test_pannellum_variable_config_and_json_file(tmp_path, pannellum_page):
         "});\n</script>", "};\nvar v = pannellum.viewer(document.getElementById('p'), cfg);\n</script>")
     page2 = pannellum_page.with_name("variable.html")
     page2.write_text(text)
-    assert len(tour_import.import_tour(page2).scenes) == 4
+    assert len(tours.import_tour(page2).scenes) == 4
     conf = pannellum_page.with_name("tour.json")
     conf.write_text('{"default": {"firstScene": "north"}, "scenes": {"north": {"type": '
                     '"equirectangular", "panorama": "img/north.png", "northOffset": 90}}}')
-    world = tour_import.import_tour(conf)
+    world = tours.import_tour(conf)
     pano = world.scenes["north"].panorama.get()
     # northOffset 90 rolls the image so north is at its centre: the marker moves right.
     assert pano[10, 40].tolist() == [255, 255, 255] and pano[10, 5].tolist() != [255, 255, 255]
@@ -108,22 +109,22 @@ def test_bad_panorama_paths(pannellum_page, panorama, needle):
     conf = pannellum_page.with_name("bad.json")
     conf.write_text('{"scenes": {"a": {"type": "equirectangular", "panorama": "%s"}}}' % panorama)
     with pytest.raises(TourImportError, match=needle):
-        tour_import.import_tour(conf)
+        tours.import_tour(conf)
 
 
 def test_nan_and_garbage_json(tmp_path):
     (tmp_path / "nan.json").write_text('{"scenes": {"a": {"yaw": NaN}}}')
     with pytest.raises(TourImportError, match="NaN"):
-        tour_import.import_tour(tmp_path / "nan.json")
+        tours.import_tour(tmp_path / "nan.json")
     (tmp_path / "dup.json").write_text('{"scenes": {"a": {}, "a": {}}}')
     with pytest.raises(TourImportError, match="appears twice"):
-        tour_import.import_tour(tmp_path / "dup.json")
+        tours.import_tour(tmp_path / "dup.json")
     (tmp_path / "junk.json").write_text("{{{ not json")
     with pytest.raises(TourImportError, match="junk.json"):
-        tour_import.import_tour(tmp_path / "junk.json")
+        tours.import_tour(tmp_path / "junk.json")
     (tmp_path / "page.html").write_text("<html>no viewer here</html>")
     with pytest.raises(TourImportError, match="no pannellum.viewer"):
-        tour_import.import_tour(tmp_path / "page.html")
+        tours.import_tour(tmp_path / "page.html")
 
 
 def test_image_bomb_in_a_tour_is_refused_before_decoding(tmp_path):
@@ -135,7 +136,7 @@ def test_image_bomb_in_a_tour_is_refused_before_decoding(tmp_path):
     (tmp_path / "t.json").write_text('{"scenes": {"a": {"type": "equirectangular", '
                                      '"panorama": "bomb.png"}}}')
     with pytest.raises(TourImportError, match="60000×30000"):
-        tour_import.import_tour(tmp_path / "t.json")
+        tours.import_tour(tmp_path / "t.json")
 
 
 def test_gpano_cropped_jpeg_is_padded(tmp_path):
@@ -150,7 +151,7 @@ def test_gpano_cropped_jpeg_is_padded(tmp_path):
         .replace(b'CroppedAreaLeftPixels="0"', b'CroppedAreaLeftPixels="50"') \
         .replace(b'CroppedAreaTopPixels="0"', b'CroppedAreaTopPixels="60"')
     (tmp_path / "crop.jpg").write_bytes(jpeg)
-    world = tour_import.import_tour(tmp_path / "crop.jpg")
+    world = tours.import_tour(tmp_path / "crop.jpg")
     pano = world.scenes["s1"].panorama.get()
     assert pano.shape == (200, 400, 3)
     assert pano[80, 200].mean() > 150 and pano[10, 200].mean() == 0 and pano[80, 20].mean() == 0
@@ -180,7 +181,7 @@ def test_hostile_zips_are_refused(tmp_path, members, symlink, needle):
     bad = make_zip(tmp_path / "bad.zip", members, symlink)
     before = set(os.listdir(tempfile.gettempdir()))
     with pytest.raises(TourImportError, match=needle):
-        tour_import.import_tour(bad)
+        tours.import_tour(bad)
     leftovers = {p for p in set(os.listdir(tempfile.gettempdir())) - before
                  if p.startswith("unroll-import-")}
     assert not leftovers
@@ -189,28 +190,28 @@ def test_hostile_zips_are_refused(tmp_path, members, symlink, needle):
 
 def test_zip_caps_on_entries_and_sizes(tmp_path, monkeypatch):
     many = make_zip(tmp_path / "many.zip", [(f"f{i}.txt", "x") for i in range(30)])
-    monkeypatch.setattr(tour_import, "MAX_ENTRIES", 10)
+    monkeypatch.setattr(bundle, "MAX_ENTRIES", 10)
     with pytest.raises(TourImportError, match="entries"):
-        tour_import.import_tour(many)
-    monkeypatch.setattr(tour_import, "MAX_ENTRIES", 20_000)
+        tours.import_tour(many)
+    monkeypatch.setattr(bundle, "MAX_ENTRIES", 20_000)
     big = make_zip(tmp_path / "big.zip", [("big.bin", os.urandom(4096))])
-    monkeypatch.setattr(tour_import, "MAX_ENTRY_BYTES", 1000)
+    monkeypatch.setattr(bundle, "MAX_ENTRY_BYTES", 1000)
     with pytest.raises(TourImportError, match="above the limit"):
-        tour_import.import_tour(big)
-    monkeypatch.setattr(tour_import, "MAX_ENTRY_BYTES", 2**30)
-    monkeypatch.setattr(tour_import, "MAX_TOTAL_BYTES", 3000)
+        tours.import_tour(big)
+    monkeypatch.setattr(bundle, "MAX_ENTRY_BYTES", 2**30)
+    monkeypatch.setattr(bundle, "MAX_TOTAL_BYTES", 3000)
     two = make_zip(tmp_path / "two.zip", [("a.bin", os.urandom(2000)), ("b.bin", os.urandom(2000))])
     with pytest.raises(TourImportError, match="uncompressed"):
-        tour_import.import_tour(two)
+        tours.import_tour(two)
     (tmp_path / "broken.zip").write_bytes(b"PK\x03\x04 this is not a zip")
     with pytest.raises(TourImportError, match="not a readable zip"):
-        tour_import.import_tour(tmp_path / "broken.zip")
+        tours.import_tour(tmp_path / "broken.zip")
 
 
 def test_zip_without_a_tour(tmp_path):
     z = make_zip(tmp_path / "empty.zip", [("readme.txt", "hello")])
     with pytest.raises(TourImportError, match="no tour found"):
-        tour_import.import_tour(z)
+        tours.import_tour(z)
 
 
 def test_cli_import_failure_leaves_the_world_untouched(tmp_path, pannellum_page):

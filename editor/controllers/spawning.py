@@ -1,0 +1,225 @@
+"""The spawn controller: spawn, grow, re-run restoration, the live warp preview.
+
+Reads one `SpawnValues` from the spawn panel per request, runs the work as jobs
+(snapshot in, result out) and applies what comes back through the session's undo
+stack with the operations of `editor.spawn`. Each job carries its own completion
+(`on_done`) and, for the grid, a `Pending` placeholder. Results for the window
+(preview frames, candidate versions) leave as signals; it never calls the window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+from PySide6.QtCore import QObject, QTimer, Signal
+
+from .. import images, spawn
+from ..commands import AddSceneCommand, UpdateSceneCommand
+from ..grid_view import Pending
+from ..jobs import JobManager
+from ..model import ImageRef
+from ..restore import get_restorer, resolve_backend
+from ..warp import WarpParameterError, warp_panorama
+
+PREVIEW_WIDTH = 1024
+
+
+class SpawnController(QObject):
+    previewReady = Signal(str, object)   # scene id, the distorted panorama
+    previewEnded = Signal()              # show the scene itself again
+    candidateChanged = Signal(str)       # a re-run finished or was kept / dropped
+    message = Signal(str)
+
+    def __init__(self, session, jobs: JobManager, previews: JobManager, values, dialogs,
+                 parent=None):
+        """`values()` gives the spawn panel's current `SpawnValues`."""
+        super().__init__(parent)
+        self.session, self.jobs, self.previews = session, jobs, previews
+        self.values, self.dialogs = values, dialogs
+        self.candidates: dict[str, tuple] = {}   # scene id → (image, backend, settings)
+        self.current: str | None = None          # the scene the preview warps
+        self._preview_job: int | None = None
+        self._preview_timer = QTimer(self)
+        self._preview_timer.setSingleShot(True)
+        self._preview_timer.setInterval(40)
+        self._preview_timer.timeout.connect(self._run_preview)
+        session.worldReplaced.connect(lambda _: self.candidates.clear())
+
+    @property
+    def world(self):
+        return self.session.world
+
+    def _settings(self, values):
+        settings = values.settings
+        return replace(settings, prompt=settings.prompt or self.world.prompt)
+
+    # -- spawning ----------------------------------------------------------------------------
+    def spawn_selected(self, sid: str | None):
+        """Spawn from `sid` in the panel's direction and step."""
+        if not sid:
+            self.dialogs.error("Spawn", "Select the scene to spawn from first.")
+            return None
+        values = self.values()
+        return self.spawn(sid, values.yaw, values.step, None)
+
+    def spawn_towards(self, parent: str, yaw: float, cells: float, cell) -> None:
+        """A grid gesture: `cells` grid steps (the panel's step each) towards `yaw`."""
+        self.spawn(parent, yaw, self.values().step * cells, cell)
+
+    def spawn(self, parent_id: str, yaw: float, step: float, cell=None):
+        parent = self.world.scenes.get(parent_id)
+        if parent is None or parent.panorama is None:
+            return None
+        values = self.values()
+        try:
+            step, proxy, height = spawn.check_spawn(step, values.proxy, values.camera_height,
+                                                    self.world)
+        except WarpParameterError as exc:
+            self.dialogs.error("Spawn", f"{exc}; spawn closer.")
+            return None
+        request = spawn.SpawnRequest(parent_id, round(yaw % 360.0, 3), round(step, 4), proxy,
+                                     height, self._settings(values),
+                                     cell=tuple(cell) if cell is not None else None)
+        source = parent.panorama  # decoded in the worker if it is not in memory yet
+
+        def run(progress, cancel):
+            return spawn.spawn_scene(source.get(), request, progress, cancel)
+
+        pending = Pending(parent_id, request.yaw, step / max(values.step, 1e-6), request.cell)
+        return self.jobs.submit(f"Spawn from {parent.title} → yaw {request.yaw:.0f}°, "
+                                f"step {request.step:.2f}", run, kind="spawn",
+                                on_done=self._spawned, pending=pending)
+
+    def _spawned(self, result: spawn.SpawnResult) -> None:
+        placed = spawn.place_spawn(self.world, result)
+        if placed is not None:  # else the parent was deleted meanwhile
+            scene, pairs = placed
+            self.session.push(AddSceneCommand(self.world, scene, pairs, f"Spawn {scene.title}"))
+
+    # -- growing -----------------------------------------------------------------------------
+    def grow_dialog(self, sid: str | None) -> None:
+        if not sid:
+            self.dialogs.error("Grow", "Select the scene to grow around first.")
+            return
+        rings = self.dialogs.integer("Grow", "Rings of neighbours (4-neighbour moves):", 1, 1, 6)
+        if rings:
+            self.grow(sid, rings)
+
+    def grow(self, sid: str, rings: int):
+        """Spawn every missing cell within `rings` moves, in one job and one undo step."""
+        try:
+            planned = len(spawn.plan_grow(self.world, sid, rings))
+        except Exception as exc:  # noqa: BLE001 — e.g. an off-grid centre
+            self.dialogs.error("Grow", str(exc))
+            return None
+        if not planned:
+            self.message.emit("Nothing to grow: those cells are filled")
+            return None
+        values = self.values()
+        step, proxy, height = spawn.check_spawn(values.step, values.proxy,
+                                                values.camera_height, self.world)
+        snapshot, settings = self.world.copy_structure(), self._settings(values)
+
+        def run(progress, cancel):
+            return list(spawn.grow_scenes(snapshot, sid, rings, step, proxy, height, settings,
+                                          progress, cancel))
+
+        return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
+                                f"({planned} scenes)", run, kind="grow", on_done=self._grown)
+
+    def _grown(self, grown: list) -> None:
+        stack = self.session.undo_stack
+        stack.beginMacro(f"Grow {len(grown)} scenes")
+        try:
+            for g in grown:
+                placed = g.placed(self.world)  # None where the grid changed while it ran
+                if placed is not None:
+                    scene, pairs = placed
+                    self.session.push(AddSceneCommand(self.world, scene, pairs,
+                                                      f"Spawn {scene.title}"))
+        finally:
+            stack.endMacro()
+
+    # -- re-running restoration --------------------------------------------------------------
+    def rerun_restoration(self, sid: str):
+        scene = self.world.scenes.get(sid)
+        if scene is None or scene.distorted is None or scene.stretch is None:
+            return None
+        settings = self._settings(self.values())
+        distorted, stretch = scene.distorted, scene.stretch
+        backend = resolve_backend(settings.backend)
+
+        def run(progress, cancel):
+            return get_restorer(backend).restore(distorted.get(), stretch.get(), settings,
+                                                 progress, cancel)
+
+        return self.jobs.submit(f"Restore {scene.title} again ({backend})", run, kind="restore",
+                                on_done=lambda image: self._candidate(sid, image, backend,
+                                                                      settings))
+
+    def _candidate(self, sid, image, backend, settings) -> None:
+        if sid in self.world.scenes:
+            self.candidates[sid] = (image, backend, settings)
+            self.candidateChanged.emit(sid)
+
+    def candidate(self, sid: str) -> np.ndarray | None:
+        return self.candidates[sid][0] if sid in self.candidates else None
+
+    def keep_version(self, sid: str, keep_new: bool) -> None:
+        candidate = self.candidates.pop(sid, None)
+        if candidate is None or sid not in self.world.scenes:
+            return
+        if keep_new:
+            image, backend, settings = candidate
+            scene = self.world.scene(sid)
+            lineage = replace(scene.lineage, backend=backend, settings=settings.used_by(backend),
+                              seed=settings.seed)
+            self.session.push(UpdateSceneCommand(self.world, sid, "Keep new restoration",
+                                                 panorama=ImageRef(image),
+                                                 thumbnail=ImageRef(images.thumbnail(image)),
+                                                 lineage=lineage))
+        self.candidateChanged.emit(sid)
+
+    # -- live preview of the warp ------------------------------------------------------------
+    def set_current(self, sid: str | None) -> None:
+        self.current = sid
+        self.schedule_preview()
+
+    def preview_toggled(self, on: bool) -> None:
+        if on:
+            self.schedule_preview()
+        else:
+            self.previews.cancel_all()
+            self._preview_job = None
+            self.previewEnded.emit()
+
+    def schedule_preview(self) -> None:
+        if self.values().preview:
+            self._preview_timer.start()
+
+    def _run_preview(self) -> None:
+        sid, values = self.current, self.values()
+        scene = self.world.scenes.get(sid) if sid else None
+        if scene is None or scene.panorama is None or not values.preview:
+            return
+        pano = scene.panorama.get()
+        small = (cv2.resize(pano, (PREVIEW_WIDTH, PREVIEW_WIDTH // 2),
+                            interpolation=cv2.INTER_AREA)
+                 if pano.shape[1] > PREVIEW_WIDTH else pano)
+        try:
+            step, proxy, height = spawn.check_spawn(values.step, values.proxy,
+                                                    values.camera_height, self.world)
+        except WarpParameterError:
+            return
+        self.previews.cancel_all()
+        job = self.previews.submit(
+            "preview", lambda p, c: warp_panorama(small, values.yaw, step, proxy, height),
+            on_done=lambda image: self._preview_done(job.id, sid, image))
+        self._preview_job = job.id
+
+    def _preview_done(self, job_id: int, sid: str, image) -> None:
+        if job_id == self._preview_job and self.values().preview:
+            self.previewReady.emit(sid, image)
+        self.previews.clear_ended()

@@ -1,0 +1,57 @@
+"""Every question the editor asks the user, in one place (tests script the answers)."""
+
+from __future__ import annotations
+
+from PySide6.QtWidgets import QFileDialog, QInputDialog, QMessageBox
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp")
+IMAGE_FILTER = "Panoramas (*.jpg *.jpeg *.png *.webp *.tif *.tiff *.bmp);;All files (*)"
+WORLD_FILTER = "Unroll worlds (*.world)"
+MODEL_FILTER = "ONNX models (*.onnx)"
+
+
+class Dialogs:
+    """Message boxes and file dialogs, parented to the window."""
+
+    def __init__(self, parent):
+        self.parent = parent
+
+    def error(self, title: str, text: str) -> None:
+        QMessageBox.warning(self.parent, title, text)
+
+    def confirm(self, title: str, text: str) -> bool:
+        return QMessageBox.question(self.parent, title, text) == QMessageBox.Yes
+
+    def save_discard_cancel(self, text: str) -> str:
+        box = QMessageBox.question(self.parent, "Unsaved changes", text,
+                                   QMessageBox.Save | QMessageBox.Discard | QMessageBox.Cancel)
+        return {QMessageBox.Save: "save", QMessageBox.Discard: "discard"}.get(box, "cancel")
+
+    def open_path(self, title: str, filter: str) -> str | None:
+        path, _ = QFileDialog.getOpenFileName(self.parent, title, "", filter)
+        return path or None
+
+    def open_paths(self, title: str, filter: str) -> list[str]:
+        paths, _ = QFileDialog.getOpenFileNames(self.parent, title, "", filter)
+        return paths
+
+    def folder(self, title: str) -> str | None:
+        return QFileDialog.getExistingDirectory(self.parent, title) or None
+
+    def save_path(self, title: str, filter: str, suggestion: str = "") -> str | None:
+        path, _ = QFileDialog.getSaveFileName(self.parent, title, suggestion, filter)
+        return path or None
+
+    def text(self, title: str, label: str, value: str) -> str | None:
+        text, ok = QInputDialog.getText(self.parent, title, label, text=value)
+        return text if ok else None
+
+    def integer(self, title: str, label: str, value: int, lo: int, hi: int) -> int | None:
+        number, ok = QInputDialog.getInt(self.parent, title, label, value, lo, hi)
+        return number if ok else None
+
+    def information(self, title: str, text: str) -> None:
+        QMessageBox.information(self.parent, title, text)
+
+    def about(self, title: str, text: str) -> None:
+        QMessageBox.about(self.parent, title, text)

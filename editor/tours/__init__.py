@@ -1,0 +1,122 @@
+"""Tours in and out: Unroll's web tour, Pannellum and Marzipano, one module per format
+(each writes and reads itself), plus GPano JPEGs in. `bundle` holds what they share.
+
+`export_world` writes a bundle (folder or zip) atomically; `import_tour` reads a tour
+file, folder or zip, or a list of panorama JPEGs, into a `World` in memory.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+from .. import images
+from ..model import World
+from ..restore import check_cancel
+from . import marzipano, pannellum, unroll_web
+from .bundle import (Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
+                     load_gpano_image, read_text, safe_extract)
+from .jsobject import parse_js_object
+
+FORMATS = ("web", "pannellum", "marzipano")
+WRITERS = {"web": unroll_web.write, "pannellum": pannellum.write, "marzipano": marzipano.write}
+__all__ = ["FORMATS", "ExportError", "TourImportError", "export_world", "import_tour"]
+
+
+def export_world(world: World, out, fmt: str = "web", as_zip: bool = False,
+                 max_width: int | None = None, progress=None, cancel=None,
+                 overwrite: bool = True) -> Path:
+    """Write `world` as a bundle at `out` (a folder, or out.zip with `as_zip`)."""
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown export format {fmt!r} (choose from {', '.join(FORMATS)})")
+    if not world.scenes:
+        raise ExportError("the world has no scenes to export")
+    out = Path(out)
+    if as_zip and out.suffix.lower() != ".zip":
+        out = out.with_name(out.name + ".zip")
+    if out.exists() and not overwrite:
+        raise ExportError(f"{out}: already exists")
+    if out.exists() and (out.is_dir() != (not as_zip)):
+        raise ExportError(f"{out}: exists and is a {'folder' if out.is_dir() else 'file'}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = ZipWriter(out) if as_zip else FolderWriter(out)
+    try:
+        WRITERS[fmt](world, writer, max_width, progress, cancel)
+        check_cancel(cancel)
+        writer.commit()
+    except BaseException:
+        writer.abort()
+        raise
+    return out
+
+
+def from_jpegs(paths: list[Path]) -> World:
+    b = Builder(paths[0].stem if len(paths) == 1 else "Imported panoramas", str(paths[0]))
+    for n, p in enumerate(paths):
+        try:
+            pano = load_gpano_image(p)
+        except images.ImageLoadError as exc:
+            raise TourImportError(str(exc)) from None
+        b.add(f"s{n + 1}", p.stem, pano, f"import:{p.name}")
+    return b.finish("s1")
+
+
+def _from_folder(root: Path, what: str) -> World:
+    index = root / "index.html"
+    if index.is_file():
+        page = read_text(index)
+        if 'id="unroll-world"' in page:
+            return unroll_web.read(root, page, what)
+        if "pannellum" in page and "viewer" in page:
+            try:
+                return pannellum.read(pannellum.config_from_html(page, str(index)), root, what)
+            except TourImportError:
+                if not (root / "tour.json").is_file():
+                    raise
+    if (root / "tour.json").is_file():
+        return pannellum.read(parse_js_object(read_text(root / "tour.json"), what), root, what)
+    if (root / "data.js").is_file():
+        return marzipano.read(read_text(root / "data.js"), root, what)
+    inner = [p for p in root.iterdir() if p.is_dir()]
+    if len(inner) == 1 and not any(p.is_file() for p in root.iterdir()):
+        return _from_folder(inner[0], what)  # a zip with one top folder
+    raise TourImportError(f"{what}: no tour found (expected an Unroll index.html, a Pannellum "
+                          "tour.json or page, or a Marzipano data.js)")
+
+
+def import_tour(source) -> World:
+    """A World from a tour file or folder (or a list of GPano JPEGs)."""
+    if isinstance(source, (list, tuple)):
+        paths = [Path(p) for p in source]
+        for p in paths:
+            if not p.is_file():
+                raise TourImportError(f"{p}: no such file")
+        return from_jpegs(paths)
+    path = Path(source)
+    what = str(path)
+    if not path.exists():
+        raise TourImportError(f"{path}: no such file or folder")
+    if path.is_dir():
+        return _from_folder(path, what)
+    suffix = path.suffix.lower()
+    if suffix == ".zip":
+        tmp = Path(tempfile.mkdtemp(prefix="unroll-import-"))
+        try:
+            safe_extract(path, tmp)
+            return _from_folder(tmp, what)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if suffix == ".json":
+        return pannellum.read(parse_js_object(read_text(path), what), path.parent, what)
+    if suffix in (".html", ".htm"):
+        page = read_text(path)
+        if 'id="unroll-world"' in page:
+            return unroll_web.read(path.parent, page, what)
+        return pannellum.read(pannellum.config_from_html(page, what), path.parent, what)
+    if suffix == ".js":
+        return marzipano.read(read_text(path), path.parent, what)
+    if suffix in (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff"):
+        return from_jpegs([path])
+    raise TourImportError(f"{path}: not a tour Unroll knows (.json, .html, .js, .zip, a "
+                          "folder, or panorama images)")

@@ -1,0 +1,140 @@
+"""Pannellum tours: tour.json + images/NAME.jpg + an index.html with the vendored Pannellum
+2.5.7 and the config inlined (fetch() of tour.json fails from file://; Pannellum itself needs
+a web server for its textures); and reading Pannellum configs and pages (the object literal
+passed to pannellum.viewer(...), or the variable passed), panorama paths relative to the
+page, northOffset applied so that all scenes share one heading.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .. import images
+from ..model import World, hotspots
+from ..paths import resource
+from .bundle import (Builder, TourImportError, file_names, inside, jpeg_with_gpano,
+                     json_for_html, load_gpano_image, scene_order, scenes_in_order)
+from .jsobject import balanced, code_matches, parse_js_object, scan
+
+
+def pannellum_config(world: World) -> dict:
+    order = scene_order(world)
+    names = file_names(order)
+    scenes = {}
+    for sid in order:
+        s = world.scenes[sid]
+        spots = [{"pitch": round(h.pitch, 3), "yaw": round((h.yaw + 180) % 360 - 180, 3),
+                  "type": "scene", "text": h.label, "sceneId": h.target,
+                  "targetYaw": round((h.yaw + 180) % 360 - 180, 3), "targetPitch": 0}
+                 for h in hotspots(world, sid)]
+        scenes[sid] = {"title": s.title, "type": "equirectangular",
+                       "panorama": f"images/{names[sid]}.jpg", "yaw": 0, "northOffset": 0,
+                       "hotSpots": spots}
+    # Pannellum puts titles and hotspot texts into innerHTML unless escapeHTML is set, and
+    # reads it from the top level of the configuration only (not from "default").
+    return {"escapeHTML": True,
+            "default": {"firstScene": order[0], "sceneFadeDuration": 800, "autoLoad": True,
+                        "author": "Unroll", "title": world.title},
+            "scenes": scenes}
+
+
+PANNELLUM_PAGE = """<!doctype html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{title}</title>
+<link rel="stylesheet" href="pannellum/pannellum.css">
+<style>html, body, #panorama {{ margin: 0; width: 100%; height: 100%; }}</style>
+</head>
+<body>
+<div id="panorama"></div>
+<script id="tour" type="application/json">{config}</script>
+<script src="pannellum/pannellum.js"></script>
+<script>
+// The same configuration as tour.json, inlined: fetch() of a local file fails from file://.
+pannellum.viewer("panorama", JSON.parse(document.getElementById("tour").textContent));
+</script>
+</body>
+</html>
+"""
+
+
+def write(world, writer, max_width=None, progress=None, cancel=None):
+    for scene, stem, pano in scenes_in_order(world, max_width, progress, cancel):
+        writer.write(f"images/{stem}.jpg", jpeg_with_gpano(pano))
+    config = pannellum_config(world)
+    writer.write("tour.json", json.dumps(config, indent=2, ensure_ascii=False))
+    for name in ("pannellum.js", "pannellum.css", "LICENSE"):
+        writer.write(f"pannellum/{name}", resource(f"vendor/pannellum/{name}").read_bytes())
+    writer.write("index.html", PANNELLUM_PAGE.format(title=html.escape(world.title),
+                                                     config=json_for_html(config)))
+
+
+def read(config: dict, root: Path, what: str) -> World:
+    if not isinstance(config, dict):
+        raise TourImportError(f"{what}: the configuration is not an object")
+    default = config.get("default") or {}
+    scenes = config.get("scenes")
+    if not isinstance(scenes, dict):  # a single-scene configuration
+        scenes = {"scene": {**default, **{k: v for k, v in config.items() if k != "default"}}}
+    b = Builder(str(default.get("title") or config.get("title") or root.name or "Imported"), what)
+    for sid, sc in scenes.items():
+        if not isinstance(sc, dict):
+            raise TourImportError(f"{what}: scene {sid!r} is not an object")
+        kind = sc.get("type", default.get("type", "equirectangular"))
+        if kind != "equirectangular":
+            raise TourImportError(f"{what}: scene {sid!r} is {kind!r}; only equirectangular "
+                                  "panoramas can be imported")
+        rel = sc.get("panorama")
+        if not isinstance(rel, str):
+            raise TourImportError(f"{what}: scene {sid!r} has no panorama")
+        base = str(sc.get("basePath", default.get("basePath", "")) or "")
+        path = inside(root, base.rstrip("/") + "/" + rel if base else rel, what)
+        try:
+            pano = load_gpano_image(path)
+        except images.ImageLoadError as exc:
+            raise TourImportError(f"{what}: scene {sid!r}: {exc}") from None
+        north = float(sc.get("northOffset", default.get("northOffset", 0)) or 0)
+        if north:
+            # Our scenes share one heading: put north at the image centre.
+            pano = np.roll(pano, int(round(north / 360 * pano.shape[1])), axis=1)
+        b.add(str(sid), str(sc.get("title") or sid), pano, f"import:pannellum:{path.name}")
+        for hs in sc.get("hotSpots") or []:
+            if isinstance(hs, dict) and hs.get("type") == "scene" and "sceneId" in hs:
+                b.link(str(sid), str(hs["sceneId"]), float(hs.get("yaw", 0)) + north)
+    return b.finish(str(default.get("firstScene") or next(iter(scenes), "")))
+
+
+def _config_in_script(script: str, what: str):
+    for m in code_matches(script, r"pannellum\s*\.\s*viewer\s*\("):
+        i = scan(script, m.end(), True)  # skip the first argument (container id or element)
+        rest = script[i + 1:]
+        k = len(rest) - len(rest.lstrip())
+        if rest[k:k + 1] == "{":
+            return parse_js_object(balanced(rest, k), what)
+        name = re.match(r"[A-Za-z_$][\w$]*", rest[k:])
+        if name:
+            for a in code_matches(script, rf"\b{re.escape(name.group(0))}\s*=\s*{{"):
+                return parse_js_object(balanced(script, a.end() - 1), what)
+    return None
+
+
+def config_from_html(page: str, what: str):
+    """The configuration object a page passes to pannellum.viewer(...)."""
+    for block in re.finditer(r"<script(?![^>]*\bsrc=)[^>]*>(.*?)</script>", page, re.S | re.I):
+        config = _config_in_script(block.group(1), what)
+        if config is not None:
+            return config
+    # Pages that keep the configuration in a JSON block (as Unroll's own Pannellum export).
+    for block in re.finditer(r'<script[^>]*type="application/json"[^>]*>(.*?)</script>', page,
+                             re.S):
+        text = block.group(1).strip()
+        if text.startswith("{") and ('"scenes"' in text or '"panorama"' in text):
+            return parse_js_object(text, what)
+    raise TourImportError(f"{what}: no pannellum.viewer(...) configuration found")

@@ -1,0 +1,128 @@
+"""Unroll's own web tour: index.html + the project's WebGL viewer (resources/web), written
+and read back (an exact round trip).
+
+Panoramas travel as data: URIs in scenes/NAME-W.js (so the tour opens from file://, where
+browsers refuse WebGL textures from image files), several widths per scene for devices with
+smaller texture limits. World data is embedded as JSON with <, > and & escaped, and the
+viewer sets all text with textContent.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import re
+from pathlib import Path
+
+from ..model import World, grid_step
+from ..paths import resource
+from .bundle import (Builder, TourImportError, fit_width, inside, jpeg_with_gpano, json_for_html,
+                     pano_from_bytes, read_text, scene_order, scenes_in_order)
+from .jsobject import parse_js_object
+
+WEB_FORMAT = "unroll-web-1"
+
+
+def levels_for(width: int) -> list[int]:
+    """Widths to offer: the full one, and 4096 / 2048 below it for smaller texture limits."""
+    return [width] + [w for w in (4096, 2048) if w < width]
+
+
+def world_json(world: World, levels: dict) -> dict:
+    return {
+        "format": WEB_FORMAT, "title": world.title, "prompt": world.prompt,
+        "start": world.start if world.start in world.scenes else scene_order(world)[0],
+        "camera_height": world.camera_height, "grid_step": grid_step(world),
+        "scenes": [{"id": s.id, "title": s.title, "prompt": s.prompt,
+                    "position": list(s.position), "cell": list(s.cell) if s.cell else None,
+                    "levels": levels[s.id]}
+                   for s in (world.scenes[i] for i in scene_order(world))],
+        "links": [{"from": l.source, "to": l.target, "yaw": l.yaw, "distance": l.distance}
+                  for l in world.links.values()
+                  if l.source in world.scenes and l.target in world.scenes],
+    }
+
+
+WEB_PAGE = """<!doctype html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<meta name="generator" content="Unroll">
+<title>{title}</title>
+<link rel="stylesheet" href="unroll-viewer.css">
+</head>
+<body>
+<canvas id="unroll-canvas" tabindex="0" aria-label="360° view; drag or use the arrow keys to look around"></canvas>
+<div id="unroll-hotspots"></div>
+<nav id="unroll-panel" aria-label="Scenes">
+  <h1 id="unroll-world-title"></h1>
+  <h2 id="unroll-scene-title"></h2>
+  <p id="unroll-prompt"></p>
+  <ul id="unroll-list"></ul>
+</nav>
+<button id="unroll-fullscreen" type="button" aria-label="Full screen"><svg width="16" height="16" viewBox="0 0 16 16" aria-hidden="true"><path d="M1 6V1h5M10 1h5v5M15 10v5h-5M6 15H1v-5" fill="none" stroke="currentColor" stroke-width="2"/></svg></button>
+<canvas id="unroll-minimap" width="160" height="160" aria-label="Map of the world"></canvas>
+<div id="unroll-status" role="status"></div>
+<script id="unroll-world" type="application/json">{world}</script>
+<script src="unroll-viewer.js"></script>
+<script src="{first}"></script>
+</body>
+</html>
+"""
+
+
+def write(world, writer, max_width=None, progress=None, cancel=None):
+    levels = {}
+    for scene, stem, pano in scenes_in_order(world, max_width, progress, cancel):
+        entries = []
+        for width in levels_for(pano.shape[1]):
+            img = fit_width(pano, width)
+            uri = "data:image/jpeg;base64," + base64.b64encode(jpeg_with_gpano(img)).decode()
+            name = f"scenes/{stem}-{img.shape[1]}.js"
+            writer.write(name, f"UnrollViewer.image({json.dumps(scene.id)}, {img.shape[1]}, "
+                               f"\"{uri}\");\n")
+            entries.append({"width": img.shape[1], "file": name})
+        levels[scene.id] = entries
+    for asset in ("unroll-viewer.js", "unroll-viewer.css"):
+        writer.write(asset, resource(f"web/{asset}").read_bytes())
+    data = world_json(world, levels)
+    # The start scene's panorama loads with the page (a level most devices can hold).
+    start_levels = levels[data["start"]]
+    first = next((l for l in start_levels if l["width"] <= 4096), start_levels[-1])["file"]
+    page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data),
+                           first=html.escape(first))
+    writer.write("index.html", page)
+
+
+def read(root: Path, page: str, what: str) -> World:
+    m = re.search(r'<script id="unroll-world" type="application/json">(.*?)</script>', page,
+                  re.S)
+    if not m:
+        raise TourImportError(f"{what}: the page holds no Unroll world data")
+    data = parse_js_object(m.group(1), what)
+    b = Builder(str(data.get("title", "Imported")), what)
+    b.world.prompt = str(data.get("prompt", ""))
+    b.world.camera_height = float(data.get("camera_height", 0.3))
+    for sc in data.get("scenes", []):
+        level = max(sc["levels"], key=lambda l: l["width"])
+        script = read_text(inside(root, level["file"], what))
+        uri = re.search(r'"data:image/jpeg;base64,([A-Za-z0-9+/=]+)"', script)
+        if not uri:
+            raise TourImportError(f"{what}: {level['file']} holds no image")
+        pano = pano_from_bytes(base64.b64decode(uri.group(1)), f"{what}: scene {sc['id']}")
+        b.add(str(sc["id"]), str(sc.get("title", sc["id"])), pano, "import:unroll-web",
+              str(sc.get("prompt", "")))
+        scene = b.world.scenes[str(sc["id"])]
+        scene.position = tuple(float(v) for v in sc.get("position", (0, 0)))
+        scene.cell = tuple(sc["cell"]) if sc.get("cell") else None
+    world = b.world
+    for l in data.get("links", []):
+        if l["from"] in world.scenes and l["to"] in world.scenes:
+            world.add_link(l["from"], l["to"], float(l["yaw"]), float(l["distance"]))
+    world.start = data.get("start") if data.get("start") in world.scenes else \
+        next(iter(world.scenes))
+    if not world.scenes:
+        raise TourImportError(f"{what}: the bundle has no scenes")
+    return world
