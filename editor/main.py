@@ -25,6 +25,11 @@ def main(argv: list[str] | None = None) -> int:
               "Use the subcommands (unroll --help), or QT_QPA_PLATFORM=offscreen.",
               file=sys.stderr)
         return 1
+    from .qt_check import check
+    problem = check()  # a system library Qt's platform plugin needs is missing
+    if problem:
+        print(problem, file=sys.stderr)
+        return 1
     try:
         from .app import run_editor
     except ImportError as exc:

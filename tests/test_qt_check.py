@@ -9,6 +9,7 @@ import sys
 
 import pytest
 
+from editor import main as entry
 from editor import qt_check
 
 
@@ -158,3 +159,20 @@ def test_the_table_covers_what_the_installed_plugins_need():
         assert "libxkbcommon.so.0" in system
         assert set(system) - runtime <= set(qt_check.PACKAGES), set(system) - runtime
 
+
+def test_unroll_prints_the_line_instead_of_starting_qt(monkeypatch, capsys):
+    """`unroll` on an X display whose xcb plugin lacks a library: one line, exit 1, and
+    Qt is never started (the real check on the installed PySide6, a fake loader)."""
+    if len(qt_check.qt_files("xcb", {})) < 4:
+        pytest.skip("no PySide6 wheel layout here")
+    monkeypatch.delenv("QT_QPA_PLATFORM", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("XDG_SESSION_TYPE", raising=False)
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(qt_check, "_on_ubuntu", lambda: False)
+    monkeypatch.setattr(qt_check, "load_error",
+                        lambda s: s if s == "libxcb-cursor.so.0" else None)
+    assert entry.main([]) == 1
+    err = capsys.readouterr().err
+    assert err == ("unroll: Qt's xcb platform plugin cannot load: missing libxcb-cursor.so.0. "
+                   "On Debian/Ubuntu: sudo apt-get install libxcb-cursor0\n")
