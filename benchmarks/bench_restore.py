@@ -1,6 +1,6 @@
 """Restoration quality and speed on held-out pairs with ground truth.
 
-Pairs are sphere-world pairs (`editor.pairs.sphere_pair`) at 1024×512 from textures the
+Pairs are sphere-world pairs (`tools/pairs.py`, `sphere_pair`) at 1024×512 from textures the
 learned model never saw: the held-out real panoramas (if ../shared/data/panoramas is
 there) and a demo-world seed not used in training. PSNR and SSIM against the true view,
 in the stretched region (where the stretch map says detail was lost) and in the rest.
@@ -19,10 +19,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, timeit  # noqa: E402
-from editor import images, pairs, restore, synth, warp  # noqa: E402
+from editor import images, restore, synth, warp  # noqa: E402
 from editor.restore import RestoreSettings  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tools"))
+import pairs  # noqa: E402  (tools/pairs.py: ground-truth pairs and metrics)
 from train_restorer import HELD_OUT, HELD_OUT_DEMO_SEED  # noqa: E402
 
 MOVES = [(0.0, 0.3), (90.0, 0.45), (200.0, 0.6), (315.0, 0.35)]

@@ -7,6 +7,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from . import __version__
 
@@ -66,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="unroll", description="Grow navigable 360° worlds from one panorama. Without a "
         "subcommand, opens the editor (on FILE.world, or on the built-in demo world).")
     parser.add_argument("--version", action="version", version=f"unroll {__version__}")
+    parser.add_argument("--smoke-test", metavar="OUT.png", default=None,
+                        help="check the install: open the editor offscreen on the demo world, "
+                             "spawn a scene, save, reopen, write a screenshot; exit 0 if all "
+                             "of that worked")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("warp", help="reproject a panorama to a moved viewpoint",
@@ -157,6 +162,9 @@ def run(argv: list[str]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
+        if args.smoke_test:
+            from .smoke import run_smoke_test
+            return run_smoke_test(args.smoke_test)
         parser.print_help()
         return 0
     try:
@@ -219,7 +227,7 @@ def cmd_new(args) -> int:
         settings = RestoreSettings(backend="diffusion", negative_prompt=args.negative_prompt,
                                    steps=args.steps, guidance=args.guidance, seed=args.seed)
         world = spawn.world_from_prompt(args.prompt, args.model, args.width, settings,
-                                        args.title, _terminal_progress("generating"))
+                                        args.title, _TerminalProgress("generating"))
     else:
         world = spawn.demo_world(args.width, title=args.title or "Demo world")
         if args.prompt is not None:
@@ -248,23 +256,26 @@ def _spawn_settings(args, world=None):
                            guidance=args.guidance, scheduler=args.scheduler)
 
 
-def _terminal_progress(label: str, unit: str = "step"):
-    """A progress(done, total) callback drawing a tqdm bar on stderr; call .close() at the
-    end (it also closes itself when done reaches total)."""
-    from tqdm import tqdm
-    bar = {}
+class _TerminalProgress:
+    """A progress(done, total) callback drawing a tqdm bar on stderr; `close()` at the end
+    (it also closes itself when done reaches total)."""
 
-    def progress(done, total):
-        if "bar" not in bar:
-            bar["bar"] = tqdm(total=total, desc=label, unit=unit, file=sys.stderr)
-        b = bar["bar"]
-        b.total = total
-        b.update(done - b.n)
+    def __init__(self, label: str, unit: str = "step"):
+        self.label, self.unit = label, unit
+        self.bar: Any = None  # a tqdm bar, made at the first report
+
+    def __call__(self, done, total) -> None:
+        from tqdm import tqdm
+        if self.bar is None:
+            self.bar = tqdm(total=total, desc=self.label, unit=self.unit, file=sys.stderr)
+        self.bar.total = total
+        self.bar.update(done - self.bar.n)
         if done >= total:
-            b.close()
+            self.bar.close()
 
-    progress.close = lambda: bar["bar"].close() if "bar" in bar else None
-    return progress
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def cmd_restore(args) -> int:
@@ -284,7 +295,7 @@ def cmd_restore(args) -> int:
     settings = _spawn_settings(args)
     backend = resolve_backend(args.backend)
     out = get_restorer(backend).restore(image, stretch, settings,
-                                        _terminal_progress(f"restoring ({backend})"))
+                                        _TerminalProgress(f"restoring ({backend})"))
     _write_image(args.out, out)
     return 0
 
@@ -385,7 +396,7 @@ def cmd_export(args) -> int:
         raise CliError("--max-width must be at least 64")
     world, doc = document.open_world(args.world)
     try:
-        progress = _terminal_progress("exporting", "scene")
+        progress = _TerminalProgress("exporting", "scene")
         try:
             out = tours.export_world(world, args.out, args.format, args.zip, args.max_width,
                                       progress, overwrite=args.force)

@@ -448,7 +448,7 @@ class DiffusionRestorer:
     """img2img with the world's prompt and a strength, as in the paper."""
 
     name = "diffusion"
-    uses = ("model", "prompt", "negative_prompt", "strength", "steps", "seed", "guidance",
+    uses: tuple[str, ...] = ("model", "prompt", "negative_prompt", "strength", "steps", "seed", "guidance",
             "scheduler")
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):

@@ -6,6 +6,7 @@ commands or jobs.
 
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass
 
 from PySide6.QtCore import Qt, Signal
@@ -337,16 +338,19 @@ class SceneInspector(QGroupBox):
                            f"{w}×{h}")
         lin = scene.lineage
         if lin.parent is None:
-            text = f"root scene ({lin.source or 'unknown source'})"
+            text = f"root scene ({html.escape(lin.source or 'unknown source')})"
         else:
             parent = world.scenes.get(lin.parent) if world else None
-            name = f"{parent.title} ({lin.parent})" if parent else lin.parent
+            # Rich text: everything from the data is escaped.
+            name = html.escape(f"{parent.title} ({lin.parent})" if parent else str(lin.parent))
             height = f", camera height {lin.camera_height}" if lin.camera_height else ""
-            settings = ", ".join(f"{k} {v}" for k, v in lin.settings.items()
-                                 if k in ("strength", "steps", "model") and v is not None)
-            text = (f"from {name}<br>yaw {lin.yaw:.1f}°, step {lin.step:.2f}, {lin.proxy} proxy"
-                    f"{height}<br>restored by <b>{lin.backend}</b>"
-                    f"{' (' + settings + ')' if settings else ''}, seed {lin.seed}"
+            settings = html.escape(", ".join(f"{k} {v}" for k, v in lin.settings.items()
+                                             if k in ("strength", "steps", "model")
+                                             and v is not None))
+            text = (f"from {name}<br>yaw {lin.yaw:.1f}°, step {lin.step:.2f}, {html.escape(str(lin.proxy))} proxy"
+                    f"{height}<br>restored by <b>{html.escape(str(lin.backend))}</b>"
+                    f"{' (' + settings + ')' if settings else ''}"
+                    f"{f', seed {lin.seed}' if lin.seed is not None else ''}"
                     f"{f', {lin.seconds:.2f} s' if lin.seconds is not None else ''}")
         self.lineage.setText(text)
         has_pair = scene.distorted is not None

@@ -63,6 +63,7 @@ class ImageRef:
             return array
         with self._lock:
             if self._array is None:
+                assert self._loader is not None  # an ImageRef has an array or a loader
                 loaded = self._loader()
                 loaded.flags.writeable = False
                 self._array = loaded
@@ -211,8 +212,8 @@ def free_cell(world: "World", near: tuple[int, int] | None = None) -> tuple[int,
     """`near` if it is free, else the first free cell of the row two below the grid (where
     imported, unlinked scenes go)."""
     taken = {s.cell for s in world.scenes.values() if s.cell is not None}
-    if near is not None and tuple(near) not in taken:
-        return tuple(near)
+    if near is not None and (near[0], near[1]) not in taken:
+        return (near[0], near[1])
     row = max((c[1] for c in taken), default=-2) + 2
     col = min((c[0] for c in taken), default=0)
     while (col, row) in taken:

@@ -101,7 +101,7 @@ class ClassicalRestorer:
     """
 
     name = "classical"
-    uses = ("strength",)
+    uses: tuple[str, ...] = ("strength",)
     GAIN_PER_STRENGTH = 1.6   # strength 0.5 (the default) → detail × 1.8 where fully lost
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):

@@ -28,6 +28,7 @@ import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -123,7 +124,7 @@ _ELEM = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
 @dataclass(frozen=True)
 class LoadedModel:
     path: Path
-    session: object
+    session: Any  # an onnxruntime.InferenceSession
     contract: str
     input_names: tuple
     output_name: str
@@ -292,7 +293,7 @@ class LearnedRestorer:
     """The shipped network (or a user's model of its contract, or a LaMa model)."""
 
     name = "learned"
-    uses = ("model",)
+    uses: tuple[str, ...] = ("model",)
 
     def restore(self, image, stretch, settings, progress=None, cancel=None):
         check_cancel(cancel)

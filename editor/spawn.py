@@ -89,7 +89,7 @@ def check_spawn(step: float, proxy: str = "sphere", camera_height: float | None 
 def target_cell(world: World, parent: Scene, request: SpawnRequest):
     """The grid cell a spawn lands in: the requested one, the cardinal neighbour, or off-grid."""
     if request.cell is not None:
-        cell = tuple(request.cell)
+        cell = (request.cell[0], request.cell[1])
     else:
         cell = cell_towards(parent.cell, request.yaw)
     if cell is not None and world.scene_at(cell) is not None:
@@ -219,7 +219,8 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
     snapshot in a worker; the scenes it made so far feed the next steps.
     """
     plan = plan_grow(world, centre, rings)
-    sources = {s.cell: s.panorama for s in world.scenes.values() if s.cell is not None}
+    sources = {s.cell: s.panorama for s in world.scenes.values()
+               if s.cell is not None and s.panorama is not None}
     made: dict[tuple[int, int], np.ndarray] = {}
     settings = settings or RestoreSettings()
     for k, g in enumerate(plan):

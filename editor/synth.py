@@ -71,7 +71,7 @@ class DemoWorld:
         rng = np.random.default_rng(seed)
         floor = -camera_height
 
-        def place(min_r, max_r):
+        def place(min_r, max_r) -> tuple[float, float]:
             # Keep clear of the walkable axes so grid viewpoints rarely start inside things.
             while True:
                 r = rng.uniform(min_r, max_r)
@@ -263,7 +263,7 @@ def _render(shade_fn, width: int, supersample: int):
         col, t, lab = shade_fn(dx, dy, dz)
         image[rows], depth[rows], label[rows] = col, t, lab
     if ss > 1:
-        image = cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_AREA)
+        image = np.asarray(cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_AREA))
         depth = depth[ss // 2::ss, ss // 2::ss]
         label = label[ss // 2::ss, ss // 2::ss]
     img8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)

@@ -78,7 +78,7 @@ def trace(dx, dy, dz, cx, cy, proxy: Proxy):
     # dΩ = dA·cos(incidence)/r²: at the origin r = 1 and cos = 1, at c cos = p·d = root.
     stretch = t * t / root
     if proxy.kind == "floor":
-        h = proxy.camera_height
+        h = float(proxy.camera_height or 0.0)  # Proxy.make gives every floor its height
         with np.errstate(divide="ignore", invalid="ignore"):
             tf = np.where(dz < 0, h / np.maximum(-dz, 1e-12), np.inf)
             fx, fy = cx + tf * dx, cy + tf * dy

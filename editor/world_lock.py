@@ -21,7 +21,7 @@ from pathlib import Path
 try:
     import fcntl
 except ImportError:  # Windows: no flock; SQLite's own locking and the save check remain
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]
 
 DEFAULT_TIMEOUT = 10.0
 

@@ -90,13 +90,19 @@ def wait_jobs(qtbot, w, timeout=20000):
     qtbot.wait(20)
 
 
+QT_LAYER = {"app", "grid_view", "pano_view", "inspector", "compare", "jobs", "jobs_panel",
+            "commands", "bridge", "autosave", "dialogs", "smoke", "controllers"}
+
+
 def test_core_imports_without_qt():
-    code = ("import sys; sys.modules['PySide6'] = None; "
-            "import editor.model, editor.warp, editor.synth, editor.document, editor.spawn, "
-            "editor.restore, editor.images, editor.cli, editor.walk, editor.recovery, "
-            "editor.cache, editor.tours, editor.gpano, editor.cubemap, "
-            "editor.pairs, editor.diffusion, editor.restore_onnx, editor.paths, "
-            "editor.perspective, editor.equirect; print('ok')")
+    """Every module but the Qt layer imports with PySide6 blocked (found, not listed)."""
+    import pkgutil
+    import editor
+    core = [m.name for m in pkgutil.walk_packages(editor.__path__, "editor.")
+            if m.name.split(".")[1] not in QT_LAYER and m.name != "editor.__main__"]
+    assert "editor.tours.pannellum" in core and "editor.world_lock" in core
+    code = ("import importlib, sys; sys.modules['PySide6'] = None; "
+            f"[importlib.import_module(m) for m in {core!r}]; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=os.getcwd()))
     assert r.stdout.strip() == "ok", r.stderr

@@ -2,15 +2,26 @@
 # Install what the tests need and run them (the README's test command; .ci/run runs it).
 #  - Debian's chromium and firefox-esr for the web-bundle tests, when apt-get is there and
 #    they are missing (without them those tests are skipped, everything else still runs);
-#  - the project with its test extra (pytest, pytest-qt, hypothesis, onnx, playwright —
-#    used only to drive the system chromium; it downloads no browser).
+#  - the project with its test extra (pytest, pytest-qt, hypothesis, onnx, mypy, playwright —
+#    used only to drive the system chromium; it downloads no browser);
+#  - mypy on the core modules, then the tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if { ! command -v chromium || ! command -v firefox-esr; } >/dev/null 2>&1 \
-        && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    (export DEBIAN_FRONTEND=noninteractive; apt-get update -qq \
-        && apt-get install -y -qq chromium firefox-esr >/dev/null) \
-        || echo "tools/test.sh: could not install the browsers; their tests will be skipped" >&2
+# What Qt's offscreen platform needs on a minimal Debian/Ubuntu (README, "Two commands").
+QT_LIBS="libglib2.0-0 libxkbcommon0 libegl1 libfontconfig1 libdbus-1-3 libgl1"
+missing_libs() { for p in $QT_LIBS; do dpkg -s "$p" >/dev/null 2>&1 \
+    || dpkg -s "${p}t64" >/dev/null 2>&1 || echo "$p"; done; }
+if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    want="$(missing_libs)"
+    command -v chromium >/dev/null 2>&1 || want="$want chromium"
+    command -v firefox-esr >/dev/null 2>&1 || want="$want firefox-esr"
+    if [ -n "${want// /}" ]; then
+        # shellcheck disable=SC2086
+        (export DEBIAN_FRONTEND=noninteractive; apt-get update -qq \
+            && apt-get install -y -qq $want >/dev/null) \
+            || echo "tools/test.sh: could not install $want; browser tests may be skipped" >&2
+    fi
 fi
 python -m pip install -q -e '.[test]'
+python -m mypy  # the core's types (files listed in pyproject.toml)
 QT_QPA_PLATFORM=offscreen python -m pytest -q "$@"

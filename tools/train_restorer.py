@@ -3,7 +3,7 @@
     pip install -e '.[train]'          # PyTorch CPU: torch==2.13.0 (the wheel on this machine)
     python tools/train_restorer.py --data ../shared/data/panoramas --minutes 12
 
-Pairs come from `editor.pairs.sphere_pair`: real panoramas (all but the
+Pairs come from `tools/pairs.py` (`sphere_pair`): real panoramas (all but the
 held-out ones) and procedural demo-world renders used as sphere textures; the
 input is the warp of what the old viewpoint saw plus the stretch map, the
 target is the supersampled true view. The network is a small U-Net working at
@@ -28,7 +28,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from editor import images, pairs, synth  # noqa: E402
+from editor import images, synth  # noqa: E402
+import pairs  # noqa: E402  (tools/pairs.py, beside this script)
 from editor.restore_onnx import (LEARNED_CONTRACT, encode_input,  # noqa: E402
                                  composite_weight)
 

@@ -155,7 +155,7 @@ class WorldSession(QObject):
             return False
         try:
             try:
-                world, doc = Document.open(path, lock=True, timeout=0, program=EDITOR_PROGRAM)
+                world, doc = self._open_locked(Path(path))
             except WorldLockedError as exc:
                 # Open elsewhere: show it, but never write over the other writer's work.
                 world, doc = Document.open(path, read_only=True)
@@ -167,6 +167,17 @@ class WorldSession(QObject):
             return False
         self.set_world(world, doc)
         return True
+
+    def _open_locked(self, path: Path):
+        """Open holding the writer lock; reopening our own file hands our lock over."""
+        mine = self.document
+        if mine is not None and mine.lock is not None and path.exists() \
+                and os.path.samefile(mine.path, path):
+            world, doc = Document.open(path)
+            doc.lock, mine.lock = mine.lock, None
+            doc.locking, doc.program = True, EDITOR_PROGRAM
+            return world, doc
+        return Document.open(path, lock=True, timeout=0, program=EDITOR_PROGRAM)
 
     def save(self) -> bool:
         if self.path is None or self.read_only:

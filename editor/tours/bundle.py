@@ -351,10 +351,11 @@ class Builder:
 
 def layout(world: World, first: str, hotspots) -> None:
     """Cells and positions by a breadth-first walk from `first` along the hotspots."""
-    out = {}
+    out: dict[str, list] = {}
     for a, b, yaw, dist in hotspots:
         out.setdefault(a, []).append((b, yaw, dist))
-    placed = {first: ((0.0, 0.0), (0, 0))}
+    placed: dict[str, tuple[tuple[float, float], tuple[int, int] | None]] = {
+        first: ((0.0, 0.0), (0, 0))}
     taken = {(0, 0)}
     queue = deque([first])
     while queue:

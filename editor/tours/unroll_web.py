@@ -115,7 +115,8 @@ def read(root: Path, page: str, what: str) -> World:
         b.add(str(sc["id"]), str(sc.get("title", sc["id"])), pano, "import:unroll-web",
               str(sc.get("prompt", "")))
         scene = b.world.scenes[str(sc["id"])]
-        scene.position = tuple(float(v) for v in sc.get("position", (0, 0)))
+        x, y = sc.get("position", (0, 0))
+        scene.position = (float(x), float(y))
         scene.cell = tuple(sc["cell"]) if sc.get("cell") else None
     world = b.world
     for l in data.get("links", []):

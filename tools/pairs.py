@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import warp
+from editor import warp
 
 
 @dataclass(frozen=True)

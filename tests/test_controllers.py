@@ -1,0 +1,191 @@
+"""The editor's rooms, tested directly: the world session, the spawn controller, the actions
+table, and the window that only composes them."""
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("PySide6")
+from PySide6.QtCore import QObject  # noqa: E402
+
+from editor import document, restore, spawn  # noqa: E402
+from editor.controllers.actions import editor_actions  # noqa: E402
+from editor.controllers.session import WorldSession  # noqa: E402
+from editor.controllers.spawning import SpawnController  # noqa: E402
+from editor.inspector import SpawnPanel, SpawnValues  # noqa: E402
+from editor.jobs import JobManager  # noqa: E402
+from editor.model import hotspots  # noqa: E402
+from tests.test_gui import ScriptedDialogs, wait_jobs  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def rooms(qtbot, tmp_path, small_demo_pano):
+    """A session and a spawn controller with no window around them."""
+    parent = QObject()
+    dialogs = ScriptedDialogs()
+    jobs, previews = JobManager(parent=parent), JobManager(parent=parent)
+    session = WorldSession(dialogs, jobs, tmp_path / "recovery", parent)
+    values = {"v": SpawnValues(90.0, 0.3, "sphere", None,
+                               restore.RestoreSettings(backend="classical"), False)}
+    spawner = SpawnController(session, jobs, previews, lambda: values["v"], dialogs, parent)
+    session.set_world(spawn.world_from_panorama(small_demo_pano, "Rooms", "a plaza", "test"),
+                      modified=True)
+    yield session, spawner, jobs, dialogs, values
+    jobs.shutdown()
+    previews.shutdown()
+    session.shutdown()
+
+
+def wait_idle(qtbot, jobs):
+    qtbot.waitUntil(lambda: not jobs.active(), timeout=20000)
+    qtbot.wait(20)
+
+
+def test_session_and_spawner_without_a_window(qtbot, rooms, tmp_path):
+    session, spawner, jobs, dialogs, values = rooms
+    titles = []
+    session.titleChanged.connect(titles.append)
+    job = spawner.spawn("s1", 90.0, 0.3)
+    assert job.meta["pending"].cell is None and job.meta["pending"].step_factor == 1.0
+    wait_idle(qtbot, jobs)
+    assert set(session.world.scenes) == {"s1", "s2"} and session.is_modified()
+    assert session.world.scenes["s2"].lineage.settings == {"strength": 0.5}  # what it read
+    path = tmp_path / "rooms.world"
+    assert session.save_to(path) and not session.is_modified()
+    assert titles[-1] == "rooms.world[*] — Unroll"
+    replaced = []
+    session.worldReplaced.connect(replaced.append)
+    assert session.open(path) and len(replaced) == 1 and len(replaced[0].scenes) == 2
+    assert not dialogs.errors
+
+
+def test_a_grow_is_one_undo_step_placed_by_the_shared_operations(qtbot, rooms):
+    session, spawner, jobs, dialogs, values = rooms
+    spawner.grow("s1", 1)
+    wait_idle(qtbot, jobs)
+    assert len(session.world.scenes) == 5 and session.undo_stack.count() == 1
+    session.undo_stack.undo()
+    assert set(session.world.scenes) == {"s1"}
+
+
+def test_a_spawn_whose_parent_was_deleted_changes_nothing(qtbot, rooms):
+    session, spawner, jobs, dialogs, values = rooms
+    spawner.spawn("s1", 0.0, 0.3)
+    wait_idle(qtbot, jobs)
+    spawner.spawn("s2", 0.0, 0.3)
+    session.world.remove_scene("s2")  # while the job runs
+    wait_idle(qtbot, jobs)
+    assert set(session.world.scenes) == {"s1"} and not dialogs.errors
+
+
+def test_a_step_outside_the_sphere_is_refused_with_a_message(qtbot, rooms):
+    session, spawner, jobs, dialogs, values = rooms
+    assert spawner.spawn("s1", 0.0, 1.2) is None
+    assert dialogs.errors and "step must be in [0, 1)" in dialogs.errors[-1][1]
+
+
+def test_a_failing_completion_fails_the_job_and_leaves_the_world(qtbot, rooms):
+    session, spawner, jobs, dialogs, values = rooms
+    failed = []
+    jobs.jobFailed.connect(lambda job_id, error: failed.append(error))
+
+    def boom(result):
+        raise RuntimeError("cannot apply")
+    jobs.submit("x", lambda p, c: 1, on_done=boom)
+    wait_idle(qtbot, jobs)
+    assert failed == ["RuntimeError: cannot apply"]
+
+
+def test_the_panel_shows_only_what_the_backend_reads(qtbot):
+    panel = SpawnPanel()
+    qtbot.addWidget(panel)
+    form = panel._form
+    panel.backend.setCurrentText("learned")
+    assert not form.isRowVisible(panel.strength) and not form.isRowVisible(panel.steps)
+    assert form.isRowVisible(panel._setting_rows["model"])
+    panel.backend.setCurrentText("classical")
+    assert form.isRowVisible(panel.strength) and not form.isRowVisible(panel.seed)
+    values = panel.values()
+    assert values.settings.backend == "classical" and values.step == pytest.approx(0.35)
+
+
+def test_every_action_has_a_unique_id_and_a_callback(qtbot, tmp_path):
+    from editor.app import MainWindow
+    w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
+    qtbot.addWidget(w)
+    specs = editor_actions(w)
+    assert len({a.id for a in specs}) == len(specs) == len(w.actions)
+    assert all(a.callback is not None or a.make is not None for a in specs)
+    assert w.actions["save"].shortcut().toString() == "Ctrl+S"
+    w.close()
+
+
+def test_hotspots_follow_links_and_the_preview_is_labelled(qtbot, tmp_path, small_demo_pano):
+    from editor.app import PREVIEW_BANNER, MainWindow
+    w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
+    qtbot.addWidget(w)
+    w.show()
+    w.session.set_world(spawn.world_from_panorama(small_demo_pano, "H", "", "test"))
+    w.grid.select("s1")
+    assert w.pano.hotspots == []
+    w.spawner.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, w)
+    assert [h.target for h in w.pano.hotspots] == ["s2"]  # no reselecting needed
+    w.rename("s2", "East")
+    assert [h.label for h in w.pano.hotspots] == ["East"]
+    w.undo_stack.undo()
+    w.undo_stack.undo()
+    assert w.pano.hotspots == []  # the undone spawn's hotspot is gone
+    w.spawn_panel.preview.setChecked(True)
+    qtbot.waitUntil(lambda: w.pano.banner == PREVIEW_BANNER, timeout=5000)
+    assert w.pano.hotspots == []
+    w.spawn_panel.preview.setChecked(False)
+    assert w.pano.banner == "" and w.pano.hotspots == hotspots(w.world, "s1")
+    w.session._modified_without_undo = False
+    w.close()
+
+
+def test_lineage_text_is_escaped(qtbot, small_world):
+    from editor.inspector import SceneInspector
+    small_world.update_scene("s1", title="<img src=/etc/passwd>")
+    inspector = SceneInspector()
+    qtbot.addWidget(inspector)
+    inspector.show_scene(small_world, small_world.scenes["s2"])
+    assert "&lt;img" in inspector.lineage.text() and "<img" not in inspector.lineage.text()
+
+
+def test_smoke_test_runs_the_real_editor_end_to_end(tmp_path):
+    out = tmp_path / "shot.png"
+    r = subprocess.run([sys.executable, "-m", "editor", "--smoke-test", str(out)],
+                       capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT), QT_QPA_PLATFORM="offscreen"))
+    assert r.returncode == 0, r.stderr
+    assert "passed" in r.stderr and "saved and reopened" in r.stderr
+    from PIL import Image
+    with Image.open(out) as im:
+        assert im.size[0] >= 1280 and im.size[1] >= 800
+
+
+def test_no_class_over_450_lines_no_function_over_150():
+    for path in (ROOT / "editor").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.ClassDef, ast.FunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                limit = 450 if isinstance(node, ast.ClassDef) else 150
+                assert lines <= limit, f"{path.name}: {node.name} has {lines} lines"
+    assert len((ROOT / "editor" / "app.py").read_text().splitlines()) <= 450
+
+
+def test_the_world_file_opened_by_the_session_is_locked(qtbot, rooms, tmp_path, small_world):
+    session, spawner, jobs, dialogs, values = rooms
+    path = tmp_path / "locked.world"
+    document.save_world(small_world, path).close()
+    assert session.open(path)
+    with pytest.raises(document.WorldLockedError):
+        document.open_world(path, lock=True, timeout=0)
