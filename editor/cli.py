@@ -31,6 +31,13 @@ def _known_errors():
             RestoreError, WarpParameterError, TourImportError)
 
 
+def printable(text: str) -> str:
+    """One line with no terminal control: control characters from the data (ids, titles,
+    a lock file's note) are shown as escapes, never sent to the terminal."""
+    import unicodedata
+    return "".join(c if unicodedata.category(c)[0] != "C" else repr(c)[1:-1] for c in text)
+
+
 def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True) -> None:
     if need_step:
         p.add_argument("--yaw", type=float, required=True, help="direction of the move, degrees")
@@ -170,7 +177,7 @@ def run(argv: list[str]) -> int:
     try:
         return globals()[f"cmd_{args.command}"](args)
     except _known_errors() as exc:
-        print(f"unroll {args.command}: error: {exc}", file=sys.stderr)
+        print(f"unroll {args.command}: error: {printable(str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"unroll {args.command}: interrupted", file=sys.stderr)
@@ -453,20 +460,21 @@ def cmd_info(args) -> int:
     if args.json:
         print(json.dumps(info, indent=2, ensure_ascii=False))
         return 0
-    print(f"{info['title']} — {len(info['scenes'])} scene(s), {len(info['links'])} link(s), "
-          f"start {info['start']}")
+    print(printable(f"{info['title']} — {len(info['scenes'])} scene(s), "
+                    f"{len(info['links'])} link(s), start {info['start']}"))
     if info["prompt"]:
-        print(f"prompt: {info['prompt']}")
+        print(printable(f"prompt: {info['prompt']}"))
     for s in info["scenes"]:
         cell = f"cell {s['cell'][0]:+d},{s['cell'][1]:+d}" if s["cell"] else "off-grid"
         made = "root" if s["parent"] is None else (
             f"from {s['parent']} yaw {s['yaw']:.1f} step {s['step']:.2f} {s['proxy']}"
             f" / {s['backend']}")
-        print(f"  {s['id']:>5}  {s['title'][:32]:32}  {cell:14} "
-              f"({s['position'][0]:+.2f}, {s['position'][1]:+.2f})  {s['width']}×{s['height']}"
-              f"  {made}")
+        print(printable(f"  {s['id']:>5}  {s['title'][:32]:32}  {cell:14} "
+                        f"({s['position'][0]:+.2f}, {s['position'][1]:+.2f})  "
+                        f"{s['width']}×{s['height']}  {made}"))
     for l in info["links"]:
-        print(f"  link {l['from']} → {l['to']}  yaw {l['yaw']:.1f}  distance {l['distance']:.2f}")
+        print(printable(f"  link {l['from']} → {l['to']}  yaw {l['yaw']:.1f}  "
+                        f"distance {l['distance']:.2f}"))
     _print_grid(info["scenes"])
     return 0
 
@@ -477,6 +485,9 @@ def _print_grid(scenes) -> None:
         return
     cols = [c for c, _ in cells]
     rows = [r for _, r in cells]
+    if max(cols) - min(cols) > 40 or max(rows) - min(rows) > 40:
+        return  # too spread out to draw on a terminal
     print("grid (north up):")
     for r in range(min(rows), max(rows) + 1):
-        print("   " + " ".join(f"{cells.get((c, r), '·'):>4}" for c in range(min(cols), max(cols) + 1)))
+        print(printable("   " + " ".join(f"{cells.get((c, r), '·'):>4}"
+                                         for c in range(min(cols), max(cols) + 1))))

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import images
-from .world_lock import LockHeld, WorldLock, lock_timeout
+from .world_lock import LockFileError, LockHeld, WorldLock, lock_timeout
 from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World, check_scene_id
 
 SCHEMA_VERSION = 1
@@ -51,6 +51,7 @@ CREATE TABLE links (
 # version 1 is the first, so there is nothing to upgrade yet.
 MIGRATIONS: dict[int, list[str]] = {}
 MAX_TEXT = 1 << 20
+MAX_CELL = 100_000  # grid cells beyond this are damage, not a world
 
 
 class WorldFileError(Exception):
@@ -74,6 +75,8 @@ def _take_lock(path: Path, program: str | None, timeout: float | None) -> WorldL
     except LockHeld as exc:
         raise WorldLockedError(path, f"is being changed by {exc.holder}"
                                + (f"; waited {wait:g} s" if wait else "")) from None
+    except LockFileError as exc:
+        raise WorldFileError(path, exc.strerror or str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,12 @@ def _finite(value, what) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ValueError(f"{what} is not a finite number")
     return float(value)
+
+
+def _cell_index(value, what) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or abs(value) > MAX_CELL:
+        raise ValueError(f"grid {what} {value!r} is not a whole number within ±{MAX_CELL}")
+    return value
 
 
 def _text(value, what) -> str:
@@ -186,7 +195,14 @@ class Document:
             raise WorldFileError(path, f"cannot open ({exc})") from None
         doc = cls(path, conn)
         try:
-            world = doc._read()
+            # One read transaction for the rows and the data_version baseline, so a commit
+            # by another program can never fall between them unseen.
+            conn.execute("BEGIN")
+            try:
+                world = doc._read()
+                doc._track_writes()
+            finally:
+                conn.execute("COMMIT")
         except WorldFileError:
             conn.close()
             raise
@@ -194,7 +210,6 @@ class Document:
             conn.close()
             raise WorldFileError(path, f"the world file is damaged ({exc})") from None
         doc.read_only = read_only
-        doc._track_writes()
         return world, doc
 
     def _read(self) -> World:
@@ -248,7 +263,7 @@ class Document:
             sid = check_scene_id(_text(sid, "scene id"))
             cell = None
             if col is not None and row is not None:
-                cell = (int(col), int(row))
+                cell = (_cell_index(col, "column"), _cell_index(row, "row"))
             lin = _strict_json(_text(lineage, f"lineage of {sid}"))
             if not isinstance(lin, dict):
                 raise ValueError(f"lineage of {sid} is not an object")

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import json
 import os
+import math
 import socket
+import stat
 import sys
 import time
 from pathlib import Path
@@ -24,6 +26,7 @@ except ImportError:  # Windows: no flock; SQLite's own locking and the save chec
     fcntl = None  # type: ignore[assignment]
 
 DEFAULT_TIMEOUT = 10.0
+MAX_TIMEOUT = 3600.0
 
 
 class LockHeld(Exception):
@@ -35,15 +38,22 @@ class LockHeld(Exception):
 
 
 def lock_timeout() -> float:
-    """Seconds a writer waits for another one: $UNROLL_LOCK_TIMEOUT, else 10."""
+    """Seconds a writer waits for another one: $UNROLL_LOCK_TIMEOUT (0 to 3600), else 10."""
     try:
-        return max(0.0, float(os.environ.get("UNROLL_LOCK_TIMEOUT", DEFAULT_TIMEOUT)))
+        value = float(os.environ.get("UNROLL_LOCK_TIMEOUT", DEFAULT_TIMEOUT))
     except ValueError:
         return DEFAULT_TIMEOUT
+    return min(max(value, 0.0), MAX_TIMEOUT) if math.isfinite(value) else DEFAULT_TIMEOUT
 
 
 def lock_path(world_path: Path) -> Path:
-    return Path(world_path).with_name(f".{Path(world_path).name}.lock")
+    """The lock of the file itself: symlinks and relative names resolve to one lock."""
+    real = Path(world_path).resolve()
+    return real.with_name(f".{real.name}.lock")
+
+
+class LockFileError(OSError):
+    """The lock file is not a plain file of ours (a symlink, a folder, a FIFO…)."""
 
 
 def _describe(raw: str) -> str:
@@ -74,7 +84,7 @@ class WorldLock:
             return self
         deadline = time.monotonic() + (lock_timeout() if timeout is None else timeout)
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = self._open()
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -105,6 +115,22 @@ class WorldLock:
             except OSError:
                 pass  # the lock holds without its note (a full disk)
             return self
+
+    def _open(self) -> int:
+        # Never through a symlink (a planted `.x.world.lock -> ~/.bashrc` would be truncated),
+        # never anything but a regular file.
+        flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+        try:
+            fd = os.open(self.path, flags | os.O_NONBLOCK, 0o644)
+        except OSError as exc:
+            if os.path.islink(self.path) or os.path.isdir(self.path):
+                raise LockFileError(exc.errno, f"the lock file {self.path} is not a plain "
+                                    "file; remove it") from None
+            raise
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise LockFileError(0, f"the lock file {self.path} is not a plain file; remove it")
+        return fd
 
     def release(self) -> None:
         if self._fd is None:

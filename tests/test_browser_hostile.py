@@ -86,3 +86,16 @@ def test_pannellum_tour_runs_no_script_from_titles(browser, hostile_world, tmp_p
         assert not page.dialogs and not page.page.evaluate("window.__xss")
     finally:
         page.close()
+
+
+def test_a_malformed_deep_link_opens_the_start_scene(browser, hostile_world, tmp_path):
+    out = tours.export_world(hostile_world, tmp_path / "tour", "web")
+    page = Page(browser, (out / "index.html").as_uri() + "#scene=%E0%A4%A")
+    try:
+        page.page.wait_for_function("document.body.dataset.scene === 's1'", timeout=5000)
+        page.page.evaluate("location.hash = '#scene=%'")
+        page.page.wait_for_timeout(200)
+        assert page.page.evaluate("document.body.dataset.scene") == "s1"
+        assert not page.errors, page.errors
+    finally:
+        page.close()

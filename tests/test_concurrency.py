@@ -129,3 +129,43 @@ def test_save_as_moves_the_lock_to_the_new_file(world_file, tmp_path):
         WorldLock(other).acquire(0)
     doc.close()
     WorldLock(other).acquire(0).release()
+
+
+def test_a_planted_symlink_lock_is_refused_and_its_target_untouched(world_file, tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    lock_path(world_file).symlink_to(victim)
+    p = start("spawn", world_file, "--from", "s1", "--yaw", 0, "--step", 0.3,
+              "--backend", "none")
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 1 and "not a plain file" in err and len(err.splitlines()) == 1
+    assert victim.read_text() == "precious"
+    lock_path(world_file).unlink()
+    os.mkfifo(lock_path(world_file))
+    with pytest.raises(document.WorldFileError, match="not a plain file"):
+        document.open_world(world_file, lock=True, timeout=0)
+
+
+def test_every_name_of_a_world_shares_its_lock(world_file, tmp_path):
+    link = tmp_path / "link.world"
+    link.symlink_to(world_file)
+    world, doc = document.open_world(link, lock=True, timeout=0)
+    try:
+        with pytest.raises(document.WorldLockedError):
+            document.open_world(world_file, lock=True, timeout=0)
+    finally:
+        doc.close()
+
+
+@pytest.mark.parametrize("value, expected", [("inf", 10.0), ("nan", 10.0), ("-5", 0.0),
+                                             ("1e9", 3600.0), ("abc", 10.0), ("2.5", 2.5)])
+def test_the_lock_timeout_is_bounded(monkeypatch, value, expected):
+    from editor.world_lock import lock_timeout
+    monkeypatch.setenv("UNROLL_LOCK_TIMEOUT", value)
+    assert lock_timeout() == expected
+
+
+def test_errors_never_send_control_characters_to_the_terminal(world_file):
+    p = start("spawn", world_file, "--from", "a\x1b[2J\nb", "--yaw", 0, "--step", 0.3)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 1 and "\x1b" not in err and len(err.strip().splitlines()) == 1

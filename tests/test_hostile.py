@@ -4,6 +4,7 @@ import json
 import os
 import re
 import sqlite3
+import subprocess
 
 import pytest
 
@@ -119,3 +120,42 @@ def test_an_imported_tour_with_a_bad_id_is_refused(tmp_path, small_demo_pano):
     (tmp_path / "tour.json").write_text(json.dumps(config))
     with pytest.raises(tours.TourImportError, match=r"tour.json.*control characters"):
         tours.import_tour(tmp_path / "tour.json")
+
+
+def test_force_replaces_an_earlier_export_never_a_users_folder(tmp_path, hostile_world):
+    mine = tmp_path / "thesis"
+    mine.mkdir()
+    (mine / "thesis.txt").write_text("years of work")
+    with pytest.raises(tours.ExportError, match="not a bundle Unroll wrote"):
+        tours.export_world(hostile_world, mine, "web", overwrite=True)
+    assert (mine / "thesis.txt").read_text() == "years of work"
+    out = tours.export_world(hostile_world, tmp_path / "tour", "pannellum")
+    again = tours.export_world(hostile_world, out, "web", overwrite=True)
+    assert (again / bundle.MARKER).is_file() and (again / "unroll-viewer.js").is_file()
+    (tmp_path / "notes.zip").write_bytes(b"PK\x05\x06" + b"\0" * 18)  # an empty zip
+    with pytest.raises(tours.ExportError, match="not a bundle"):
+        tours.export_world(hostile_world, tmp_path / "notes", "web", as_zip=True)
+
+
+def test_the_leftovers_of_a_killed_export_are_cleaned_by_the_next(tmp_path, hostile_world):
+    dead = subprocess.run(["sh", "-c", "echo $$"], capture_output=True, text=True)
+    pid = int(dead.stdout)  # a process that has exited
+    stale = tmp_path / f".tour.tmp-{pid}-abc"
+    (stale / "scenes").mkdir(parents=True)
+    (tmp_path / f".tour.old-{pid}").mkdir()
+    running = tmp_path / f".tour.tmp-{os.getpid()}-xyz"  # ours, still alive: kept
+    running.mkdir()
+    tours.export_world(hostile_world, tmp_path / "tour", "web")
+    assert sorted(os.listdir(tmp_path)) == sorted(["tour", running.name])
+
+
+def test_windows_device_names_are_never_file_names():
+    names = bundle.file_names(["CON", "nul", "Com1", "lpt9", "console"])
+    assert names["console"] == "console"
+    assert all(n.startswith("scene-") for k, n in names.items() if k != "console")
+
+
+@pytest.mark.parametrize("out", ["", ".", "a/.."])
+def test_an_export_to_no_name_is_one_clear_error(tmp_path, hostile_world, out):
+    with pytest.raises(tours.ExportError, match="not a name"):
+        tours.export_world(hostile_world, out, "web")

@@ -7,6 +7,7 @@ file, folder or zip, or a list of panorama JPEGs, into a `World` in memory.
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 from pathlib import Path
@@ -15,8 +16,9 @@ from .. import images
 from ..model import World
 from ..restore import check_cancel
 from . import marzipano, pannellum, unroll_web
-from .bundle import (Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
-                     load_gpano_image, read_text, safe_extract)
+from .. import __version__
+from .bundle import (MARKER, Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
+                     is_bundle, load_gpano_image, read_text, remove_stale_temps, safe_extract)
 from .jsobject import parse_js_object
 
 FORMATS = ("web", "pannellum", "marzipano")
@@ -33,18 +35,36 @@ def export_world(world: World, out, fmt: str = "web", as_zip: bool = False,
     if not world.scenes:
         raise ExportError("the world has no scenes to export")
     out = Path(out)
+    if not out.name or out.name in (".", ".."):
+        raise ExportError(f"{str(out)!r}: not a name for a bundle")
     if as_zip and out.suffix.lower() != ".zip":
         out = out.with_name(out.name + ".zip")
+    if out.is_symlink():
+        raise ExportError(f"{out}: is a symbolic link; export to the folder it points to")
     if out.exists() and not overwrite:
         raise ExportError(f"{out}: already exists")
     if out.exists() and (out.is_dir() != (not as_zip)):
         raise ExportError(f"{out}: exists and is a {'folder' if out.is_dir() else 'file'}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    writer = ZipWriter(out) if as_zip else FolderWriter(out)
+    if out.exists() and not is_bundle(out):
+        # --force replaces an earlier export, never a folder or file of the user's.
+        raise ExportError(f"{out}: exists and is not a bundle Unroll wrote; refusing to "
+                          "replace it (choose a new name)")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(out)
+        writer = ZipWriter(out) if as_zip else FolderWriter(out)
+    except OSError as exc:
+        raise ExportError(f"{out}: cannot write here ({exc.strerror or exc})") from None
     try:
         WRITERS[fmt](world, writer, max_width, progress, cancel)
         check_cancel(cancel)
+        writer.write(MARKER, json.dumps({"generator": "Unroll", "format": fmt,
+                                         "version": __version__}))
         writer.commit()
+    except OSError as exc:
+        writer.abort()
+        raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
+                          "written") from None
     except BaseException:
         writer.abort()
         raise

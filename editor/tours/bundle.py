@@ -72,6 +72,8 @@ def scene_order(world: World) -> list[str]:
 
 
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+# Names Windows reserves for devices, whatever the extension: never a file name of ours.
+RESERVED = re.compile(r"(?i)(con|prn|aux|nul|com[0-9]|lpt[0-9])")
 
 
 def file_names(order: list[str]) -> dict[str, str]:
@@ -80,7 +82,7 @@ def file_names(order: list[str]) -> dict[str, str]:
     paths: a hostile id (`../x`, `CON`, HTML) only ever reaches a file name through here."""
     names, taken = {}, set()
     for sid in order:  # plain ids first, so a fallback never takes a plain id's name
-        if SAFE_NAME.fullmatch(sid) and sid.lower() not in taken:
+        if SAFE_NAME.fullmatch(sid) and not RESERVED.fullmatch(sid) and sid.lower() not in taken:
             names[sid] = sid
             taken.add(sid.lower())
     k = 0
@@ -123,10 +125,60 @@ def json_for_html(data) -> str:
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
+MARKER = "unroll-bundle.json"  # in every bundle: what --force may replace
+
+
+def temp_prefix(target: Path) -> str:
+    """Temporary names beside `target` carry our pid, so a later run can tell the leftovers
+    of a killed export (whose process is gone) from a running one's."""
+    return f".{target.name}.tmp-{os.getpid()}-"
+
+
+def remove_stale_temps(target: Path) -> list[Path]:
+    """Delete what killed exports to `target` left beside it (their process is gone)."""
+    removed = []
+    pattern = re.compile(rf"\.{re.escape(target.name)}\.(?:tmp|old)-(\d+)(?:-.*)?")
+    try:
+        siblings = list(target.parent.iterdir())
+    except OSError:
+        return removed
+    for p in siblings:
+        m = pattern.fullmatch(p.name)
+        if not m or _alive(int(m.group(1))):
+            continue
+        try:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+            removed.append(p)
+        except OSError:
+            pass
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def is_bundle(path: Path) -> bool:
+    """Whether `path` (a folder or a .zip) is a bundle Unroll wrote."""
+    try:
+        if path.is_dir():
+            return (path / MARKER).is_file()
+        with zipfile.ZipFile(path) as zf:
+            return MARKER in zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
 class FolderWriter:
     def __init__(self, target: Path):
         self.target = target
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+        self.tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(target), dir=target.parent))
         os.chmod(self.tmp, 0o755)  # mkdtemp makes it private; a bundle is for sharing
 
     def write(self, name: str, data: bytes | str) -> None:
@@ -152,7 +204,7 @@ class FolderWriter:
 class ZipWriter:
     def __init__(self, target: Path):
         self.target = target
-        fd, name = tempfile.mkstemp(prefix=f".{target.name}.tmp-", dir=target.parent)
+        fd, name = tempfile.mkstemp(prefix=temp_prefix(target), dir=target.parent)
         os.close(fd)
         self.tmp = Path(name)
         os.chmod(self.tmp, 0o644)

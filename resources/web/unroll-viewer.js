@@ -447,9 +447,13 @@
   }
   document.getElementById("unroll-fullscreen").addEventListener("click", toggleFullscreen);
   window.addEventListener("resize", redraw);
-  window.addEventListener("hashchange", function () {
+  function sceneInHash() {  // a malformed deep link (#scene=%) is no link, not a crash
     var m = /scene=([^&]+)/.exec(location.hash);
-    if (m && decodeURIComponent(m[1]) !== current) show(decodeURIComponent(m[1]));
+    try { return m ? decodeURIComponent(m[1]) : null; } catch (e) { return null; }
+  }
+  window.addEventListener("hashchange", function () {
+    var id = sceneInHash();
+    if (id !== null && id !== current) show(id);
   });
 
   window.UnrollViewer.state = function () {
@@ -461,6 +465,6 @@
   setup();
   document.getElementById("unroll-world-title").textContent = world.title;
   buildList();
-  var m = /scene=([^&]+)/.exec(location.hash);
-  show(m ? decodeURIComponent(m[1]) : world.start);
+  var linked = sceneInHash();
+  show(linked !== null ? linked : world.start);
 })();
