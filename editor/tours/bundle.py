@@ -136,7 +136,7 @@ def temp_prefix(target: Path) -> str:
 
 def remove_stale_temps(target: Path) -> list[Path]:
     """Delete what killed exports to `target` left beside it (their process is gone)."""
-    removed = []
+    removed: list[Path] = []
     pattern = re.compile(rf"\.{re.escape(target.name)}\.(?:tmp|old)-(\d+)(?:-.*)?")
     try:
         siblings = list(target.parent.iterdir())
