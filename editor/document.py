@@ -25,6 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from . import images
@@ -106,6 +107,35 @@ def _cell_index(value, what) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or abs(value) > MAX_CELL:
         raise ValueError(f"grid {what} {value!r} is not a whole number within ±{MAX_CELL}")
     return value
+
+
+def _size(value, what) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65536:
+        raise ValueError(f"{what} {value!r} is not an image size")
+    return value
+
+
+LINEAGE_TYPES = {"parent": str, "proxy": str, "backend": str, "source": str, "seed": int,
+                 "yaw": float, "step": float, "camera_height": float, "seconds": float}
+
+
+def _lineage(text, sid) -> Lineage:
+    """A scene's lineage: strict JSON, every known field of its type (or null)."""
+    try:
+        data = _strict_json(_text(text, f"lineage of {sid}"))
+    except RecursionError:
+        raise ValueError(f"lineage of {sid} is nested too deeply") from None
+    if not isinstance(data, dict) or not isinstance(data.get("settings", {}), (dict, type(None))):
+        raise ValueError(f"lineage of {sid} is not an object")
+    for key, kind in LINEAGE_TYPES.items():
+        value = data.get(key)
+        if value is None:
+            continue
+        if kind is float:
+            data[key] = _finite(value, f"lineage {key} of {sid}")
+        elif isinstance(value, bool) or not isinstance(value, kind):
+            raise ValueError(f"lineage {key} of {sid} is not a {kind.__name__}")
+    return Lineage.from_dict(data)
 
 
 def _text(value, what) -> str:
@@ -256,7 +286,7 @@ class Document:
         meta = {}
         for key, value in conn.execute("SELECT key, value FROM meta"):
             meta[_text(key, "meta key")] = _text(value, f"meta {key}")
-        scenes = []
+        scenes, cells = [], {}
         rows = conn.execute("SELECT id, title, prompt, x, y, col, row, width, height, lineage "
                             "FROM scenes ORDER BY ord")
         for sid, title, prompt, x, y, col, row, w, h, lineage in rows:
@@ -264,14 +294,23 @@ class Document:
             cell = None
             if col is not None and row is not None:
                 cell = (_cell_index(col, "column"), _cell_index(row, "row"))
-            lin = _strict_json(_text(lineage, f"lineage of {sid}"))
-            if not isinstance(lin, dict):
-                raise ValueError(f"lineage of {sid} is not an object")
+            if cell is not None and cell in cells:
+                raise ValueError(f"scenes {cells[cell]} and {sid} are both in cell {cell}")
+            if cell is not None:
+                cells[cell] = sid
             scenes.append(SceneRecord(sid, _text(title, "title"), _text(prompt, "prompt"),
                                       (_finite(x, "x"), _finite(y, "y")), cell,
-                                      (int(w), int(h)), Lineage.from_dict(lin)))
-        links = [(_text(a, "link"), _text(b, "link"), _finite(yaw, "yaw"), _finite(d, "distance"))
-                 for a, b, yaw, d in conn.execute("SELECT source, target, yaw, distance FROM links")]
+                                      (_size(w, "width"), _size(h, "height")),
+                                      _lineage(lineage, sid)))
+        links = []
+        for a, b, yaw, d in conn.execute("SELECT source, target, yaw, distance FROM links"):
+            a, b = _text(a, "link"), _text(b, "link")
+            if a == b:
+                raise ValueError(f"scene {a} links to itself")
+            distance = _finite(d, "distance")
+            if distance < 0:
+                raise ValueError(f"link {a} → {b} has a negative distance")
+            links.append((a, b, _finite(yaw, "yaw"), distance))
         return meta, scenes, links
 
     def _image_index(self, scene_id: str):
@@ -291,10 +330,36 @@ class Document:
         if row is None:
             raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is missing")
         fmt, data = row
-        array = images.decode_stretch(data) if kind == "stretch" else images.decode(data)
-        if array is None:
-            raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is damaged")
+        damaged = WorldFileError(self.path, f"scene {scene_id}: its {kind} image is damaged")
+        if not isinstance(data, bytes):
+            raise damaged  # TEXT or a number where the encoded image belongs
+        try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
+            array = images.decode_stretch(data) if kind == "stretch" else images.decode(data)
+        except cv2.error:
+            raise damaged from None
+        if array is None or array.dtype != (np.float32 if kind == "stretch" else np.uint8):
+            raise damaged
+        if kind != "stretch":
+            if array.ndim == 2:
+                array = cv2.cvtColor(array, cv2.COLOR_GRAY2BGR)
+            elif array.ndim != 3 or array.shape[2] not in (3, 4):
+                raise damaged
+            array = np.ascontiguousarray(array[:, :, :3])
+        expected = self._expected_shape(scene_id, kind)
+        if expected is not None and array.shape[:2] != expected:
+            raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is "
+                                 f"{array.shape[1]}×{array.shape[0]}, the file says "
+                                 f"{expected[1]}×{expected[0]}")
         return array
+
+    def _expected_shape(self, scene_id: str, kind: str) -> tuple[int, int] | None:
+        """Panoramas, distorted panoramas and stretch maps have the scene's size."""
+        if kind == "thumbnail":
+            return None
+        with self._lock:
+            row = self._conn.execute("SELECT width, height FROM scenes WHERE id = ?",
+                                     (scene_id,)).fetchone()
+        return (row[1], row[0]) if row and row[0] else None
 
     # -- saving ------------------------------------------------------------------------------
     def _remember(self, world: World) -> None:

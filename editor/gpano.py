@@ -8,6 +8,7 @@ element form of the properties, from any APP1 XMP segment.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
@@ -98,9 +99,11 @@ def read(jpeg: bytes) -> GPano | None:
         def num(key, default=None, kind=int):
             v = values.get(key)
             try:
-                return kind(float(v)) if v is not None else default
+                x = float(v) if v is not None else None
             except ValueError:
                 return default
+            # inf, nan or absurd sizes are not a panorama's: treat the field as absent
+            return kind(x) if x is not None and math.isfinite(x) and abs(x) < 1e9 else default
         cw, ch = num("CroppedAreaImageWidthPixels"), num("CroppedAreaImageHeightPixels")
         fw, fh = num("FullPanoWidthPixels", cw), num("FullPanoHeightPixels", ch)
         if None in (cw, ch, fw, fh):

@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from . import PIXEL_LIMIT  # sets OpenCV's decoder limit before cv2 is imported
+from .paths import file_problem
 
 import cv2
 import numpy as np
@@ -34,8 +35,9 @@ class ImageLoadError(ValueError):
 def probe(path: str | os.PathLike) -> tuple[int, int, str]:
     """(width, height, format) from the file header, without decoding pixels."""
     path = Path(path)
-    if not path.is_file():
-        raise ImageLoadError(f"{path}: no such file")
+    problem = file_problem(path)
+    if problem:
+        raise ImageLoadError(f"{path}: {problem}")
     if path.stat().st_size == 0:
         raise ImageLoadError(f"{path}: the file is empty")
     try:

@@ -1,6 +1,7 @@
 """Where the shipped resources are: the checkout's resources/ or, for a wheel install,
 the data files under sys.prefix/share/unroll (see pyproject's data-files)."""
 
+import stat
 import sys
 from pathlib import Path
 
@@ -11,3 +12,20 @@ def resource(name: str) -> Path:
         if (base / name).exists():
             return base / name
     return Path(__file__).resolve().parent.parent / "resources" / name
+
+
+def file_problem(path) -> str | None:
+    """Why `path` cannot be read as a file (None if it can): it is missing, a folder, or
+    not a regular file — a FIFO or a device would block or never end, so they are refused
+    before anything opens them."""
+    try:
+        mode = Path(path).stat().st_mode
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    if stat.S_ISDIR(mode):
+        return "is a folder, not a file"
+    if not stat.S_ISREG(mode):
+        return "is not a regular file (a FIFO, device or socket)"
+    return None

@@ -17,8 +17,10 @@ from ..model import World
 from ..restore import check_cancel
 from . import marzipano, pannellum, unroll_web
 from .. import __version__
+from ..paths import file_problem
 from .bundle import (MARKER, Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
-                     is_bundle, load_gpano_image, read_text, remove_stale_temps, safe_extract)
+                     is_bundle, load_gpano_image, page_info, read_text, remove_stale_temps,
+                     safe_extract)
 from .jsobject import parse_js_object
 
 FORMATS = ("web", "pannellum", "marzipano")
@@ -82,25 +84,30 @@ def from_jpegs(paths: list[Path]) -> World:
     return b.finish("s1")
 
 
-def _from_folder(root: Path, what: str) -> World:
+def _from_folder(root: Path, what: str, name: str) -> World:
+    """A tour in a folder; `name` (the folder's or the zip's) titles a tour without one."""
     index = root / "index.html"
+    title, description = None, ""
     if index.is_file():
         page = read_text(index)
         if 'id="unroll-world"' in page:
             return unroll_web.read(root, page, what)
+        title, description = page_info(page)
         if "pannellum" in page and "viewer" in page:
             try:
-                return pannellum.read(pannellum.config_from_html(page, str(index)), root, what)
+                return pannellum.read(pannellum.config_from_html(page, str(index)), root, what,
+                                      title or name, description)
             except TourImportError:
                 if not (root / "tour.json").is_file():
                     raise
     if (root / "tour.json").is_file():
-        return pannellum.read(parse_js_object(read_text(root / "tour.json"), what), root, what)
+        return pannellum.read(parse_js_object(read_text(root / "tour.json"), what), root, what,
+                              title or name, description)
     if (root / "data.js").is_file():
-        return marzipano.read(read_text(root / "data.js"), root, what)
+        return marzipano.read(read_text(root / "data.js"), root, what, title or name)
     inner = [p for p in root.iterdir() if p.is_dir()]
     if len(inner) == 1 and not any(p.is_file() for p in root.iterdir()):
-        return _from_folder(inner[0], what)  # a zip with one top folder
+        return _from_folder(inner[0], what, name)  # a zip with one top folder
     raise TourImportError(f"{what}: no tour found (expected an Unroll index.html, a Pannellum "
                           "tour.json or page, or a Marzipano data.js)")
 
@@ -110,32 +117,37 @@ def import_tour(source) -> World:
     if isinstance(source, (list, tuple)):
         paths = [Path(p) for p in source]
         for p in paths:
-            if not p.is_file():
-                raise TourImportError(f"{p}: no such file")
+            if file_problem(p):
+                raise TourImportError(f"{p}: {file_problem(p)}")
         return from_jpegs(paths)
     path = Path(source)
     what = str(path)
     if not path.exists():
         raise TourImportError(f"{path}: no such file or folder")
     if path.is_dir():
-        return _from_folder(path, what)
+        return _from_folder(path, what, path.name)
+    if file_problem(path):
+        raise TourImportError(f"{path}: {file_problem(path)}")
     suffix = path.suffix.lower()
     if suffix == ".zip":
         tmp = Path(tempfile.mkdtemp(prefix="unroll-import-"))
         try:
             safe_extract(path, tmp)
-            return _from_folder(tmp, what)
+            return _from_folder(tmp, what, path.stem)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     if suffix == ".json":
-        return pannellum.read(parse_js_object(read_text(path), what), path.parent, what)
+        return pannellum.read(parse_js_object(read_text(path), what), path.parent, what,
+                              path.parent.name)
     if suffix in (".html", ".htm"):
         page = read_text(path)
         if 'id="unroll-world"' in page:
             return unroll_web.read(path.parent, page, what)
-        return pannellum.read(pannellum.config_from_html(page, what), path.parent, what)
+        title, description = page_info(page)
+        return pannellum.read(pannellum.config_from_html(page, what), path.parent, what,
+                              title or path.stem, description)
     if suffix == ".js":
-        return marzipano.read(read_text(path), path.parent, what)
+        return marzipano.read(read_text(path), path.parent, what, path.parent.name)
     if suffix in (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff"):
         return from_jpegs([path])
     raise TourImportError(f"{path}: not a tour Unroll knows (.json, .html, .js, .zip, a "

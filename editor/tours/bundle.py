@@ -17,6 +17,7 @@ walk along the hotspots: N/E/S/W (±20°) step onto the grid, other yaws go off-
 
 from __future__ import annotations
 
+import html
 import json
 import math
 import os
@@ -34,6 +35,7 @@ import numpy as np
 from .. import PIXEL_LIMIT, gpano, images
 from ..model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, check_scene_id,
                      offset)
+from ..paths import file_problem
 from ..restore import check_cancel
 
 JPEG_QUALITY = 88
@@ -314,9 +316,23 @@ def safe_extract(archive: Path, dest: Path) -> None:
 
 
 def read_text(path: Path) -> str:
+    problem = file_problem(path)
+    if problem:
+        raise TourImportError(f"{path}: {problem}")
     if path.stat().st_size > MAX_TEXT_BYTES:
         raise TourImportError(f"{path}: too large for a tour description")
     return path.read_text(encoding="utf-8", errors="replace")
+
+
+def page_info(page: str) -> tuple[str | None, str]:
+    """A page's own <title> and <meta name="description"> (unescaped, one line each)."""
+    def clean(text: str) -> str:
+        return " ".join(html.unescape(text).split())[:200]
+    title = re.search(r"<title[^>]*>([^<]{1,2000})</title>", page, re.I)
+    desc = re.search(r"<meta\s+name=[\"']description[\"']\s+content=[\"']([^\"']{0,4000})"
+                     r"[\"']", page, re.I)
+    return (clean(title.group(1)) or None if title else None,
+            clean(desc.group(1)) if desc else "")
 
 
 def inside(root: Path, rel: str, what: str) -> Path:
@@ -326,8 +342,10 @@ def inside(root: Path, rel: str, what: str) -> Path:
     path = (root / rel).resolve()
     if root.resolve() not in path.parents:
         raise TourImportError(f"{what}: {rel!r} points outside the tour's folder")
-    if not path.is_file():
-        raise TourImportError(f"{what}: the panorama {rel!r} is missing")
+    problem = file_problem(path)
+    if problem:
+        raise TourImportError(f"{what}: the panorama {rel!r} "
+                              f"{'is missing' if problem == 'no such file' else problem}")
     return path
 
 
@@ -344,9 +362,12 @@ def pano_from_bytes(data: bytes, what: str) -> np.ndarray:
 def load_gpano_image(path: Path) -> np.ndarray:
     """A panorama file; a GPano-cropped JPEG is padded to its full 2:1 panorama."""
     info = None
-    if path.suffix.lower() in (".jpg", ".jpeg") or path.read_bytes()[:2] == b"\xff\xd8":
-        with open(path, "rb") as f:
-            head = f.read(1 << 20)
+    problem = file_problem(path)
+    if problem:
+        raise images.ImageLoadError(f"{path}: {problem}")
+    with open(path, "rb") as f:
+        head = f.read(1 << 20)
+    if path.suffix.lower() in (".jpg", ".jpeg") or head[:2] == b"\xff\xd8":
         info = gpano.read(head)
     if info is None or not info.is_cropped:
         return images.load_panorama(path)
@@ -373,11 +394,14 @@ class Builder:
         self.world = World(title)
         self.hotspots: list[tuple[str, str, float, float | None]] = []
 
-    def add(self, sid: str, title: str, pano: np.ndarray, source: str, prompt: str = ""):
+    def check_id(self, sid: str) -> None:
         try:
             check_scene_id(sid)
         except WorldError as exc:
             raise TourImportError(f"{self.what}: {exc}") from None
+
+    def add(self, sid: str, title: str, pano: np.ndarray, source: str, prompt: str = ""):
+        self.check_id(sid)
         if sid in self.world.scenes:
             raise TourImportError(f"{self.what}: scene {sid!r} appears twice")
         scene = Scene(sid, title or sid, (0.0, 0.0), None, prompt, Lineage(source=source),

@@ -22,6 +22,7 @@ from ..paths import resource
 from .bundle import (JPEG_QUALITY, Builder, TourImportError, file_names, inside,
                      jpeg_with_gpano, load_gpano_image, scene_order, scenes_in_order)
 from .jsobject import balanced, parse_js_object
+from .records import MarzipanoData, MarzipanoScene, face_fits, parse
 
 TILE = 512
 PREVIEW = 256
@@ -163,24 +164,27 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
         writer.write(f"vendor/{name}", resource(f"vendor/marzipano/{name}").read_bytes())
 
 
-def _marzipano_cube(root: Path, scene: dict, what: str) -> np.ndarray | None:
+def _marzipano_cube(root: Path, scene: MarzipanoScene, what: str) -> np.ndarray | None:
     """The panorama of a Marzipano Tool scene, from its largest level of cube tiles."""
     from ..cubemap import FACES, equirect_from_faces
-    levels = scene.get("levels") or []
-    base = root / "tiles" / str(scene.get("id"))
-    if not levels or not base.is_dir():
+    base = root / "tiles" / scene.id
+    if not scene.levels or not base.is_dir():
         return None
-    z = max(range(len(levels)), key=lambda i: int(levels[i].get("size", 0)))
-    size, tile = int(levels[z]["size"]), int(levels[z].get("tileSize", levels[z]["size"]))
-    if not (0 < tile <= size <= 16384) or size % tile:
-        raise TourImportError(f"{what}: scene {scene.get('id')!r} has an unusable level "
-                              f"{levels[z]}")
+    z = max(range(len(scene.levels)), key=lambda i: scene.levels[i].size)
+    size = scene.levels[z].size
+    tile = scene.levels[z].tileSize or size
+    if tile > size or size % tile:
+        raise TourImportError(f"{what}: scene {scene.id!r} has an unusable level {z} "
+                              f"(size {size}, tiles {tile})")
+    if not face_fits(size):  # checked before a single face is allocated
+        raise TourImportError(f"{what}: scene {scene.id!r} declares cube faces of {size} px, "
+                              f"a panorama of {4 * size}×{2 * size}: past the image limit")
     faces = {}
     for f in FACES:
         face = np.zeros((size, size, 3), np.uint8)
         for y in range(size // tile):
             for x in range(size // tile):
-                rel = f"tiles/{scene['id']}/{z}/{f}/{y}/{x}.jpg"
+                rel = f"tiles/{scene.id}/{z}/{f}/{y}/{x}.jpg"
                 try:
                     img = images.load_tile(inside(root, rel, what))
                 except images.ImageLoadError as exc:
@@ -192,26 +196,25 @@ def _marzipano_cube(root: Path, scene: dict, what: str) -> np.ndarray | None:
     return equirect_from_faces(faces, 4 * size)
 
 
-def read(data_js: str, root: Path, what: str) -> World:
+def read(data_js: str, root: Path, what: str, page_title: str | None = None) -> World:
     m = re.search(r"APP_DATA\s*=\s*{", data_js)
     if not m:
         raise TourImportError(f"{what}: no APP_DATA = {{...}} found")
-    data = parse_js_object(balanced(data_js, m.end() - 1), what)
-    b = Builder(str(data.get("name") or root.name or "Imported"), what)
-    for sc in data.get("scenes", []):
-        sid = str(sc.get("id"))
+    data = parse(MarzipanoData, parse_js_object(balanced(data_js, m.end() - 1), what), what)
+    b = Builder(data.name or page_title or root.name or "Imported", what)
+    for sc in data.scenes:
+        b.check_id(sc.id)  # before its tiles are read: the id names their folder
         pano = _marzipano_cube(root, sc, what)
         if pano is None:
-            rel = sc.get("equirect") or f"images/{sid}.jpg"
+            rel = sc.equirect or f"images/{sc.id}.jpg"
             if not (root / rel).is_file():
-                raise TourImportError(f"{what}: scene {sid!r} has neither cube tiles "
-                                      f"(tiles/{sid}/…) nor an equirectangular image ({rel})")
+                raise TourImportError(f"{what}: scene {sc.id!r} has neither cube tiles "
+                                      f"(tiles/{sc.id}/…) nor an equirectangular image ({rel})")
             try:
                 pano = load_gpano_image(inside(root, rel, what))
             except images.ImageLoadError as exc:
-                raise TourImportError(f"{what}: scene {sid!r}: {exc}") from None
-        b.add(sid, str(sc.get("name") or sid), pano, "import:marzipano")
-        for h in sc.get("linkHotspots", []):
-            b.link(sid, str(h["target"]), math.degrees(float(h["yaw"])))
-    first = data["scenes"][0]["id"] if data.get("scenes") else None
-    return b.finish(first)
+                raise TourImportError(f"{what}: scene {sc.id!r}: {exc}") from None
+        b.add(sc.id, sc.name or sc.id, pano, "import:marzipano")
+        for h in sc.linkHotspots:
+            b.link(sc.id, h.target, math.degrees(h.yaw))
+    return b.finish(data.scenes[0].id)

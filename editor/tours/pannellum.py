@@ -20,6 +20,7 @@ from ..paths import resource
 from .bundle import (Builder, TourImportError, file_names, inside, jpeg_with_gpano,
                      json_for_html, load_gpano_image, scene_order, scenes_in_order)
 from .jsobject import balanced, code_matches, parse_js_object, scan
+from .records import PannellumConfig, PannellumScene, parse
 
 
 def pannellum_config(world: World) -> dict:
@@ -76,43 +77,52 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
                                                      config=json_for_html(config)))
 
 
-def read(config: dict, root: Path, what: str) -> World:
+def read(config: dict, root: Path, what: str, page_title: str | None = None,
+         description: str = "") -> World:
+    """A world from a Pannellum configuration (a tour or a single scene)."""
     if not isinstance(config, dict):
         raise TourImportError(f"{what}: the configuration is not an object")
-    default = config.get("default") or {}
-    scenes = config.get("scenes")
-    if not isinstance(scenes, dict):  # a single-scene configuration
-        scenes = {"scene": {**default, **{k: v for k, v in config.items() if k != "default"}}}
-    b = Builder(str(default.get("title") or config.get("title") or root.name or "Imported"), what)
-    for sid, sc in scenes.items():
-        if not isinstance(sc, dict):
-            raise TourImportError(f"{what}: scene {sid!r} is not an object")
-        kind = sc.get("type", default.get("type", "equirectangular"))
+    if not isinstance(config.get("scenes"), dict):  # a single-scene configuration
+        inner: dict = config["default"] if isinstance(config.get("default"), dict) else {}
+        config = {"default": inner, "scenes": {"scene": {
+            **inner, **{k: v for k, v in config.items() if k != "default"}}}}
+    tour = parse(PannellumConfig, config, what)
+    default = tour.default or PannellumScene()
+    title = default.title or tour.title or page_title or root.name or "Imported"
+    b = Builder(title, what)
+    b.world.prompt = description
+    for sid, sc in (tour.scenes or {}).items():
+        kind = sc.type if "type" in sc.model_fields_set else default.type
         if kind != "equirectangular":
             raise TourImportError(f"{what}: scene {sid!r} is {kind!r}; only equirectangular "
                                   "panoramas can be imported")
-        rel = sc.get("panorama")
-        if not isinstance(rel, str):
+        rel = sc.panorama
+        if rel is None:
             raise TourImportError(f"{what}: scene {sid!r} has no panorama")
-        base = str(sc.get("basePath", default.get("basePath", "")) or "")
+        base = sc.basePath if "basePath" in sc.model_fields_set else default.basePath
         path = inside(root, base.rstrip("/") + "/" + rel if base else rel, what)
         try:
             pano = load_gpano_image(path)
         except images.ImageLoadError as exc:
             raise TourImportError(f"{what}: scene {sid!r}: {exc}") from None
-        north = float(sc.get("northOffset", default.get("northOffset", 0)) or 0)
+        north = sc.northOffset if "northOffset" in sc.model_fields_set else default.northOffset
         if north:
             # Our scenes share one heading: put north at the image centre.
             pano = np.roll(pano, int(round(north / 360 * pano.shape[1])), axis=1)
-        b.add(str(sid), str(sc.get("title") or sid), pano, f"import:pannellum:{path.name}")
-        for hs in sc.get("hotSpots") or []:
-            if isinstance(hs, dict) and hs.get("type") == "scene" and "sceneId" in hs:
-                b.link(str(sid), str(hs["sceneId"]), float(hs.get("yaw", 0)) + north)
-    return b.finish(str(default.get("firstScene") or next(iter(scenes), "")))
+        b.add(sid, sc.title or sid, pano, f"import:pannellum:{path.name}")
+        for hs in sc.hotSpots:
+            if hs.type == "scene" and hs.sceneId is not None:
+                b.link(sid, hs.sceneId, hs.yaw + north)
+    return b.finish(default.firstScene or tour.firstScene or next(iter(tour.scenes or {}), ""))
+
+
+MAX_VIEWER_CALLS = 20  # a page calls pannellum.viewer once or twice; more is a trap
 
 
 def _config_in_script(script: str, what: str):
-    for m in code_matches(script, r"pannellum\s*\.\s*viewer\s*\("):
+    for n, m in enumerate(code_matches(script, r"pannellum\s*\.\s*viewer\s*\(")):
+        if n >= MAX_VIEWER_CALLS:
+            break
         i = scan(script, m.end(), True)  # skip the first argument (container id or element)
         rest = script[i + 1:]
         k = len(rest) - len(rest.lstrip())
@@ -125,16 +135,31 @@ def _config_in_script(script: str, what: str):
     return None
 
 
+def _scripts(page: str):
+    """(opening tag, body) of each <script> element, in one pass: a missing </script> ends
+    the search instead of making every later <script rescan the rest of the page."""
+    lower, at = page.lower(), 0
+    while (start := lower.find("<script", at)) >= 0:
+        tag_end = lower.find(">", start)
+        close = lower.find("</script", tag_end + 1) if tag_end >= 0 else -1
+        if close < 0:
+            return
+        yield page[start:tag_end + 1], page[tag_end + 1:close]
+        at = close + 8
+
+
 def config_from_html(page: str, what: str):
     """The configuration object a page passes to pannellum.viewer(...)."""
-    for block in re.finditer(r"<script(?![^>]*\bsrc=)[^>]*>(.*?)</script>", page, re.S | re.I):
-        config = _config_in_script(block.group(1), what)
-        if config is not None:
-            return config
+    scripts = list(_scripts(page))
+    for tag, body in scripts:
+        if not re.search(r"\bsrc\s*=", tag, re.I):
+            config = _config_in_script(body, what)
+            if config is not None:
+                return config
     # Pages that keep the configuration in a JSON block (as Unroll's own Pannellum export).
-    for block in re.finditer(r'<script[^>]*type="application/json"[^>]*>(.*?)</script>', page,
-                             re.S):
-        text = block.group(1).strip()
-        if text.startswith("{") and ('"scenes"' in text or '"panorama"' in text):
+    for tag, body in scripts:
+        text = body.strip()
+        if 'type="application/json"' in tag and text.startswith("{") \
+                and ('"scenes"' in text or '"panorama"' in text):
             return parse_js_object(text, what)
     raise TourImportError(f"{what}: no pannellum.viewer(...) configuration found")

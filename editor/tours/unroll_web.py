@@ -20,6 +20,7 @@ from ..paths import resource
 from .bundle import (Builder, TourImportError, fit_width, inside, jpeg_with_gpano, json_for_html,
                      pano_from_bytes, read_text, scene_order, scenes_in_order)
 from .jsobject import parse_js_object
+from .records import WebWorld, parse
 
 WEB_FORMAT = "unroll-web-1"
 
@@ -97,33 +98,38 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
 
 
 def read(root: Path, page: str, what: str) -> World:
+    """The world an Unroll web bundle holds (an exact round trip of what `write` wrote)."""
     m = re.search(r'<script id="unroll-world" type="application/json">(.*?)</script>', page,
                   re.S)
     if not m:
         raise TourImportError(f"{what}: the page holds no Unroll world data")
-    data = parse_js_object(m.group(1), what)
-    b = Builder(str(data.get("title", "Imported")), what)
-    b.world.prompt = str(data.get("prompt", ""))
-    b.world.camera_height = float(data.get("camera_height", 0.3))
-    for sc in data.get("scenes", []):
-        level = max(sc["levels"], key=lambda l: l["width"])
-        script = read_text(inside(root, level["file"], what))
+    data = parse(WebWorld, parse_js_object(m.group(1), what), what)
+    b = Builder(data.title, what)
+    b.world.prompt = data.prompt
+    b.world.camera_height = data.camera_height
+    cells: dict[tuple[int, int], str] = {}
+    for sc in data.scenes:
+        level = max(sc.levels, key=lambda lv: lv.width)
+        script = read_text(inside(root, level.file, what))
         uri = re.search(r'"data:image/jpeg;base64,([A-Za-z0-9+/=]+)"', script)
         if not uri:
-            raise TourImportError(f"{what}: {level['file']} holds no image")
-        pano = pano_from_bytes(base64.b64decode(uri.group(1)), f"{what}: scene {sc['id']}")
-        b.add(str(sc["id"]), str(sc.get("title", sc["id"])), pano, "import:unroll-web",
-              str(sc.get("prompt", "")))
-        scene = b.world.scenes[str(sc["id"])]
-        x, y = sc.get("position", (0, 0))
-        scene.position = (float(x), float(y))
-        scene.cell = tuple(sc["cell"]) if sc.get("cell") else None
+            raise TourImportError(f"{what}: {level.file} holds no image")
+        pano = pano_from_bytes(base64.b64decode(uri.group(1)), f"{what}: scene {sc.id}")
+        if sc.cell is not None and sc.cell in cells:
+            raise TourImportError(f"{what}: scenes {cells[sc.cell]!r} and {sc.id!r} are both "
+                                  f"in cell {sc.cell}")
+        b.add(sc.id, sc.title if sc.title is not None else sc.id, pano, "import:unroll-web",
+              sc.prompt)
+        scene = b.world.scenes[sc.id]
+        scene.position, scene.cell = sc.position, sc.cell
+        if sc.cell is not None:
+            cells[sc.cell] = sc.id
     world = b.world
-    for l in data.get("links", []):
-        if l["from"] in world.scenes and l["to"] in world.scenes:
-            world.add_link(l["from"], l["to"], float(l["yaw"]), float(l["distance"]))
-    world.start = data.get("start") if data.get("start") in world.scenes else \
-        next(iter(world.scenes))
+    for link in data.links:
+        if link.source in world.scenes and link.target in world.scenes \
+                and link.source != link.target:
+            world.add_link(link.source, link.target, link.yaw, link.distance)
     if not world.scenes:
         raise TourImportError(f"{what}: the bundle has no scenes")
+    world.start = data.start if data.start in world.scenes else next(iter(world.scenes))
     return world
