@@ -13,6 +13,7 @@ sampling — the test of the geometry against an independent ray caster.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -23,7 +24,7 @@ from .equirect import column_yaws, row_pitches
 
 SKY, FLOOR, PILLAR, BOX, ROCK = 0, 1, 2, 3, 4
 LABELS = {SKY: "sky", FLOOR: "floor", PILLAR: "pillar", BOX: "box", ROCK: "rock"}
-BAND = 32
+BAND, TILE = 32, 128  # rays per tile side: rows, columns
 FOG = np.array([0.88, 0.80, 0.72])  # BGR haze towards the horizon
 SUN = np.array([0.45, -0.55, 0.70]) / np.linalg.norm([0.45, -0.55, 0.70])
 
@@ -99,6 +100,10 @@ class DemoWorld:
             rocks.append(Rock((x, y, floor + 0.4 * r), r, color((0.45, 0.40, 0.33), 0.08)))
         return cls(seed, camera_height, pillars, tuple(boxes), tuple(rocks))
 
+    @functools.cached_property
+    def bounds(self):
+        return _bounds(self)
+
 
 def _hash2(i, j):
     return np.modf(np.sin(i * 12.9898 + j * 78.233) * 43758.5453)[0] % 1.0
@@ -137,8 +142,73 @@ def floor_color(x, y):
     return stone * g + np.array([0.2, 0.22, 0.25]) * (1 - g)
 
 
-def _intersect_world(world: DemoWorld, ox, oy, oz, dx, dy, dz):
-    """Nearest hit of rays from (ox, oy, oz): (t, label, normal xyz, object index)."""
+def _bounds(world: DemoWorld):
+    """Bounding spheres of the objects for culling rays: a mask of each kind (pillars,
+    boxes, rocks), the index within the kind, centres and radii."""
+    floor = -world.camera_height
+    out = []
+    for k, p in enumerate(world.pillars):
+        half = (p.top - floor) / 2
+        out.append((PILLAR, k, (p.x, p.y, floor + half), math.hypot(p.radius, half)))
+    for k, b in enumerate(world.boxes):
+        out.append((BOX, k, tuple((lo + hi) / 2 for lo, hi in zip(b.lo, b.hi)),
+                    math.dist(b.lo, b.hi) / 2))
+    for k, r in enumerate(world.rocks):
+        out.append((ROCK, k, r.center, r.radius))
+    kinds = np.array([b[0] for b in out])
+    index = np.array([b[1] for b in out])
+    centre = np.array([b[2] for b in out], float).reshape(-1, 3)
+    # A margin well above rounding, so culling never drops a ray the exact test would hit.
+    radius = np.array([b[3] for b in out], float) * (1 + 1e-6) + 1e-6
+    return [kinds == kind for kind in (PILLAR, BOX, ROCK)], index, centre, radius
+
+
+def _subset(kinds, index, keep):
+    """The objects kept by a cull, as (pillars, boxes, rocks) index tuples."""
+    return tuple(tuple(index[keep & of_kind].tolist()) for of_kind in kinds)
+
+
+def _cull_view(world: DemoWorld, ox, oy, oz, dx, dy, dz):
+    """Objects whose bounding sphere lies in the cone of these rays from one eye point."""
+    kinds, index, centre, radius = world.bounds
+    # Any axis gives a valid cone (spread is measured from it); the mean is a tight one.
+    axis = np.array([dx.sum(), dy.sum(), dz.sum()])
+    norm = np.linalg.norm(axis)
+    axis = axis / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
+    spread = np.arccos(np.clip((dx * axis[0] + dy * axis[1] + dz * axis[2]).min(), -1, 1))
+    v = centre - np.array([ox, oy, oz])
+    dist = np.linalg.norm(v, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        off = np.arccos(np.clip(v @ axis / dist, -1, 1))
+        reach = np.arcsin(np.clip(radius / dist, 0, 1))
+    return _subset(kinds, index, (dist <= radius) | (off <= spread + reach + 1e-6))
+
+
+# Two directions across the sun's rays: shadow rays are culled in that plane.
+_ACROSS = np.linalg.svd(SUN[None, :])[2][1:]
+
+
+def _cull_sun(world: DemoWorld, px, py, pz):
+    """Objects that can shadow any of these points: their bounding disk seen along the sun."""
+    kinds, index, centre, radius = world.bounds
+    keep = np.ones(len(index), bool)
+    c_along, c_across = centre @ SUN, centre @ _ACROSS.T
+    along = px * SUN[0] + py * SUN[1] + pz * SUN[2]
+    keep &= along.min() <= c_along + radius  # the sphere is not behind all points
+    for axis, e in enumerate(_ACROSS):
+        u = px * e[0] + py * e[1] + pz * e[2]
+        keep &= (u.min() <= c_across[:, axis] + radius) & (u.max() >= c_across[:, axis] - radius)
+    return _subset(kinds, index, keep)
+
+
+def _intersect_world(world: DemoWorld, ox, oy, oz, dx, dy, dz, objects=None):
+    """Nearest hit of rays from (ox, oy, oz): (t, label, normal xyz, object index).
+
+    `objects` (pillar, box, rock index tuples) limits the objects tested, to those a
+    cull found reachable; the floor is always tested.
+    """
+    if objects is None:
+        objects = tuple(tuple(range(len(o))) for o in (world.pillars, world.boxes, world.rocks))
     shape = dx.shape
     best = np.full(shape, np.inf)
     label = np.zeros(shape, np.uint8)
@@ -152,7 +222,8 @@ def _intersect_world(world: DemoWorld, ox, oy, oz, dx, dy, dz):
     label[hit] = FLOOR
     nz[hit] = 1.0
     a = dx * dx + dy * dy
-    for k, p in enumerate(world.pillars):
+    for k in objects[0]:
+        p = world.pillars[k]
         ex, ey = ox - p.x, oy - p.y
         b = ex * dx + ey * dy
         c = ex * ex + ey * ey - p.radius ** 2
@@ -166,7 +237,8 @@ def _intersect_world(world: DemoWorld, ox, oy, oz, dx, dy, dz):
         nx = np.where(hit, (ex + t * dx) / p.radius, nx)
         ny = np.where(hit, (ey + t * dy) / p.radius, ny)
         nz = np.where(hit, 0.0, nz)
-    for k, bx in enumerate(world.boxes):
+    for k in objects[1]:
+        bx = world.boxes[k]
         with np.errstate(divide="ignore", invalid="ignore"):
             t0 = [(lo - o) / d for lo, o, d in zip(bx.lo, (ox, oy, oz), (dx, dy, dz))]
             t1 = [(hi - o) / d for hi, o, d in zip(bx.hi, (ox, oy, oz), (dx, dy, dz))]
@@ -182,7 +254,8 @@ def _intersect_world(world: DemoWorld, ox, oy, oz, dx, dy, dz):
             face = hit & (tnear == tn[axis])
             n[hit] = 0.0
             n[face] = -np.sign(d[face])
-    for k, r in enumerate(world.rocks):
+    for k in objects[2]:
+        r = world.rocks[k]
         ex, ey, ez = ox - r.center[0], oy - r.center[1], oz - r.center[2]
         b = ex * dx + ey * dy + ez * dz
         c = ex * ex + ey * ey + ez * ez - r.radius ** 2
@@ -200,28 +273,34 @@ def _intersect_world(world: DemoWorld, ox, oy, oz, dx, dy, dz):
 
 
 def _shade(world: DemoWorld, ox, oy, oz, dx, dy, dz):
-    t, label, (nx, ny, nz), index = _intersect_world(world, ox, oy, oz, dx, dy, dz)
+    # Rays from one eye point: only objects in their cone are tested (a tile of the
+    # panorama sees few), which makes supersampling affordable; the results are the same.
+    seen = _cull_view(world, ox, oy, oz, dx, dy, dz)
+    t, label, (nx, ny, nz), index = _intersect_world(world, ox, oy, oz, dx, dy, dz, seen)
     with np.errstate(invalid="ignore"):
         hx, hy, hz = ox + t * dx, oy + t * dy, oz + t * dz
-    col = sky_color(dx, dy, dz, world.seed)
     solid = label != SKY
+    col = sky_color(dx, dy, dz, world.seed) if not solid.all() else np.empty(dx.shape + (3,))
     if solid.any():
         hxs, hys, hzs = hx[solid], hy[solid], hz[solid]
         base = np.zeros(hxs.shape + (3,))
         lab, idx = label[solid], index[solid]
         fl = lab == FLOOR
         base[fl] = floor_color(hxs[fl], hys[fl])
-        for k, p in enumerate(world.pillars):
+        for k in seen[0]:
+            p = world.pillars[k]
             m = (lab == PILLAR) & (idx == k)
             ang = np.arctan2(hys[m] - p.y, hxs[m] - p.x)
             flute = 0.85 + 0.15 * np.cos(10 * ang)
             ring = 0.9 + 0.1 * np.cos(hzs[m] * 40.0)
             base[m] = np.array(p.color) * (flute * ring)[:, None]
-        for k, bx in enumerate(world.boxes):
+        for k in seen[1]:
+            bx = world.boxes[k]
             m = (lab == BOX) & (idx == k)
             stripe = 0.85 + 0.15 * np.sign(np.sin((hxs[m] + hys[m] + hzs[m]) * 30.0))
             base[m] = np.array(bx.color) * stripe[:, None]
-        for k, r in enumerate(world.rocks):
+        for k in seen[2]:
+            r = world.rocks[k]
             m = (lab == ROCK) & (idx == k)
             grain = 0.85 + 0.15 * np.sin(hxs[m] * 41 + np.sin(hys[m] * 37) * 2 + hzs[m] * 29)
             base[m] = np.array(r.color) * grain[:, None]
@@ -232,11 +311,14 @@ def _shade(world: DemoWorld, ox, oy, oz, dx, dy, dz):
         lit = lambert > 0
         shadow = np.ones_like(lambert)
         if lit.any():
-            st, _, _, _ = _intersect_world(
-                world, hxs[lit] + n[lit, 0] * eps, hys[lit] + n[lit, 1] * eps,
-                hzs[lit] + n[lit, 2] * eps, np.full(lit.sum(), SUN[0]),
-                np.full(lit.sum(), SUN[1]), np.full(lit.sum(), SUN[2]))
-            shadow[lit] = np.where(np.isfinite(st) & (st > 0), 0.0, 1.0)
+            px, py, pz = (hxs[lit] + n[lit, 0] * eps, hys[lit] + n[lit, 1] * eps,
+                          hzs[lit] + n[lit, 2] * eps)
+            casters = _cull_sun(world, px, py, pz)
+            if any(casters):  # the floor casts no shadow: without casters all is lit
+                st, _, _, _ = _intersect_world(
+                    world, px, py, pz, np.full(lit.sum(), SUN[0]),
+                    np.full(lit.sum(), SUN[1]), np.full(lit.sum(), SUN[2]), casters)
+                shadow[lit] = np.where(np.isfinite(st) & (st > 0), 0.0, 1.0)
         light = 0.35 + 0.75 * lambert * shadow
         shaded = base * light[:, None]
         fog = (1 - np.exp(-t[solid] / 9.0))[:, None]
@@ -245,29 +327,40 @@ def _shade(world: DemoWorld, ox, oy, oz, dx, dy, dz):
 
 
 def _render(shade_fn, width: int, supersample: int):
+    """Shade rays tile by tile, supersample² rays a pixel, averaged (depth and label are
+    one ray's, at or next to each pixel's centre)."""
     if width < 4 or width % 2:
         raise ValueError(f"width must be an even number ≥ 4, got {width}")
     ss = max(1, int(supersample))
     w, h = width * ss, width * ss // 2
     yaw = np.radians(column_yaws(w))[None, :]
     pitches = np.radians(row_pitches(h))[:, None]
-    image = np.empty((h, w, 3), np.float32)
-    depth = np.empty((h, w), np.float32)
-    label = np.empty((h, w), np.uint8)
+    image = np.empty((h // ss, width, 3), np.float32)
+    depth = np.empty((h // ss, width), np.float32)
+    label = np.empty((h // ss, width), np.uint8)
     cy, sy = np.cos(yaw), np.sin(yaw)
-    for r0 in range(0, h, BAND):
-        rows = slice(r0, min(r0 + BAND, h))
+    band = ss * max(1, BAND // ss)  # whole output rows, so each band is downscaled alone
+    for r0 in range(0, h, band):
+        rows = slice(r0, min(r0 + band, h))
         cp, sp = np.cos(pitches[rows]), np.sin(pitches[rows])
-        dx, dy = cp * cy, cp * sy
-        dz = np.broadcast_to(sp, dx.shape)
-        col, t, lab = shade_fn(dx, dy, dz)
-        image[rows], depth[rows], label[rows] = col, t, lab
-    if ss > 1:
-        image = cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_AREA)
-        depth = depth[ss // 2::ss, ss // 2::ss]
-        label = label[ss // 2::ss, ss // 2::ss]
+        n = rows.stop - rows.start
+        col_b = np.empty((n, w, 3), np.float32)
+        t_b = np.empty((n, w), np.float32)
+        lab_b = np.empty((n, w), np.uint8)
+        for c0 in range(0, w, TILE):
+            cols = slice(c0, min(c0 + TILE, w))
+            dx, dy = cp * cy[:, cols], cp * sy[:, cols]
+            dz = np.broadcast_to(sp, dx.shape)
+            col_b[:, cols], t_b[:, cols], lab_b[:, cols] = shade_fn(dx, dy, dz)
+        out = slice(r0 // ss, rows.stop // ss)
+        if ss > 1:
+            image[out] = cv2.resize(col_b, (width, n // ss), interpolation=cv2.INTER_AREA)
+            centre = (slice(ss // 2, None, ss), slice(ss // 2, None, ss))
+            depth[out], label[out] = t_b[centre], lab_b[centre]
+        else:
+            image[out], depth[out], label[out] = col_b, t_b, lab_b
     img8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
-    return Render(img8, np.ascontiguousarray(depth), np.ascontiguousarray(label))
+    return Render(img8, depth, label)
 
 
 def render_demo(x: float = 0.0, y: float = 0.0, width: int = 2048, seed: int = 0,
