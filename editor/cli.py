@@ -83,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y", type=float, default=0.0, help="east coordinate (sphere radii)")
     p.add_argument("--width", type=int, default=2048)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--supersample", type=int, default=1, help="rays per pixel side (1-4)")
+    p.add_argument("--supersample", type=int, default=None,
+                   help="rays per pixel side (1-4; default 2, as the editor's demo world)")
 
     p = sub.add_parser("new", help="create a world file")
     p.add_argument("world", help="NAME.world to create")
@@ -197,10 +198,10 @@ def cmd_demo(args) -> int:
     from . import synth
     if not 4 <= args.width <= 16384 or args.width % 2:
         raise CliError(f"--width must be even and between 4 and 16384, got {args.width}")
-    if not 1 <= args.supersample <= 4:
+    ss = synth.DEMO_SUPERSAMPLE if args.supersample is None else args.supersample
+    if not 1 <= ss <= 4:
         raise CliError("--supersample must be 1 to 4")
-    render = synth.render_demo(args.x, args.y, args.width, args.seed,
-                               supersample=args.supersample)
+    render = synth.render_demo(args.x, args.y, args.width, args.seed, supersample=ss)
     _write_image(args.out, render.image)
     return 0
 

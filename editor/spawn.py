@@ -179,8 +179,9 @@ def world_from_image(path, title: str | None = None, prompt: str = "") -> World:
                                scene_title=path.stem)
 
 
-def demo_world(width: int = 2048, seed: int = 0, title: str = "Demo world") -> World:
-    """The built-in world: one scene of the procedural plaza, ready to grow."""
-    pano = synth.render_demo(0.0, 0.0, width, seed=seed).image
+def demo_world(width: int = 2048, seed: int = 0, title: str = "Demo world",
+               supersample: int = synth.DEMO_SUPERSAMPLE) -> World:
+    """The built-in world: one scene of the procedural plaza (antialiased), ready to grow."""
+    pano = synth.render_demo(0.0, 0.0, width, seed=seed, supersample=supersample).image
     world = world_from_panorama(pano, title, DEMO_PROMPT, f"demo:seed={seed}", "Plaza")
     return world

@@ -363,6 +363,12 @@ def _render(shade_fn, width: int, supersample: int):
     return Render(img8, depth, label)
 
 
+# The built-in demo world's antialiasing (4 rays a pixel): ~2.5 s at 2048 on 2 cores, about
+# what 1 ray a pixel cost before culling; 3 would double the editor's first render for less
+# gain. Ground-truth tests keep render_demo's default of 1.
+DEMO_SUPERSAMPLE = 2
+
+
 def render_demo(x: float = 0.0, y: float = 0.0, width: int = 2048, seed: int = 0,
                 camera_height: float = 0.3, supersample: int = 1) -> Render:
     """The demo world seen from (x, y), as a width × width/2 panorama."""

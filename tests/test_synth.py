@@ -1,9 +1,10 @@
 """The procedural demo world: the ray caster's culling and the demo world's antialiasing."""
 
+import cv2
 import numpy as np
 import pytest
 
-from editor import synth
+from editor import spawn, synth
 
 
 def _everything(world, *args):
@@ -25,3 +26,19 @@ def test_culling_changes_no_pixel(monkeypatch, seed, inside):
     assert (full.label != synth.SKY).mean() > 0.4  # objects and floor are in view
     for field in ("image", "depth", "label"):
         assert np.array_equal(getattr(culled, field), getattr(full, field)), field
+
+
+def test_the_demo_world_is_antialiased():
+    """Its outlines are near the true pixel averages (a 4×4-ray render), unlike 1 ray a pixel."""
+    width = 256
+    world = spawn.demo_world(width)
+    pano = world.scenes[world.start].panorama.get().astype(float)
+    sharp = synth.render_demo(0, 0, width, supersample=1)
+    fine = synth.render_demo(0, 0, width, supersample=4).image.astype(float)
+    outline = cv2.morphologyEx(sharp.label, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    assert outline.sum() > 500
+    err = np.abs(pano - fine).mean(-1)
+    err_sharp = np.abs(sharp.image - fine).mean(-1)
+    assert err[outline].mean() < 0.7 * err_sharp[outline].mean()
+    # Blended, not blurred: away from outlines it is the same picture.
+    assert err[~outline].mean() < 1.0
