@@ -1,6 +1,10 @@
 """The exported web tour in a real browser: headless Chromium, opened from file://."""
 
+import json
+import os
 import shutil
+import signal
+import subprocess
 import time
 
 import numpy as np
@@ -116,24 +120,133 @@ def test_deep_link_opens_the_scene_and_keys_turn(browser, bundle):
 
 
 FIREFOX = shutil.which("firefox-esr") or shutil.which("firefox")
+# A new profile's first start does no first-run work and no networking (there is none
+# here, and a stalled lookup can hold up a run): no welcome, update or privacy pages, no
+# default-browser check, telemetry, studies, updates, remote settings or safe browsing.
+FIREFOX_PREFS = {
+    "browser.shell.checkDefaultBrowser": False,
+    "browser.startup.homepage_override.mstone": "ignore",
+    "browser.startup.page": 0,
+    "startup.homepage_welcome_url": "about:blank",
+    "startup.homepage_welcome_url.additional": "",
+    "browser.aboutwelcome.enabled": False,
+    "trailhead.firstrun.didSeeAboutWelcome": True,
+    "browser.sessionstore.resume_from_crash": False,
+    "toolkit.startup.max_resumed_crashes": -1,
+    "datareporting.policy.dataSubmissionEnabled": False,
+    "datareporting.policy.dataSubmissionPolicyBypassNotification": True,
+    "datareporting.policy.firstRunURL": "",
+    "datareporting.healthreport.uploadEnabled": False,
+    "toolkit.telemetry.enabled": False,
+    "toolkit.telemetry.unified": False,
+    "toolkit.telemetry.archive.enabled": False,
+    "toolkit.telemetry.newProfilePing.enabled": False,
+    "toolkit.telemetry.firstShutdownPing.enabled": False,
+    "toolkit.telemetry.shutdownPingSender.enabled": False,
+    "toolkit.telemetry.server": "",
+    "app.update.disabledForTesting": True,
+    "app.update.auto": False,
+    "app.normandy.enabled": False,
+    "app.normandy.api_url": "",
+    "app.shield.optoutstudies.enabled": False,
+    "extensions.update.enabled": False,
+    "extensions.getAddons.cache.enabled": False,
+    "extensions.systemAddon.update.enabled": False,
+    "media.gmp-manager.updateEnabled": False,
+    "browser.safebrowsing.malware.enabled": False,
+    "browser.safebrowsing.phishing.enabled": False,
+    "browser.safebrowsing.downloads.enabled": False,
+    "browser.safebrowsing.blockedURIs.enabled": False,
+    "services.settings.server": "data:,#remote-settings-dummy/v1",
+    "browser.region.network.url": "",
+    "browser.region.update.enabled": False,
+    "geo.provider.network.url": "",
+    "browser.search.update": False,
+    "network.captive-portal-service.enabled": False,
+    "network.connectivity-service.enabled": False,
+    "network.dns.disablePrefetch": True,
+    "network.predictor.enabled": False,
+    "network.prefetch-next": False,
+    "network.trr.mode": 5,
+    "browser.newtabpage.enabled": False,
+    "browser.pagethumbnails.capturing_disabled": True,
+    "identity.fxaccounts.enabled": False,
+}
+FIREFOX_BUDGET = 150  # seconds for the whole test, retries included
+FIREFOX_WARM_UP, FIREFOX_SHOT = 60, 30  # at most, each run; here ~4 s cold, ~2 s warm
+
+
+def firefox_profile(path):
+    path.mkdir()
+    (path / "user.js").write_text("".join(f"user_pref({json.dumps(k)}, {json.dumps(v)});\n"
+                                          for k, v in FIREFOX_PREFS.items()))
+    return path
+
+
+def firefox_screenshot(profile, url, shot, timeout, home):
+    """One headless Firefox screenshot run: its exit code, or None if killed at `timeout`.
+
+    Firefox runs in a session of its own, so that a hang is ended with its child
+    processes, and writes to a file, not a pipe that a stray child could hold open."""
+    env = dict(os.environ, HOME=str(home), MOZ_CRASHREPORTER_DISABLE="1",
+               MOZ_REMOTE_SETTINGS_DEVTOOLS="1")  # else the dummy settings server is ignored
+    for var in ("XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME"):
+        env.pop(var, None)  # all of Firefox's state under this HOME, none in the user's
+    with open(profile.with_suffix(".log"), "ab") as log:
+        proc = subprocess.Popen([FIREFOX, "--headless", "--no-remote", "--profile", str(profile),
+                                 "--window-size=800,500", "--screenshot", str(shot), url],
+                                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=env, start_new_session=True)
+        try:
+            return proc.wait(timeout=max(1.0, timeout))
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)  # not yet reaped: the group is still ours
+            proc.wait()
+            return None
+
+
+def log_tail(profile, lines=15):
+    log = profile.with_suffix(".log")
+    text = log.read_text(errors="replace") if log.exists() else ""
+    return "\n".join(text.splitlines()[-lines:]) or "(no output)"
 
 
 @pytest.mark.skipif(FIREFOX is None, reason="needs Debian's firefox-esr")
 def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
-    """Firefox headless (here without WebGL, so on the viewer's CPU fallback)."""
-    import subprocess
+    """Firefox headless (here without WebGL, so on the viewer's CPU fallback).
 
+    A first start once hung until the timeout, right after installing Firefox; so each
+    attempt warms a new profile up on a blank page first, a run that hangs is killed and
+    retried once on a fresh profile, and the whole test is bounded by FIREFOX_BUDGET."""
     import cv2
     world, out = bundle
-    profile = tmp_path / "profile"
-    profile.mkdir()
+    home = tmp_path / "home"
+    home.mkdir()
     shot = tmp_path / "shot.png"
-    subprocess.run([FIREFOX, "--headless", "--no-remote", "--profile", str(profile),
-                    "--window-size=800,500", "--screenshot", str(shot),
-                    (out / "index.html").as_uri()], capture_output=True, timeout=120,
-                   check=True)
+    deadline = time.monotonic() + FIREFOX_BUDGET
+    attempts, started = [], False
+    for attempt in (1, 2):
+        profile = firefox_profile(tmp_path / f"profile{attempt}")
+        t0 = time.monotonic()
+        warm = firefox_screenshot(profile, "about:blank", tmp_path / "blank.png",
+                                  min(FIREFOX_WARM_UP, deadline - t0), home)
+        t1 = time.monotonic()
+        rc, started = None, started or warm is not None
+        if warm is not None:
+            rc = firefox_screenshot(profile, (out / "index.html").as_uri(), shot,
+                                    min(FIREFOX_SHOT, deadline - t1), home)
+        tour = "not run" if warm is None else "timed out" if rc is None else f"rc {rc}"
+        attempts.append(f"attempt {attempt}: warm-up {'timed out' if warm is None else 'ok'} "
+                        f"in {t1 - t0:.1f} s, tour {tour} in {time.monotonic() - t1:.1f} s")
+        if rc is not None:
+            break
+    report = "; ".join(attempts) + "\nFirefox's output:\n" + log_tail(profile)
+    if not started:  # not even a blank page: Firefox itself, not the tour
+        pytest.skip("headless Firefox does not start here: " + report)
+    assert rc is not None, "Firefox started but never finished the tour's screenshot: " + report
+    assert rc == 0, report
     img = cv2.imread(str(shot))
-    assert img is not None and img.std() > 10
+    assert img is not None and img.std() > 10, report
     expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, 0.0, 90.0, 800, 500)
     band = (slice(200, 300), slice(450, 600))
     assert np.abs(img[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 15
