@@ -363,9 +363,9 @@ def _render(shade_fn, width: int, supersample: int):
     return Render(img8, depth, label)
 
 
-# The built-in demo world's antialiasing (4 rays a pixel): ~2.5 s at 2048 on 2 cores, about
-# what 1 ray a pixel cost before culling; 3 would double the editor's first render for less
-# gain. Ground-truth tests keep render_demo's default of 1.
+# The built-in demo world's antialiasing, rays per pixel side. At 2048 on a 2-core machine
+# 2 takes ~2 s, what 1 took before culling; 3 takes ~4.5 s, doubling the editor's first
+# render for a smaller further gain. Ground-truth tests keep render_demo's default of 1.
 DEMO_SUPERSAMPLE = 2
 
 
