@@ -175,18 +175,84 @@ def run(argv: list[str]) -> int:
             return run_smoke_test(args.smoke_test)
         parser.print_help()
         return 0
+    import sqlite3
     try:
+        check_arguments(args)
         return globals()[f"cmd_{args.command}"](args)
-    except _known_errors() as exc:
-        print(f"unroll {args.command}: error: {printable(str(exc))}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"unroll {args.command}: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:
         # The reader (e.g. `head`) went away: stop quietly, as Unix tools do.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+    except (*_known_errors(), OSError, sqlite3.Error) as exc:
+        # The documented failures: one line naming what and why, exit status 1.
+        print(f"unroll {args.command}: error: {printable(_describe(exc))}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"unroll {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 — anything else is a bug: say so, keep details
+        log = _bug_report(argv)
+        print(f"unroll {args.command}: internal error ({type(exc).__name__}: "
+              f"{printable(str(exc))[:200]}); this is a bug in Unroll — details in {log}",
+              file=sys.stderr)
+        return 2
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return f"{exc.filename}: {exc.strerror or exc}"
+    return str(exc) or type(exc).__name__
+
+
+def _bug_report(argv) -> str:
+    """Write the traceback of an unexpected failure to a log file; its path."""
+    import tempfile
+    import time
+    import traceback
+    folder = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "unroll"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        folder = Path(tempfile.gettempdir())
+    path = folder / f"crash-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
+    try:
+        path.write_text(f"unroll {__version__}\nargv: {argv!r}\n\n{traceback.format_exc()}")
+    except OSError:
+        return "(no log: cannot write one)"
+    return str(path)
+
+
+# Numeric options, checked before any work starts: (lowest, highest), None = unbounded.
+# (--step and --camera-height are the geometry's own checks: warp.check_step, Proxy.make.)
+RANGES = {"yaw": (None, None), "x": (-1e6, 1e6), "y": (-1e6, 1e6),
+          "strength": (0.0, 1.0), "guidance": (0.0, 100.0),
+          "steps": (1, 1000), "rings": (0, 100), "seed": (0, 2**63 - 1)}
+
+
+def check_arguments(args) -> None:
+    import math
+    for name, value in vars(args).items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CliError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
+    for name, (lo, hi) in RANGES.items():
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        flag = "--" + name.replace("_", "-")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise CliError(f"{flag} must be between {lo:g} and {hi:g}, got {value}")
+    width = getattr(args, "width", None)
+    if width is not None and (not 64 <= width <= 16384 or width % 2):
+        raise CliError(f"--width must be even and between 64 and 16384, got {width}")
+    if args.command in ("warp", "demo", "restore"):
+        from .images import check_writable_suffix
+        for path in (args.out, getattr(args, "stretch", None) if args.command == "warp"
+                     else None):
+            if path is not None:
+                try:
+                    check_writable_suffix(path)
+                except ValueError as exc:
+                    raise CliError(str(exc)) from None
 
 
 def cmd_warp(args) -> int:
@@ -211,8 +277,6 @@ def _write_image(path, image) -> None:
 
 def cmd_demo(args) -> int:
     from . import synth
-    if not 4 <= args.width <= 16384 or args.width % 2:
-        raise CliError(f"--width must be even and between 4 and 16384, got {args.width}")
     ss = synth.DEMO_SUPERSAMPLE if args.supersample is None else args.supersample
     if not 1 <= ss <= 4:
         raise CliError("--supersample must be 1 to 4")
@@ -248,11 +312,14 @@ def cmd_new(args) -> int:
 
 
 def _saved(save, world, path, document=None):
+    import sqlite3
+
     from .document import WorldFileError
     try:
         return save(world, path, document, lock=document is None, program="unroll")
-    except OSError as exc:
-        raise WorldFileError(path, f"cannot save ({exc})") from None
+    except (OSError, sqlite3.Error) as exc:
+        raise WorldFileError(path, f"cannot save ({exc}); the file on disk is unchanged") \
+            from None
 
 
 def _spawn_settings(args, world=None):

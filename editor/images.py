@@ -173,9 +173,20 @@ def thumbnail(panorama: np.ndarray, width: int = THUMBNAIL_WIDTH) -> np.ndarray:
     return cv2.resize(panorama, (width, h), interpolation=cv2.INTER_AREA)
 
 
+WRITABLE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".tif", ".tiff", ".bmp")
+
+
+def check_writable_suffix(path) -> None:
+    suffix = Path(path).suffix.lower()
+    if suffix and suffix not in WRITABLE_SUFFIXES:
+        raise ValueError(f"{path}: cannot write {suffix} images (use one of "
+                         f"{', '.join(WRITABLE_SUFFIXES)})")
+
+
 def save_image(path: str | os.PathLike, image: np.ndarray) -> None:
     """Write an image file atomically (temp file + rename) in the format of its suffix."""
     path = Path(path)
+    check_writable_suffix(path)
     suffix = path.suffix.lower() or ".png"
     ok, buf = cv2.imencode(suffix, image)
     if not ok:

@@ -22,8 +22,10 @@ def file_problem(path) -> str | None:
         mode = Path(path).stat().st_mode
     except FileNotFoundError:
         return "no such file"
-    except OSError as exc:
+    except OSError as exc:  # a name too long, a loop of links, no permission
         return f"cannot be read ({exc.strerror or exc})"
+    except ValueError:
+        return "is not a usable file name (it contains a NUL character)"
     if stat.S_ISDIR(mode):
         return "is a folder, not a file"
     if not stat.S_ISREG(mode):

@@ -271,48 +271,73 @@ def safe_extract(archive: Path, dest: Path) -> None:
             raise TourImportError(f"{archive}: {len(infos)} entries, more than {MAX_ENTRIES}")
         seen, total = set(), 0
         for info in infos:
-            rel = _safe_member(info.filename)
-            mode = info.external_attr >> 16
-            if stat.S_ISLNK(mode):
-                raise TourImportError(f"{archive}: member {info.filename!r} is a symlink")
-            key = str(rel).rstrip("/").lower()
-            if key in seen:
-                raise TourImportError(f"{archive}: member {info.filename!r} appears twice")
-            seen.add(key)
-            if info.is_dir():
-                (dest / rel).mkdir(parents=True, exist_ok=True)
-                continue
-            if info.file_size > MAX_ENTRY_BYTES:
-                raise TourImportError(f"{archive}: member {info.filename!r} is "
-                                      f"{info.file_size} bytes, above the limit")
-            if info.compress_size and info.file_size / info.compress_size > MAX_RATIO:
-                raise TourImportError(f"{archive}: member {info.filename!r} compresses "
-                                      f"{info.file_size / info.compress_size:.0f}:1 "
-                                      "(a zip bomb?)")
-            target = dest / rel
-            if dest.resolve() not in target.resolve().parents:
-                raise TourImportError(f"{archive}: member {info.filename!r} leaves the folder")
-            target.parent.mkdir(parents=True, exist_ok=True)
-            written = 0
             try:
-                with zf.open(info) as src, open(target, "wb") as out:
-                    while True:
-                        chunk = src.read(1 << 20)
-                        if not chunk:
-                            break
-                        written += len(chunk)
-                        total += len(chunk)
-                        # Count what actually comes out: headers can lie.
-                        if written > max(info.file_size, 0) or written > MAX_ENTRY_BYTES:
-                            raise TourImportError(f"{archive}: member {info.filename!r} "
-                                                  "expands past its declared size")
-                        if total > MAX_TOTAL_BYTES:
-                            raise TourImportError(f"{archive}: more than "
-                                                  f"{MAX_TOTAL_BYTES >> 20} MiB uncompressed")
-                        out.write(chunk)
-            except (zipfile.BadZipFile, OSError, EOFError) as exc:
-                raise TourImportError(f"{archive}: member {info.filename!r} is damaged "
-                                      f"({exc})") from None
+                total = _extract_member(zf, info, archive, dest, seen, total)
+            except TourImportError:
+                raise
+            except (OSError, RuntimeError, NotImplementedError, ValueError, EOFError,
+                    zipfile.BadZipFile) as exc:
+                raise TourImportError(f"{archive}: member {info.filename!r} cannot be "
+                                      f"extracted ({exc})") from None
+
+
+SUPPORTED_COMPRESSION = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2,
+                         zipfile.ZIP_LZMA)
+
+
+def _extract_member(zf, info, archive: Path, dest: Path, seen: set, total: int) -> int:
+    """Extract one member (checked first); the running total of bytes written."""
+    rel = _safe_member(info.filename)
+    if info.flag_bits & 0x1:
+        raise TourImportError(f"{archive}: member {info.filename!r} is encrypted")
+    if info.compress_type not in SUPPORTED_COMPRESSION:
+        raise TourImportError(f"{archive}: member {info.filename!r} uses compression "
+                              f"method {info.compress_type}, which Unroll cannot read")
+    if any(len(part.encode()) > 255 for part in rel.parts):
+        raise TourImportError(f"{archive}: member {info.filename!r} has a name part "
+                              "longer than 255 bytes")
+    mode = info.external_attr >> 16
+    if stat.S_ISLNK(mode):
+        raise TourImportError(f"{archive}: member {info.filename!r} is a symlink")
+    key = str(rel).rstrip("/").lower()
+    if key in seen:
+        raise TourImportError(f"{archive}: member {info.filename!r} appears twice")
+    seen.add(key)
+    if info.is_dir():
+        (dest / rel).mkdir(parents=True, exist_ok=True)
+        return total
+    if info.file_size > MAX_ENTRY_BYTES:
+        raise TourImportError(f"{archive}: member {info.filename!r} is "
+                              f"{info.file_size} bytes, above the limit")
+    if info.compress_size and info.file_size / info.compress_size > MAX_RATIO:
+        raise TourImportError(f"{archive}: member {info.filename!r} compresses "
+                              f"{info.file_size / info.compress_size:.0f}:1 "
+                              "(a zip bomb?)")
+    target = dest / rel
+    if dest.resolve() not in target.resolve().parents:
+        raise TourImportError(f"{archive}: member {info.filename!r} leaves the folder")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    written = 0
+    try:
+        with zf.open(info) as src, open(target, "wb") as out:
+            while True:
+                chunk = src.read(1 << 20)
+                if not chunk:
+                    break
+                written += len(chunk)
+                total += len(chunk)
+                # Count what actually comes out: headers can lie.
+                if written > max(info.file_size, 0) or written > MAX_ENTRY_BYTES:
+                    raise TourImportError(f"{archive}: member {info.filename!r} "
+                                          "expands past its declared size")
+                if total > MAX_TOTAL_BYTES:
+                    raise TourImportError(f"{archive}: more than "
+                                          f"{MAX_TOTAL_BYTES >> 20} MiB uncompressed")
+                out.write(chunk)
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise TourImportError(f"{archive}: member {info.filename!r} is damaged "
+                              f"({exc})") from None
+    return total
 
 
 def read_text(path: Path) -> str:
