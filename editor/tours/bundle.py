@@ -269,7 +269,8 @@ def safe_extract(archive: Path, dest: Path) -> None:
         infos = zf.infolist()
         if len(infos) > MAX_ENTRIES:
             raise TourImportError(f"{archive}: {len(infos)} entries, more than {MAX_ENTRIES}")
-        seen, total = set(), 0
+        seen: set[str] = set()
+        total = 0
         for info in infos:
             try:
                 total = _extract_member(zf, info, archive, dest, seen, total)
