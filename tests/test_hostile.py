@@ -5,13 +5,18 @@ import os
 import re
 import sqlite3
 import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
 
 import pytest
 
-from editor import document, spawn, tours
+from editor import document, images, spawn, tours
 from editor.tours import bundle
 from editor.model import Scene, World, WorldError
 
+ROOT = Path(__file__).resolve().parent.parent
 PATH_ID = "../../../../x/PWNED"
 HTML_TITLE = "<img src=x onerror=alert(1)>"
 
@@ -159,3 +164,106 @@ def test_windows_device_names_are_never_file_names():
 def test_an_export_to_no_name_is_one_clear_error(tmp_path, hostile_world, out):
     with pytest.raises(tours.ExportError, match="not a name"):
         tours.export_world(hostile_world, out, "web")
+
+
+# -- bounded, regular, typed: the reproductions of the reliability issue --------------------
+def test_a_fifo_is_refused_at_once_as_a_tour_or_an_image(tmp_path):
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    for args in (["import", fifo, tmp_path / "w.world"], ["new", tmp_path / "n.world",
+                                                         "--image", fifo]):
+        r = subprocess.run([sys.executable, "-m", "editor", *map(str, args)], timeout=60,
+                           capture_output=True, text=True,
+                           env=dict(os.environ, PYTHONPATH=str(ROOT)))
+        assert r.returncode == 1 and "not a regular file" in r.stderr, r.stderr
+    folder = tmp_path / "dir.png"
+    folder.mkdir()
+    with pytest.raises(images.ImageLoadError, match="is a folder"):
+        images.load_panorama(folder)
+
+
+def test_marzipano_faces_past_the_limit_are_refused_before_allocation(tmp_path):
+    import cv2
+    for f in "bdflru":
+        (tmp_path / "tiles" / "a" / "0" / f / "0").mkdir(parents=True)
+        cv2.imwrite(str(tmp_path / "tiles" / "a" / "0" / f / "0" / "0.jpg"),
+                    np.zeros((1, 1, 3), np.uint8))
+    data = {"scenes": [{"id": "a", "levels": [{"tileSize": 5120, "size": 5120}]}]}
+    (tmp_path / "data.js").write_text(f"var APP_DATA = {json.dumps(data)};")
+    with pytest.raises(tours.TourImportError, match="past the image limit"):
+        tours.import_tour(tmp_path)
+
+
+def test_a_gpano_size_of_inf_is_ignored(tmp_path, small_demo_pano):
+    from editor import gpano
+    import cv2
+    ok, buf = cv2.imencode(".jpg", small_demo_pano)
+    jpeg = gpano.add_to_jpeg(buf.tobytes(), 256, 128, 0.0).replace(b'"256"', b'"inf"', 1)
+    (tmp_path / "p.jpg").write_bytes(jpeg)
+    world = tours.import_tour([tmp_path / "p.jpg"])
+    assert world.scenes["s1"].size == (256, 128)
+
+
+@pytest.mark.parametrize("change, needle", [
+    (lambda d: d["scenes"][0].update(cell="ab"), "cell"),
+    (lambda d: d.update(camera_height=5), "camera_height"),
+    (lambda d: d["scenes"][0].update(position=["x", 1]), "position"),
+    (lambda d: d["scenes"][1].update(cell=d["scenes"][0]["cell"]), "both in cell"),
+    (lambda d: d["scenes"][0].pop("levels"), "levels"),
+    (lambda d: d["links"][0].update(yaw="Infinity"), "yaw"),
+])
+def test_a_bundle_that_would_make_a_broken_world_is_refused(tmp_path, hostile_world, change,
+                                                            needle):
+    out = tours.export_world(hostile_world, tmp_path / "tour", "web")
+    page = (out / "index.html").read_text()
+    m = re.search(r'type="application/json">(.*?)</script>', page, re.S)
+    data = json.loads(m.group(1))
+    change(data)
+    (out / "index.html").write_text(page.replace(m.group(1), bundle.json_for_html(data)))
+    with pytest.raises(tours.TourImportError, match=needle):
+        tours.import_tour(out)
+
+
+@pytest.mark.parametrize("sql, needle", [
+    ("UPDATE scenes SET col = 0, row = 0", "both in cell"),
+    ("UPDATE links SET target = source WHERE rowid = (SELECT min(rowid) FROM links)",
+     "links to itself"),
+    ("UPDATE links SET distance = -1", "negative distance"),
+    ("UPDATE scenes SET lineage = '" + "[" * 100_000 + "]" * 100_000 + "'", "lineage"),
+    ("UPDATE scenes SET lineage = '{\"yaw\": \"abc\"}'", "lineage yaw"),
+    ("UPDATE scenes SET col = 10000000000", "grid column"),
+])
+def test_damaged_rows_are_refused_by_name(tmp_path, small_world, sql, needle):
+    path = tmp_path / "w.world"
+    document.save_world(small_world, path).close()
+    with sqlite3.connect(path) as db:
+        db.execute(sql)
+    db.close()
+    with pytest.raises(document.WorldFileError, match=needle):
+        document.open_world(path)
+
+
+@pytest.mark.parametrize("blob", ["'text, not an image'", "x'00'", "rgba"])
+def test_damaged_image_blobs_are_an_error_naming_the_scene(tmp_path, small_world, blob):
+    import cv2
+    path = tmp_path / "w.world"
+    document.save_world(small_world, path).close()
+    with sqlite3.connect(path) as db:
+        if blob == "rgba":
+            w, h = small_world.scenes["s2"].size
+            ok, png = cv2.imencode(".png", np.zeros((h, w, 4), np.uint8))
+            db.execute("UPDATE images SET data = ? WHERE scene = 's2' AND kind = 'panorama'",
+                       (png.tobytes(),))
+        else:
+            db.execute(f"UPDATE images SET data = {blob} WHERE scene = 's2' AND kind = "
+                       "'panorama'")
+    db.close()
+    world, doc = document.open_world(path)
+    try:
+        if blob == "rgba":  # alpha is dropped, as for images coming in
+            assert world.scenes["s2"].panorama.get().shape[2] == 3
+        else:
+            with pytest.raises(document.WorldFileError, match="s2: its panorama image"):
+                world.scenes["s2"].panorama.get()
+    finally:
+        doc.close()
