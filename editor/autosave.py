@@ -50,6 +50,7 @@ class Autosaver(QObject):
         snapshot = world.copy_structure()
         rec_doc, slot = self.document, self.slot
         original_text = str(original) if original else None
+        version = main_document.version if main_document is not None else None
 
         def run(progress, cancel):
             doc = rec_doc
@@ -61,7 +62,7 @@ class Autosaver(QObject):
                     doc = Document.create(snapshot, slot.world_path, back_refs=False)
             else:
                 doc.save(snapshot)
-            slot.write_note(original_text, snapshot.title)
+            slot.write_note(original_text, snapshot.title, version)
             return doc
 
         job = self.jobs.submit("autosave", run)

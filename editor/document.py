@@ -152,6 +152,19 @@ def _connect(path: Path, mode: str) -> sqlite3.Connection:
     return conn
 
 
+def file_version(path) -> int | None:
+    """SQLite's file change counter (header bytes 24–27): it grows with every committed
+    write, by any program, so it tells whether a file changed since it was last seen."""
+    try:
+        with open(path, "rb") as f:
+            header = f.read(28)
+    except OSError:
+        return None
+    if len(header) < 28 or not header.startswith(b"SQLite format 3\x00"):
+        return None
+    return int.from_bytes(header[24:28], "big")
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -182,11 +195,13 @@ class Document:
         self.program: str | None = None
         self.read_only = False
         self._data_version: int | None = None
+        self.version: int | None = None  # file_version when we last read or wrote it
 
     def _track_writes(self) -> None:
         """Remember SQLite's data_version: it changes when another connection commits, so a
         save can tell that someone else wrote the file since we read it (no lost update)."""
         self._data_version = self._conn.execute("PRAGMA data_version").fetchone()[0]
+        self.version = file_version(self.path)
 
     # -- opening -----------------------------------------------------------------------------
     @classmethod
@@ -519,6 +534,8 @@ class Document:
                 ref.back_with(lambda sid=sid, kind=kind: self.read_image(sid, kind))
                 self._lazy[(sid, kind)] = weakref.ref(ref)
         self._remember(world)
+        if conn is self._conn:
+            self.version = file_version(self.path)
 
     def _upgrade_schema(self, conn: sqlite3.Connection) -> None:
         version = conn.execute("PRAGMA user_version").fetchone()[0]

@@ -32,6 +32,7 @@ class RecoveryFile:
     original: str | None
     title: str
     saved_at: float
+    original_version: int | None = None  # the original's change counter when last in step
 
 
 class RecoverySlot:
@@ -43,11 +44,12 @@ class RecoverySlot:
         self.world_path = self.folder / f"{self.session}.world"
         self.note_path = self.folder / f"{self.session}.json"
 
-    def write_note(self, original: str | None, title: str) -> None:
+    def write_note(self, original: str | None, title: str,
+                   original_version: int | None = None) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         tmp = self.note_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps({"original": original, "title": title, "saved_at": time.time(),
-                                   "pid": os.getpid()}))
+                                   "pid": os.getpid(), "original_version": original_version}))
         os.replace(tmp, self.note_path)
 
     def discard(self) -> None:
@@ -81,6 +83,8 @@ def find_recoverable(folder: Path | None = None, exclude: Path | None = None) ->
             continue
         if info.get("pid") != os.getpid() and _alive(info.get("pid")):
             continue  # another editor is still running and owns it
+        version = info.get("original_version")
         found.append(RecoveryFile(world, note, info.get("original"), str(info.get("title", "")),
-                                  float(info.get("saved_at", world.stat().st_mtime))))
+                                  float(info.get("saved_at", world.stat().st_mtime)),
+                                  version if isinstance(version, int) else None))
     return sorted(found, key=lambda r: -r.saved_at)

@@ -606,3 +606,37 @@ def test_a_world_open_elsewhere_opens_read_only(qtbot, window, tmp_path, small_w
     # The editor holds the lock of the world it has open.
     with pytest.raises(Exception, match="Unroll editor"):
         document.open_world(copy, lock=True, timeout=0)
+
+
+def test_recovered_work_never_silently_replaces_a_file_changed_since(qtbot, tmp_path,
+                                                                     small_world):
+    from editor import document
+    path = tmp_path / "shared.world"
+    document.save_world(small_world, path).close()
+    folder = tmp_path / "recovery"
+    crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
+    qtbot.addWidget(crashed)
+    assert crashed.session.open(path)
+    crashed.rename("s3", "Mine")
+    crashed.session.autosave()
+    crashed.session.wait_for_autosave()
+    qtbot.waitUntil(lambda: not crashed.session.autosaver.busy, timeout=5000)
+    crashed.document.lock.release()  # the crash
+    world, doc = document.open_world(path, lock=True)  # meanwhile another program changes it
+    world.update_scene("s2", title="Theirs")
+    doc.save(world)
+    doc.close()
+    dialogs = ScriptedDialogs()
+    fresh = MainWindow(dialogs=dialogs, recovery_folder=folder)
+    qtbot.addWidget(fresh)
+    assert fresh.session.offer_recovery()
+    dialogs.confirm_answer = False  # "No": keep their file, save ours elsewhere
+    dialogs.paths = [str(tmp_path / "mine.world")]
+    assert fresh.session.save()
+    assert "The file changed since" in dialogs.confirms
+    theirs, doc = document.open_world(path)
+    doc.close()
+    assert theirs.scenes["s2"].title == "Theirs" and theirs.scenes["s3"].title != "Mine"
+    assert fresh.path == tmp_path / "mine.world"
+    crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.session.autosaver.jobs.shutdown()
+    crashed._closed = True

@@ -23,7 +23,7 @@ from .. import images, spawn
 from ..autosave import Autosaver
 from ..commands import AddSceneCommand
 from ..dialogs import IMAGE_FILTER, WORLD_FILTER
-from ..document import Document, WorldFileError, WorldLockedError
+from ..document import Document, WorldFileError, WorldLockedError, file_version
 from ..jobs import JobManager
 from ..model import World
 from ..recovery import find_recoverable
@@ -52,6 +52,7 @@ class WorldSession(QObject):
         self._modified_without_undo = False
         self._recovered_from: Document | None = None
         self._recovered_files: tuple = ()
+        self._recovered_original: tuple[Path, int | None] | None = None
         self.closed = False
         self.undo_stack.cleanChanged.connect(self._emit_title)
         self.undo_stack.indexChanged.connect(self._emit_title)
@@ -195,6 +196,8 @@ class WorldSession(QObject):
     def save_to(self, path: Path) -> bool:
         """Save (incrementally into the open file, or as a new one); on failure the work
         stays open and the file on disk is unchanged."""
+        if not self._may_replace(path):
+            return self.save_as_dialog()
         try:
             if self.document is not None and self.document.path.resolve() == path.resolve():
                 self.document.save(self.world)
@@ -209,6 +212,7 @@ class WorldSession(QObject):
                                "the file on disk is unchanged.")
             return False
         self.path = path
+        self._recovered_original = None
         self._modified_without_undo = False
         self.undo_stack.setClean()
         self.autosaver.reset()
@@ -216,6 +220,21 @@ class WorldSession(QObject):
         self._emit_title()
         self.message.emit(f"Saved {path}")
         return True
+
+    def _may_replace(self, path: Path) -> bool:
+        """Recovered work going back to its file: if another program changed that file
+        after our last save, replacing it would lose those changes, so ask first."""
+        if self._recovered_original is None:
+            return True
+        original, version = self._recovered_original
+        if not (path.exists() and original.exists() and os.path.samefile(path, original)):
+            return True
+        if version is None or file_version(path) == version:
+            return True
+        return self.dialogs.confirm(
+            "The file changed since", f"{path} was changed by another program after your "
+            "last save. Replace it with the recovered work? (Its other changes would be "
+            "lost; No saves the recovered work under another name.)")
 
     # -- import and export -------------------------------------------------------------------
     def export_dialog(self, fmt: str, as_zip: bool = False) -> None:
@@ -318,6 +337,8 @@ class WorldSession(QObject):
         # Keep working from the recovered copy; saving writes to the original path.
         self.set_world(world, None, Path(rec.original) if rec.original else None, modified=True)
         self._recovered_from = doc  # the recovered images load from it until saved elsewhere
+        if rec.original:
+            self._recovered_original = (Path(rec.original), rec.original_version)
         for r in found[1:]:
             _remove(r.world, r.note)
         _remove(None, rec.note)
