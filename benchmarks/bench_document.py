@@ -1,9 +1,11 @@
-"""World file: save, open and size for a 50-scene 2048×1024 world.
+"""World file: save, open and size for a 50-scene 2048×1024 world, and the size of a world
+imported from a tour against the tour.
 
 Every scene has a panorama, a distorted panorama, a stretch map and a
-thumbnail, as spawned scenes do. Run:
+thumbnail, as spawned scenes do. The tour comparison imports a Pannellum tour of the real
+panoramas in ../shared/data/panoramas when that folder exists. Run:
 
-    python benchmarks/bench_document.py [--scenes 50] [--width 2048]
+    python benchmarks/bench_document.py [--scenes 50] [--width 2048] [--lossless]
 """
 
 import argparse
@@ -25,10 +27,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=int, default=50)
     ap.add_argument("--width", type=int, default=2048)
+    ap.add_argument("--lossless", action="store_true", help="PNG panoramas instead of JPEG")
     args = ap.parse_args()
     w = args.width
     base = synth.render_demo(0, 0, w).image
     world = World("bench")
+    world.lossless = args.lossless
     side = int(np.ceil(np.sqrt(args.scenes)))
     for i in range(args.scenes):
         yaw = (i * 37) % 360
@@ -55,17 +59,50 @@ def main():
         opened, doc = document.open_world(path)
         open_s = time.perf_counter() - t
         t = time.perf_counter()
-        opened.scenes["s25"].panorama.get()
+        opened.scenes[f"s{(args.scenes + 1) // 2}"].panorama.get()
         load_one = time.perf_counter() - t
         doc.close()
     print(f"world file, {args.scenes} scenes of {w}×{w // 2} (panorama + distorted + stretch "
-          f"+ thumbnail) — {machine()}")
+          f"+ thumbnail, {'PNG' if args.lossless else 'JPEG 95'} panoramas) — {machine()}")
     print(f"  first save (all images)          {first:7.2f} s")
     print(f"  incremental save (1 image, 1 title) {incremental * 1000:6.0f} ms")
     print(f"  open (no image decoded)          {open_s * 1000:7.1f} ms")
     print(f"  load one panorama on demand      {load_one * 1000:7.1f} ms")
     print(f"  file size                        {size / 2**20:7.1f} MiB "
           f"({size / args.scenes / 2**20:.2f} MiB per scene)")
+
+    tour_vs_world()
+
+
+def tour_vs_world():
+    """Import a Pannellum tour of real JPEG panoramas; the world file against the tour."""
+    import json
+    import shutil
+
+    from editor import tours
+    shared = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "panoramas"
+    jpegs = sorted(shared.glob("*.jpg"))
+    if not jpegs:
+        print("tour vs world: ../shared/data/panoramas not found, skipped")
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        tour = Path(tmp) / "tour"
+        tour.mkdir()
+        scenes = {}
+        for p in jpegs:
+            shutil.copy(p, tour / p.name)
+            scenes[p.stem] = {"type": "equirectangular", "panorama": p.name, "title": p.stem}
+        (tour / "tour.json").write_text(json.dumps({"default": {"firstScene": jpegs[0].stem,
+                                                                "title": "Crystals"},
+                                                    "scenes": scenes}))
+        tour_bytes = sum(p.stat().st_size for p in tour.iterdir())
+        world = tours.import_tour(tour)
+        path = Path(tmp) / "imported.world"
+        document.save_world(world, path).close()
+        size = path.stat().st_size
+    print(f"tour vs world: {len(jpegs)} real 2048×1024 JPEG panoramas, Pannellum tour "
+          f"{tour_bytes / 2**20:.1f} MiB → world file {size / 2**20:.1f} MiB "
+          f"({size / tour_bytes:.2f}× the tour)")
 
 
 if __name__ == "__main__":

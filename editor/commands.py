@@ -78,7 +78,8 @@ class SetStartCommand(QUndoCommand):
 class SetWorldCommand(QUndoCommand):
     """Change the world's title, prompt or default camera height."""
 
-    SETTERS = {"title": "set_title", "prompt": "set_prompt", "camera_height": "set_camera_height"}
+    SETTERS = {"title": "set_title", "prompt": "set_prompt", "camera_height": "set_camera_height",
+               "lossless": "set_lossless"}
 
     def __init__(self, world: World, **values):
         super().__init__("Edit world settings")

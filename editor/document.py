@@ -52,6 +52,7 @@ CREATE TABLE links (
 # version 1 is the first, so there is nothing to upgrade yet.
 MIGRATIONS: dict[int, list[str]] = {}
 MAX_TEXT = 1 << 20
+PANORAMA_QUALITY = 95  # JPEG quality of generated panoramas in a world file
 MAX_CELL = 100_000  # grid cells beyond this are damage, not a world
 
 
@@ -275,9 +276,12 @@ class Document:
         readers = {1: self._read_v1}
         meta, scenes, links = readers[version]()
         self._schema_version = version
+        height = _finite(float(meta.get("camera_height", 0.3)), "camera height")
+        if not 0 < height < 1:
+            raise ValueError(f"camera height {height} is not between 0 and 1")
         world = World(_text(meta.get("title", "Untitled world"), "title"),
-                      _text(meta.get("prompt", ""), "prompt"),
-                      _finite(float(meta.get("camera_height", 0.3)), "camera height"))
+                      _text(meta.get("prompt", ""), "prompt"), height)
+        world.lossless = meta.get("lossless") == "1"
         for rec in scenes:
             scene = Scene(rec.id, rec.title, rec.position, rec.cell, rec.prompt, rec.lineage)
             for kind, fmt, w, h in self._image_index(rec.id):
@@ -344,28 +348,8 @@ class Document:
                                      (scene_id, kind)).fetchone()
         if row is None:
             raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is missing")
-        fmt, data = row
-        damaged = WorldFileError(self.path, f"scene {scene_id}: its {kind} image is damaged")
-        if not isinstance(data, bytes):
-            raise damaged  # TEXT or a number where the encoded image belongs
-        try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
-            array = images.decode_stretch(data) if kind == "stretch" else images.decode(data)
-        except cv2.error:
-            raise damaged from None
-        if array is None or array.dtype != (np.float32 if kind == "stretch" else np.uint8):
-            raise damaged
-        if kind != "stretch":
-            if array.ndim == 2:
-                array = cv2.cvtColor(array, cv2.COLOR_GRAY2BGR)
-            elif array.ndim != 3 or array.shape[2] not in (3, 4):
-                raise damaged
-            array = np.ascontiguousarray(array[:, :, :3])
-        expected = self._expected_shape(scene_id, kind)
-        if expected is not None and array.shape[:2] != expected:
-            raise WorldFileError(self.path, f"scene {scene_id}: its {kind} image is "
-                                 f"{array.shape[1]}×{array.shape[0]}, the file says "
-                                 f"{expected[1]}×{expected[0]}")
-        return array
+        return _decode_blob(self.path, scene_id, kind, row[1],
+                            self._expected_shape(scene_id, kind))
 
     def _expected_shape(self, scene_id: str, kind: str) -> tuple[int, int] | None:
         """Panoramas, distorted panoramas and stretch maps have the scene's size."""
@@ -389,7 +373,8 @@ class Document:
     @staticmethod
     def _meta(world: World) -> dict:
         return {"title": world.title, "prompt": world.prompt, "start": world.start or "",
-                "camera_height": repr(float(world.camera_height))}
+                "camera_height": repr(float(world.camera_height)),
+                "lossless": "1" if world.lossless else "0"}
 
     @staticmethod
     def _scene_row(order: int, s: Scene) -> tuple:
@@ -452,12 +437,19 @@ class Document:
         copy._track_writes()
         return copy
 
-    def _encode(self, kind: str, array: np.ndarray) -> tuple[str, bytes]:
+    @staticmethod
+    def _encode(kind: str, ref: ImageRef, lossless: bool) -> tuple[str, bytes]:
+        """An imported panorama keeps its own file's bytes; generated ones are JPEG (quality
+        95, several times smaller than PNG) unless the world asks for lossless PNG."""
         if kind == "stretch":
-            return "png16log2", images.encode_stretch(array)
+            return "png16log2", images.encode_stretch(ref.get())
         if kind == "thumbnail":
-            return "jpeg", images.encode_jpeg(array)
-        return "png", images.encode_png(array)
+            return "jpeg", images.encode_jpeg(ref.get())
+        if ref.encoded is not None:
+            return ref.encoded
+        if lossless:
+            return "png", images.encode_png(ref.get())
+        return "jpeg", images.encode_jpeg(ref.get(), PANORAMA_QUALITY)
 
     def _save_into(self, conn: sqlite3.Connection, world: World, progress=None,
                    back_refs: bool = True) -> None:
@@ -482,7 +474,7 @@ class Document:
         def encode(item):
             (sid, kind), ref = item
             array = ref.get()
-            fmt, data = self._encode(kind, array)
+            fmt, data = self._encode(kind, ref, world.lossless)
             return (sid, kind, fmt, array.shape[1], array.shape[0], data)
 
         encoded = []
@@ -623,6 +615,30 @@ class Document:
             if self.lock:
                 self.lock.release()
                 self.lock = None
+
+
+def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.ndarray:
+    """An image blob of a world file as pixels, or WorldFileError naming what is wrong."""
+    damaged = WorldFileError(path, f"scene {scene_id}: its {kind} image is damaged")
+    if not isinstance(data, bytes):
+        raise damaged  # TEXT or a number where the encoded image belongs
+    try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
+        array = images.decode_stretch(data) if kind == "stretch" else images.decode(data)
+    except cv2.error:
+        raise damaged from None
+    if array is None or array.dtype != (np.float32 if kind == "stretch" else np.uint8):
+        raise damaged
+    if kind != "stretch":
+        if array.ndim == 2:
+            array = cv2.cvtColor(array, cv2.COLOR_GRAY2BGR)
+        elif array.ndim != 3 or array.shape[2] not in (3, 4):
+            raise damaged
+        array = np.ascontiguousarray(array[:, :, :3])
+    if expected is not None and array.shape[:2] != expected:
+        raise WorldFileError(path, f"scene {scene_id}: its {kind} image is "
+                             f"{array.shape[1]}×{array.shape[0]}, the file says "
+                             f"{expected[1]}×{expected[0]}")
+    return array
 
 
 def _temp_path(path: Path) -> Path:

@@ -76,6 +76,24 @@ def load_panorama(path: str | os.PathLike, max_pixels: int = PIXEL_LIMIT) -> np.
     return array
 
 
+KEEPABLE_FORMATS = {"JPEG": "jpeg", "PNG": "png", "WEBP": "webp"}
+
+
+def source_bytes(path, array: np.ndarray) -> tuple[str, bytes] | None:
+    """(format, bytes) of the file `array` was decoded from, when decoding changed nothing
+    (8-bit RGB or grey JPEG, PNG or WebP, exactly the array's size): a world file can keep
+    those bytes instead of re-encoding the pixels."""
+    try:
+        with Image.open(path) as im:
+            fmt, mode, size = im.format, im.mode, im.size
+        if fmt not in KEEPABLE_FORMATS or mode not in ("RGB", "L") \
+                or size != (array.shape[1], array.shape[0]):
+            return None
+        return KEEPABLE_FORMATS[fmt], Path(path).read_bytes()
+    except (OSError, ValueError):
+        return None
+
+
 def _to_bgr8(im: Image.Image) -> np.ndarray:
     if im.mode in ("I;16", "I;16B", "I;16L", "I"):
         a = np.asarray(im, dtype=np.float64)

@@ -242,6 +242,11 @@ class WorldPanel(QGroupBox):
         form.addRow("Title", self.title)
         form.addRow("Prompt", self.prompt)
         form.addRow("Camera height", self.height)
+        self.lossless = QCheckBox("Store new panoramas losslessly (PNG)")
+        self.lossless.setToolTip("Off: spawned panoramas are kept as JPEG (quality 95), several "
+                                 "times smaller; imported panoramas always keep their own file")
+        form.addRow(self.lossless)
+        self.lossless.toggled.connect(lambda on: self.changeRequested.emit({"lossless": on}))
         self.title.editingFinished.connect(lambda: self._edited("title", self.title))
         self.prompt.editingFinished.connect(lambda: self._edited("prompt", self.prompt))
         self.height.editingFinished.connect(
@@ -255,9 +260,12 @@ class WorldPanel(QGroupBox):
     def show_world(self, world: World) -> None:
         self.title.setText(world.title)
         self.prompt.setText(world.prompt)
-        self.height.blockSignals(True)
+        for widget in (self.height, self.lossless):
+            widget.blockSignals(True)
         self.height.setValue(world.camera_height)
-        self.height.blockSignals(False)
+        self.lossless.setChecked(world.lossless)
+        for widget in (self.height, self.lossless):
+            widget.blockSignals(False)
 
 
 class SceneInspector(QGroupBox):

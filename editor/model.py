@@ -46,7 +46,8 @@ class ImageRef:
     _tokens = itertools.count(1)
 
     def __init__(self, array: np.ndarray | None = None, *, loader: Callable | None = None,
-                 shape: tuple | None = None, token: int | None = None):
+                 shape: tuple | None = None, token: int | None = None,
+                 encoded: tuple[str, bytes] | None = None):
         if array is None and loader is None:
             raise ValueError("an ImageRef needs an array or a loader")
         if array is not None:
@@ -56,6 +57,9 @@ class ImageRef:
         self._lock = threading.Lock()
         self.shape = tuple(array.shape) if array is not None else tuple(shape or ())
         self.token = token if token is not None else next(self._tokens)
+        # (format, bytes) of the file these pixels were decoded from, unchanged (an imported
+        # JPEG): the world file keeps those bytes instead of re-encoding them.
+        self.encoded = encoded
 
     def get(self) -> np.ndarray:
         array = self._array
@@ -248,6 +252,7 @@ class World:
         self.title = title
         self.prompt = prompt
         self.camera_height = camera_height
+        self.lossless = False  # store generated panoramas as PNG rather than JPEG
         self.start: str | None = None
         self.scenes: dict[str, Scene] = {}
         self.links: dict[tuple[str, str], Link] = {}
@@ -304,6 +309,10 @@ class World:
             raise WorldError(f"camera height must be in (0, 1), got {height}")
         self.camera_height = height
         self._emit(kind="world_changed", field="camera_height")
+
+    def set_lossless(self, lossless: bool) -> None:
+        self.lossless = bool(lossless)
+        self._emit(kind="world_changed", field="lossless")
 
     def set_start(self, scene_id: str | None) -> None:
         if scene_id is not None:
@@ -390,7 +399,7 @@ class World:
     def copy_structure(self) -> "World":
         """A snapshot for workers: same scenes and image refs, no subscribers."""
         w = World(self.title, self.prompt, self.camera_height)
-        w.start = self.start
+        w.start, w.lossless = self.start, self.lossless
         w.scenes = {k: replace(s) for k, s in self.scenes.items()}
         w.links = dict(self.links)
         return w

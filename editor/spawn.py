@@ -238,19 +238,24 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
 
 # -- new worlds ------------------------------------------------------------------------------
 def root_scene(world: World, panorama: np.ndarray, title: str, source: str,
-               cell: tuple[int, int] | None = (0, 0), prompt: str | None = None) -> Scene:
+               cell: tuple[int, int] | None = (0, 0), prompt: str | None = None,
+               encoded: tuple[str, bytes] | None = None) -> Scene:
     """A scene with no parent (a world's first, or an imported panorama), not yet added:
-    the next free id, the given cell or the free cell below the grid."""
+    the next free id, the given cell or the free cell below the grid. `encoded` is the
+    panorama's own file (images.source_bytes), kept as is by the world file."""
     pano = images.from_array(panorama)
+    if pano is not panorama:
+        encoded = None  # normalised: the pixels are no longer the file's
     return Scene(world.new_scene_id(), title, (0.0, 0.0), free_cell(world, cell),
                  world.prompt if prompt is None else prompt, Lineage(source=source),
-                 ImageRef(pano), ImageRef(images.thumbnail(pano)))
+                 ImageRef(pano, encoded=encoded), ImageRef(images.thumbnail(pano)))
 
 
 def world_from_panorama(panorama: np.ndarray, title: str = "Untitled world", prompt: str = "",
-                        source: str = "import", scene_title: str = "Start") -> World:
+                        source: str = "import", scene_title: str = "Start",
+                        encoded: tuple[str, bytes] | None = None) -> World:
     world = World(title, prompt)
-    world.add_scene(root_scene(world, panorama, scene_title, source))
+    world.add_scene(root_scene(world, panorama, scene_title, source, encoded=encoded))
     return world
 
 
@@ -268,7 +273,7 @@ def world_from_image(path, title: str | None = None, prompt: str = "") -> World:
     path = Path(path)
     pano = images.load_panorama(path)
     return world_from_panorama(pano, title or path.stem, prompt, f"import:{path.name}",
-                               scene_title=path.stem)
+                               scene_title=path.stem, encoded=images.source_bytes(path, pano))
 
 
 def demo_world(width: int = 2048, seed: int = 0, title: str = "Demo world",

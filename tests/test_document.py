@@ -29,8 +29,11 @@ def same_world(a, b):
         for kind in ("panorama", "distorted"):
             x, y = s.image(kind), t.image(kind)
             assert (x is None) == (y is None)
-            if x is not None:
+            if x is not None and a.lossless:
                 assert np.array_equal(x.get(), y.get()), (sid, kind)
+            elif x is not None:  # JPEG quality 95
+                diff = np.abs(x.get().astype(int) - y.get().astype(int))
+                assert diff.mean() < 3 and x.get().shape == y.get().shape, (sid, kind)
         if s.stretch is not None:
             assert np.allclose(s.stretch.get(), t.stretch.get(), rtol=1e-3)
     assert a.links == b.links
@@ -61,6 +64,7 @@ def test_open_is_lazy_and_images_load_on_demand(tmp_path, small_world):
 
 def test_incremental_save_rewrites_only_what_changed(tmp_path, small_world, monkeypatch):
     path = tmp_path / "w.world"
+    small_world.lossless = True  # PNG, so the noisy panorama below comes back exactly
     doc = document.save_world(small_world, path)
     encoded = []
     real = images.encode_png
@@ -121,7 +125,7 @@ def test_failed_save_leaves_file_unchanged_and_no_temp(tmp_path, small_world, mo
 
     def boom(*a, **k):
         raise OSError(28, "No space left on device")
-    monkeypatch.setattr(images, "encode_png", boom)
+    monkeypatch.setattr(images, "encode_jpeg", boom)
     with pytest.raises(OSError):
         doc.save(small_world)
     assert path.read_bytes() == before
@@ -311,3 +315,32 @@ def test_an_io_error_at_any_step_of_a_save_changes_nothing(tmp_path, small_world
         k += 1
     assert k > 5  # the save has several statements, and each one was made to fail
     assert sorted(os.listdir(tmp_path)) == ["w.world"]
+
+
+def test_panoramas_are_stored_compactly_and_imported_files_kept_as_they_are(
+        tmp_path, small_world, small_demo_pano):
+    import cv2
+    from editor import spawn
+    jpeg = tmp_path / "imported.jpg"
+    cv2.imwrite(str(jpeg), small_demo_pano, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    world = spawn.world_from_image(jpeg)
+    spawn.apply_spawn(world, spawn.spawn_scene(world.scenes["s1"].panorama.get(),
+                                               spawn.SpawnRequest("s1", 90.0, 0.3)))
+    path = tmp_path / "w.world"
+    document.save_world(world, path).close()
+    with sqlite3.connect(path) as db:
+        rows = dict(((s, k), (f, d)) for s, k, f, d in
+                    db.execute("SELECT scene, kind, format, data FROM images"))
+    db.close()
+    assert rows[("s1", "panorama")] == ("jpeg", jpeg.read_bytes())  # the file, byte for byte
+    assert rows[("s2", "panorama")][0] == "jpeg"  # generated: JPEG quality 95
+    png = images.encode_png(world.scenes["s2"].panorama.get())
+    assert len(rows[("s2", "panorama")][1]) < len(png) / 2
+    world.set_lossless(True)
+    world.update_scene("s2", panorama=ImageRef(world.scenes["s2"].panorama.get().copy()))
+    path2 = tmp_path / "lossless.world"
+    document.save_world(world, path2).close()
+    again, doc = document.open_world(path2)
+    assert again.lossless
+    assert np.array_equal(again.scenes["s2"].panorama.get(), world.scenes["s2"].panorama.get())
+    doc.close()

@@ -299,7 +299,8 @@ class WorldSession(QObject):
                 continue
             scene = spawn.root_scene(self.world, pano, Path(path).stem,
                                      f"import:{Path(path).name}",
-                                     tuple(cell) if cell is not None else None)
+                                     tuple(cell) if cell is not None else None,
+                                     encoded=images.source_bytes(path, pano))
             if self.push(AddSceneCommand(self.world, scene, [], f"Import {scene.title}")):
                 added.append(scene.id)
         return added

@@ -19,7 +19,7 @@ from . import marzipano, pannellum, unroll_web
 from .. import __version__
 from ..paths import file_problem
 from .bundle import (MARKER, Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
-                     is_bundle, load_gpano_image, page_info, read_text, remove_stale_temps,
+                     is_bundle, load_panorama_file, page_info, read_text, remove_stale_temps,
                      safe_extract)
 from .jsobject import parse_js_object
 
@@ -77,10 +77,10 @@ def from_jpegs(paths: list[Path]) -> World:
     b = Builder(paths[0].stem if len(paths) == 1 else "Imported panoramas", str(paths[0]))
     for n, p in enumerate(paths):
         try:
-            pano = load_gpano_image(p)
+            pano, encoded = load_panorama_file(p)
         except images.ImageLoadError as exc:
             raise TourImportError(str(exc)) from None
-        b.add(f"s{n + 1}", p.stem, pano, f"import:{p.name}")
+        b.add(f"s{n + 1}", p.stem, pano, f"import:{p.name}", encoded=encoded)
     return b.finish("s1")
 
 

@@ -375,14 +375,22 @@ def inside(root: Path, rel: str, what: str) -> Path:
     return path
 
 
-def pano_from_bytes(data: bytes, what: str) -> np.ndarray:
+def pano_from_bytes(data: bytes, what: str) -> tuple[np.ndarray, tuple[str, bytes] | None]:
+    """The panorama encoded in `data`, and `data` itself when it can be kept as is."""
     with tempfile.NamedTemporaryFile(suffix=".img") as f:
         f.write(data)
         f.flush()
         try:
-            return load_gpano_image(Path(f.name))
+            return load_panorama_file(Path(f.name))
         except images.ImageLoadError as exc:
             raise TourImportError(f"{what}: {str(exc).split(': ', 1)[-1]}") from None
+
+
+def load_panorama_file(path: Path) -> tuple[np.ndarray, tuple[str, bytes] | None]:
+    """A panorama file's pixels (GPano crops padded) and, when they are the file's own
+    unchanged, its encoded bytes for the world file to keep."""
+    pano = load_gpano_image(path)
+    return pano, images.source_bytes(path, pano)
 
 
 def load_gpano_image(path: Path) -> np.ndarray:
@@ -426,12 +434,13 @@ class Builder:
         except WorldError as exc:
             raise TourImportError(f"{self.what}: {exc}") from None
 
-    def add(self, sid: str, title: str, pano: np.ndarray, source: str, prompt: str = ""):
+    def add(self, sid: str, title: str, pano: np.ndarray, source: str, prompt: str = "",
+            encoded: tuple[str, bytes] | None = None):
         self.check_id(sid)
         if sid in self.world.scenes:
             raise TourImportError(f"{self.what}: scene {sid!r} appears twice")
         scene = Scene(sid, title or sid, (0.0, 0.0), None, prompt, Lineage(source=source),
-                      ImageRef(pano), ImageRef(images.thumbnail(pano)))
+                      ImageRef(pano, encoded=encoded), ImageRef(images.thumbnail(pano)))
         self.world.scenes[sid] = scene
 
     def link(self, a: str, b: str, yaw: float, distance: float | None = None):

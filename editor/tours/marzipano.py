@@ -20,7 +20,7 @@ from .. import images
 from ..model import World, hotspots
 from ..paths import resource
 from .bundle import (JPEG_QUALITY, Builder, TourImportError, file_names, inside,
-                     jpeg_with_gpano, load_gpano_image, scene_order, scenes_in_order)
+                     jpeg_with_gpano, load_panorama_file, scene_order, scenes_in_order)
 from .jsobject import balanced, parse_js_object
 from .records import MarzipanoData, MarzipanoScene, face_fits, parse
 
@@ -204,17 +204,17 @@ def read(data_js: str, root: Path, what: str, page_title: str | None = None) -> 
     b = Builder(data.name or page_title or root.name or "Imported", what)
     for sc in data.scenes:
         b.check_id(sc.id)  # before its tiles are read: the id names their folder
-        pano = _marzipano_cube(root, sc, what)
+        pano, encoded = _marzipano_cube(root, sc, what), None
         if pano is None:
             rel = sc.equirect or f"images/{sc.id}.jpg"
             if not (root / rel).is_file():
                 raise TourImportError(f"{what}: scene {sc.id!r} has neither cube tiles "
                                       f"(tiles/{sc.id}/…) nor an equirectangular image ({rel})")
             try:
-                pano = load_gpano_image(inside(root, rel, what))
+                pano, encoded = load_panorama_file(inside(root, rel, what))
             except images.ImageLoadError as exc:
                 raise TourImportError(f"{what}: scene {sc.id!r}: {exc}") from None
-        b.add(sc.id, sc.name or sc.id, pano, "import:marzipano")
+        b.add(sc.id, sc.name or sc.id, pano, "import:marzipano", encoded=encoded)
         for h in sc.linkHotspots:
             b.link(sc.id, h.target, math.degrees(h.yaw))
     return b.finish(data.scenes[0].id)

@@ -18,7 +18,7 @@ from .. import images
 from ..model import World, hotspots
 from ..paths import resource
 from .bundle import (Builder, TourImportError, file_names, inside, jpeg_with_gpano,
-                     json_for_html, load_gpano_image, scene_order, scenes_in_order)
+                     json_for_html, load_panorama_file, scene_order, scenes_in_order)
 from .jsobject import balanced, code_matches, parse_js_object, scan
 from .records import PannellumConfig, PannellumScene, parse
 
@@ -102,14 +102,15 @@ def read(config: dict, root: Path, what: str, page_title: str | None = None,
         base = sc.basePath if "basePath" in sc.model_fields_set else default.basePath
         path = inside(root, base.rstrip("/") + "/" + rel if base else rel, what)
         try:
-            pano = load_gpano_image(path)
+            pano, encoded = load_panorama_file(path)
         except images.ImageLoadError as exc:
             raise TourImportError(f"{what}: scene {sid!r}: {exc}") from None
         north = sc.northOffset if "northOffset" in sc.model_fields_set else default.northOffset
         if north:
             # Our scenes share one heading: put north at the image centre.
             pano = np.roll(pano, int(round(north / 360 * pano.shape[1])), axis=1)
-        b.add(sid, sc.title or sid, pano, f"import:pannellum:{path.name}")
+            encoded = None  # the pixels are no longer the file's
+        b.add(sid, sc.title or sid, pano, f"import:pannellum:{path.name}", encoded=encoded)
         for hs in sc.hotSpots:
             if hs.type == "scene" and hs.sceneId is not None:
                 b.link(sid, hs.sceneId, hs.yaw + north)

@@ -114,12 +114,13 @@ def read(root: Path, page: str, what: str) -> World:
         uri = re.search(r'"data:image/jpeg;base64,([A-Za-z0-9+/=]+)"', script)
         if not uri:
             raise TourImportError(f"{what}: {level.file} holds no image")
-        pano = pano_from_bytes(base64.b64decode(uri.group(1)), f"{what}: scene {sc.id}")
+        pano, encoded = pano_from_bytes(base64.b64decode(uri.group(1)),
+                                        f"{what}: scene {sc.id}")
         if sc.cell is not None and sc.cell in cells:
             raise TourImportError(f"{what}: scenes {cells[sc.cell]!r} and {sc.id!r} are both "
                                   f"in cell {sc.cell}")
         b.add(sc.id, sc.title if sc.title is not None else sc.id, pano, "import:unroll-web",
-              sc.prompt)
+              sc.prompt, encoded)
         scene = b.world.scenes[sc.id]
         scene.position, scene.cell = sc.position, sc.cell
         if sc.cell is not None:
