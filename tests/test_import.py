@@ -1,5 +1,6 @@
 """Importing tours: Pannellum dialects, GPano crops, and hostile input of every kind."""
 
+import json
 import io
 import os
 import stat
@@ -231,3 +232,25 @@ def test_cli_import_failure_leaves_the_world_untouched(tmp_path, pannellum_page)
     r = run("export", world, tmp_path / "out", "--format", "web")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "out" / "index.html").is_file()
+
+
+def test_an_imported_tour_keeps_its_own_title_and_description(tmp_path, small_demo_pano):
+    import zipfile
+
+    import cv2
+    cv2.imwrite(str(tmp_path / "p.jpg"), small_demo_pano)
+    scene = {"type": "equirectangular", "panorama": "p.jpg"}
+    page = ('<html><head><title>Old Mill &amp; Pond</title><meta name="description" '
+            'content="a mill by a pond at dusk"></head><body><script>pannellum.viewer("p", '
+            + json.dumps({"scenes": {"a": scene}}) + ");</script></body></html>")
+    (tmp_path / "index.html").write_text(page)
+    world = tours.import_tour(tmp_path / "index.html")
+    assert world.title == "Old Mill & Pond" and world.prompt == "a mill by a pond at dusk"
+    config = {"default": {"title": "From the config"}, "scenes": {"a": scene}}
+    (tmp_path / "tour.json").write_text(json.dumps(config))
+    assert tours.import_tour(tmp_path / "tour.json").title == "From the config"
+    archive = tmp_path / "holiday.zip"  # no title anywhere: the zip's name, never a temp dir
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.write(tmp_path / "p.jpg", "p.jpg")
+        zf.writestr("tour.json", json.dumps({"scenes": {"a": scene}}))
+    assert tours.import_tour(archive).title == "holiday"
