@@ -173,6 +173,8 @@ def backend_names() -> list[str]:
 
 def resolve_backend(name: str) -> str:
     """The concrete backend `name` stands for (auto → the best available)."""
+    if name in ("classical", "none"):
+        return name  # built in: onnxruntime is not even imported (it writes a user cache)
     _load_plugins()
     if name == "auto":
         for candidate in AUTO_ORDER:

@@ -113,3 +113,38 @@ def test_the_readme_commands_exist():
         known = {o for a in actions[cmd]._actions for o in a.option_strings}
         for option in re.findall(r"--[a-z][a-z-]*", rest):
             assert option in known, (cmd, option)
+
+
+def test_the_classical_backend_never_imports_onnxruntime(tmp_path):
+    from editor import synth
+    src = tmp_path / "d.png"
+    Image.fromarray(synth.render_demo(0, 0, 128).image).save(src)
+    code = ("import sys; from editor.cli import run; "
+            f"rc = run(['restore', {str(src)!r}, {str(tmp_path / 'o.png')!r}, "
+            "'--backend', 'classical']); print(rc, 'onnxruntime' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__))))
+    assert r.stdout.split() == ["0", "False"], r.stderr
+
+
+def test_a_killed_export_leaves_nothing_the_next_one_does_not_clean(tmp_path):
+    import signal
+    import time
+    w = tmp_path / "w.world"
+    assert unroll("new", w, "--demo", "--width", 1024).returncode == 0
+    assert unroll("grow", w, "--rings", 1, "--backend", "none").returncode == 0
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    out = tmp_path / "out"
+    out.mkdir()
+    p = subprocess.Popen([sys.executable, "-m", "editor", "export", str(w), str(out / "t"),
+                          "--format", "marzipano"], env=env, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not any(n.startswith(".t.tmp-") for n in os.listdir(out)):
+        assert time.monotonic() < deadline and p.poll() is None
+        time.sleep(0.02)
+    time.sleep(0.3)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert [n for n in os.listdir(out) if n.startswith(".t.tmp-")]  # the kill left a temp
+    assert unroll("export", w, out / "t").returncode == 0
+    assert os.listdir(out) == ["t"]

@@ -172,7 +172,7 @@ def make_zip(path, members, symlink=None):
 @pytest.mark.parametrize("members,symlink,needle", [
     ([("/abs/index.html", "x")], None, "absolute"),
     ([("../evil.txt", "x")], None, "'..'"),
-    ([("C:/windows/evil.txt", "x")], None, "absolute"),
+    ([("C:/windows/evil.txt", "x")], None, "drive letter"),
     ([("a\\..\\evil.txt", "x")], None, "backslash"),
     ([("index.html", "x")], "link", "symlink"),
     ([("a.txt", "1"), ("A.txt", "2")], None, "twice"),

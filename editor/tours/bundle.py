@@ -251,8 +251,11 @@ def _safe_member(name: str) -> PurePosixPath:
         raise TourImportError(f"zip member {name!r}: empty or NUL in name")
     if "\\" in name:
         raise TourImportError(f"zip member {name!r}: backslashes in names are refused")
-    if re.match(r"^[A-Za-z]:", name) or name.startswith("/"):
+    if name.startswith("/"):
         raise TourImportError(f"zip member {name!r}: absolute paths are refused")
+    if re.match(r"^[A-Za-z]:", name):  # C:x is a path on drive C on Windows
+        raise TourImportError(f"zip member {name!r}: names starting with a drive letter are "
+                              "refused")
     path = PurePosixPath(name)
     if any(part == ".." for part in path.parts):
         raise TourImportError(f"zip member {name!r}: '..' in paths is refused")
