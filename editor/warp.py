@@ -102,32 +102,36 @@ def _wrap_degrees(a):
     return np.where(a < -180.0, a + np.float32(360.0), a)
 
 
+def _trace_relative(pitch, yaw, step: float, proxy: Proxy):
+    """Source yaw offset and pitch (degrees) and stretch, in float32, of the output
+    directions at `pitch` and `yaw` (degrees, broadcast) relative to a motion along yaw 0."""
+    p, y = np.radians(pitch).astype(np.float32), np.radians(yaw).astype(np.float32)
+    cp = np.cos(p)
+    px, py, pz, st = trace(cp * np.cos(y), cp * np.sin(y), np.sin(p), np.float32(step),
+                           np.float32(0.0), proxy)
+    off = _wrap_degrees(np.degrees(np.arctan2(py, px)) - np.asarray(yaw, np.float32))
+    return off, np.degrees(np.arctan2(pz, np.hypot(px, py))), st
+
+
 def _relative_maps(height: int, width: int, step: float, proxy: Proxy, shift: float):
     """Source yaw offset (degrees), source pitch and stretch for motion along yaw 0.
 
     Columns are at yaw (x + 0.5 - shift)·Δ - 180. With shift 0 the columns are
     symmetric about yaw 0 and only the eastern half is traced.
     """
-    pitches = np.radians(row_pitches(height)).astype(np.float32)[:, None]
+    pitches = row_pitches(height)[:, None]
     yaws = column_yaws(width, shift)
     symmetric = shift == 0.0 and width % 2 == 0
     half = width // 2
     if symmetric:
         yaws = yaws[half:]
-    yaw_deg = yaws.astype(np.float32)[None, :]
-    yaw = np.radians(yaws).astype(np.float32)[None, :]
-    cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
-    cx, cy = np.float32(step), np.float32(0.0)
+    yaws = yaws[None, :]
     offset = np.empty((height, width), np.float32)
     src_pitch = np.empty((height, width), np.float32)
     stretch = np.empty((height, width), np.float32)
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        cp, sp = np.cos(pitches[rows]), np.sin(pitches[rows])
-        dz = np.broadcast_to(sp, (sp.shape[0], yaw.shape[1]))
-        px, py, pz, st = trace(cp * cos_yaw, cp * sin_yaw, dz, cx, cy, proxy)
-        off = _wrap_degrees(np.degrees(np.arctan2(py, px)) - yaw_deg)
-        pit = np.degrees(np.arctan2(pz, np.hypot(px, py)))
+        off, pit, st = _trace_relative(pitches[rows], yaws, step, proxy)
         if symmetric:
             offset[rows, half:] = off
             offset[rows, :half] = -off[:, ::-1]
