@@ -155,11 +155,14 @@ def _sampling_map(offset, src_pitch) -> SamplingMap:
     w = np.float32(width)
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        u = columns + offset[rows] * px_per_deg
-        u = np.where(u < 0, u + w, u)
-        u = np.where(u >= w, u - w, u) + np.float32(PAD)
-        v = (np.float32(90.0) - src_pitch[rows]) * rows_per_deg \
-            + np.float32(PAD - 0.5)
+        u = offset[rows] * px_per_deg  # in place from here on: fewer passes over the band
+        u += columns
+        np.add(u, w, out=u, where=u < 0)
+        np.subtract(u, w, out=u, where=u >= w)
+        u += np.float32(PAD)
+        v = np.float32(90.0) - src_pitch[rows]
+        v *= rows_per_deg
+        v += np.float32(PAD - 0.5)
         map1[rows], map2[rows] = cv2.convertMaps(u, v, cv2.CV_16SC2)
     return SamplingMap(map1, map2, (height, width))
 
