@@ -6,11 +6,14 @@ the unit sphere cut by a flat floor at z = −camera_height. For each output
 pixel we cast the ray from the new viewpoint, intersect the proxy exactly and
 look up the old panorama in the direction of the hit point.
 
-Speed comes from structure, not approximation: the geometry depends on yaw
-only through the angle relative to the motion, so one map per (size, step,
-proxy) serves every yaw that is a whole number of pixel columns (a roll), the
-map is mirror-symmetric about the direction of motion (half is computed), and
-sampling is OpenCV's fixed-point ``remap``.
+Speed comes from structure: the geometry depends on yaw only through the
+angle relative to the motion, so one traced map per (size, step, proxy) serves
+every yaw. A whole number of pixel columns is a roll; the fraction of a column
+left is a linear interpolation between neighbouring columns, about 0.01 px off
+the exact trace at most (the few pixels where it would be worse are traced; see
+_hard_pixels and tests/test_warp.py). The map is mirror-symmetric about the
+direction of motion (half is traced), and sampling is OpenCV's fixed-point
+``remap``.
 """
 
 from __future__ import annotations
@@ -144,9 +147,72 @@ def _relative_maps(height: int, width: int, step: float, proxy: Proxy, shift: fl
     return offset, src_pitch, stretch
 
 
-def _sampling_map(offset, src_pitch) -> SamplingMap:
-    """Fixed-point remap tables of the relative maps (motion along yaw 0)."""
-    height, width = offset.shape
+POLE_BOX = 10  # half-size (px) of the box traced around the old zenith and nadir, per unit of
+# magnification there: the interpolation error falls as magnification / distance, to < 0.01 px
+
+
+def _hard_pixels(src_pitch, step: float, proxy: Proxy):
+    """Flat indices of the pixels that yaws off the pixel grid trace instead of interpolating.
+
+    Column 0, whose column before is across the seam of the yaw-0 maps (straight behind):
+    in the rows that see past the old viewpoint's poles, yaw offsets wrap by 360° there.
+    Around the rays to the old zenith and nadir (straight behind too), where the source yaw
+    turns on the spot. And where the floor's rim (a kink in the geometry, a jump in the
+    stretch) passes between a column and the one before.
+    """
+    height, width = src_pitch.shape
+    hard = np.zeros((height, width), bool)
+    hard[:, 0] = True
+    for z in (1.0, -1.0 if proxy.kind == "sphere" else -proxy.camera_height):
+        # The point (0, 0, z) is seen at pitch atan2(z, step), from hypot(step, z) away and
+        # obliquely: it is magnified hypot(step, z) / |z| across the line of sight.
+        size = math.ceil(POLE_BOX * math.hypot(step, z) / abs(z))
+        row = round((90.0 - math.degrees(math.atan2(z, step))) * height / 180.0)
+        hard[max(0, row - size):row + size + 1, np.arange(-size, size + 1) % width] = True
+    if proxy.kind == "floor":
+        # Floor hits are below the rim's pitch, sphere hits above (at it, either: rounding).
+        lo, hi = (np.float32(-math.degrees(math.asin(proxy.camera_height)) + d)
+                  for d in (-1e-3, 1e-3))
+        rows = np.flatnonzero((src_pitch.min(axis=1) < hi) & (src_pitch.max(axis=1) > lo))
+        floor, wall = src_pitch[rows] < lo, src_pitch[rows] > hi
+        hard[rows] |= ~(floor & np.roll(floor, 1, axis=1) | wall & np.roll(wall, 1, axis=1))
+        hard[:, width // 2] = True  # rows straight ahead can touch the rim between two columns
+    return np.flatnonzero(hard)
+
+
+def _rows_at(maps, rows: slice, roll: int, frac: float, step: float, proxy: Proxy,
+             wanted=(0, 1)):
+    """`rows` of the relative maps `wanted` (0 offset, 1 pitch, 2 stretch) at a yaw of
+    roll + frac columns: output column x is at column x - roll - frac of the yaw-0 maps.
+
+    Linear interpolation between the two columns around it, but the hard pixels (maps[3])
+    are traced; offsets need no unwrapping, they jump by 360° only across the traced seam.
+    """
+    out = []
+    for i in wanted:
+        a = maps[i][rows]
+        here = np.roll(a, roll, axis=1) if roll else a
+        if frac:
+            before = np.roll(a, roll + 1, axis=1)
+            before -= here
+            before *= np.float32(frac)
+            here = before + here
+        out.append(here)
+    if not frac:
+        return out
+    height, width = maps[0].shape
+    lo, hi = np.searchsorted(maps[3], (rows.start * width, rows.stop * width))
+    r, c = np.divmod(maps[3][lo:hi], width)
+    exact = _trace_relative(row_pitches(height)[r], column_yaws(width, frac)[c], step, proxy)
+    for o, i in zip(out, wanted):
+        o[r - rows.start, (c + roll) % width] = exact[i]
+    return out
+
+
+def _sampling_map(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
+                  proxy: Proxy | None = None) -> SamplingMap:
+    """Fixed-point remap tables of the relative maps at a yaw of roll + frac columns."""
+    height, width = maps[0].shape
     map1 = np.empty((height, width, 2), np.int16)
     map2 = np.empty((height, width), np.uint16)
     columns = np.arange(width, dtype=np.float32)[None, :]
@@ -155,12 +221,13 @@ def _sampling_map(offset, src_pitch) -> SamplingMap:
     w = np.float32(width)
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        u = offset[rows] * px_per_deg  # in place from here on: fewer passes over the band
+        off, pit = _rows_at(maps, rows, roll, frac, step, proxy)
+        u = off * px_per_deg  # in place from here on: fewer passes over the band
         u += columns
         np.add(u, w, out=u, where=u < 0)
         np.subtract(u, w, out=u, where=u >= w)
         u += np.float32(PAD)
-        v = np.float32(90.0) - src_pitch[rows]
+        v = np.float32(90.0) - pit
         v *= rows_per_deg
         v += np.float32(PAD - 0.5)
         map1[rows], map2[rows] = cv2.convertMaps(u, v, cv2.CV_16SC2)
@@ -216,11 +283,13 @@ def _split_yaw(yaw_deg: float, width: int) -> tuple[int, float]:
     return whole % width, round(frac, 6)
 
 
-def _relative(height, width, step, proxy, frac):
+def _relative(height, width, step, proxy, frac=0.0):
+    """The cached relative maps (offset, pitch, stretch) and their hard pixels."""
     key = (height, width, step, proxy, frac)
     maps = _relative_cache.get(key)
     if maps is None:
         maps = _relative_maps(height, width, step, proxy, frac)
+        maps += (_hard_pixels(maps[1], step, proxy),)
         _relative_cache.put(key, maps, sum(m.nbytes for m in maps))
     return maps
 
@@ -231,7 +300,9 @@ def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
 
     Tables for a whole-column yaw are the yaw-0 tables rolled: the fractional parts
     (map2) move with the columns and the integer x (map1) gains the shift, so a new yaw
-    costs a few integer passes rather than a trace.
+    costs a few integer passes rather than a trace. A yaw off the pixel grid gets tables
+    of its own, interpolated from the yaw-0 relative maps (a few passes over them, and a
+    trace of their hard pixels only).
     """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
@@ -241,30 +312,31 @@ def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     smap = _sampling_cache.get(key)
     if smap is not None:
         return smap
-    base_key = (height, width, step, prox, frac, 0)
-    base = _sampling_cache.get(base_key)
-    if base is None:
-        offset, src_pitch, _ = _relative(height, width, step, prox, frac)
-        base = _sampling_map(offset, src_pitch)
-        _sampling_cache.put(base_key, base, base.nbytes)
-    if roll == 0:
-        return base
-    map1 = np.roll(base.map1, roll, axis=1)
-    x = map1[..., 0]
-    x += np.int16(roll)
-    np.subtract(x, np.int16(width), out=x, where=x >= width + PAD)
-    smap = SamplingMap(map1, np.roll(base.map2, roll, axis=1), (height, width))
+    if frac or not roll:
+        smap = _sampling_map(_relative(height, width, step, prox), roll, frac, step, prox)
+    else:
+        base = warp_sampling_map(shape, 0.0, step, proxy, camera_height)
+        map1 = np.roll(base.map1, roll, axis=1)
+        x = map1[..., 0]
+        x += np.int16(roll)
+        np.subtract(x, np.int16(width), out=x, where=x >= width + PAD)
+        smap = SamplingMap(map1, np.roll(base.map2, roll, axis=1), (height, width))
     _sampling_cache.put(key, smap, smap.nbytes)
     return smap
 
 
 def source_directions(shape, yaw_deg: float, step: float, proxy: str = "sphere",
                       camera_height: float | None = None):
-    """Source (yaw, pitch) in degrees that each output pixel of a warp looks up."""
+    """Source (yaw, pitch) in degrees that each output pixel of a warp looks up.
+
+    Traced at every yaw (off the pixel grid, the warp's tables interpolate these, to about
+    0.01 px). Each fraction of a column costs a trace and a cached map, so this is for
+    checks, not for interactive use.
+    """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
     roll, frac = _split_yaw(yaw_deg, width)
-    offset, src_pitch, _ = _relative(height, width, check_step(step), prox, frac)
+    offset, src_pitch = _relative(height, width, check_step(step), prox, frac)[:2]
     out_yaw = column_yaws(width)[None, :].astype(np.float32)
     return _wrap_degrees(out_yaw + np.roll(offset, roll, axis=1)), np.roll(src_pitch, roll, axis=1)
 
@@ -283,15 +355,15 @@ def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "
     height, width = image.shape[:2]
     roll, frac = _split_yaw(yaw_deg, width)
     key = (height, width, check_step(step), Proxy.make(proxy, camera_height), frac, roll)
-    if roll and _sampling_cache.get(key) is None and key not in _seen_once:
-        # A yaw met for the first time: the yaw-0 tables applied to the rolled source
-        # (no table copied). Met again, it gets rolled tables of its own (the fastest).
+    if roll and not frac and _sampling_cache.get(key) is None and key not in _seen_once:
+        # A whole-column yaw met for the first time: the yaw-0 tables applied to the rolled
+        # source (no table copied). Met again, it gets rolled tables of its own (the fastest),
+        # as a yaw off the pixel grid does at once (it needs tables of its own anyway).
         _seen_once.add(key)
         if len(_seen_once) > 256:
             _seen_once.clear()
-        base = warp_sampling_map(image.shape, (yaw_deg % 360.0) - roll * 360.0 / width,
-                                 step, proxy, camera_height)
-        return sample_shifted(image, base, roll)
+        return sample_shifted(image, warp_sampling_map(image.shape, 0.0, step, proxy,
+                                                       camera_height), roll)
     smap = warp_sampling_map(image.shape, yaw_deg, step, proxy, camera_height)
     return sample(image, smap)
 
@@ -301,14 +373,19 @@ def stretch_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     """Per output pixel, source solid angle / output solid angle (float32, H×W).
 
     1 where the warp keeps the sampling density, < 1 where it magnifies (detail
-    is missing there), > 1 where it squeezes.
+    is missing there), > 1 where it squeezes. Off the pixel grid it is interpolated
+    like the warp's tables (to < 0.01 octave).
     """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
     step = check_step(step)
     roll, frac = _split_yaw(yaw_deg, width)
-    _, _, stretch = _relative(height, width, step, prox, frac)
-    return np.roll(stretch, roll, axis=1)
+    maps = _relative(height, width, step, prox)
+    out = np.empty_like(maps[2])
+    for r0 in range(0, height, BAND):
+        rows = slice(r0, min(r0 + BAND, height))
+        out[rows] = _rows_at(maps, rows, roll, frac, step, prox, (2,))[0]
+    return out
 
 
 def stretch_to_image(stretch: np.ndarray) -> np.ndarray:

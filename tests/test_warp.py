@@ -2,11 +2,12 @@
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from editor import equirect, synth, warp
-from editor.equirect import PanoramaFormatError
+from editor.equirect import PAD, PanoramaFormatError
 from editor.warp import Proxy, WarpParameterError
 
 
@@ -113,7 +114,6 @@ def test_ground_truth_on_the_proxy_world(proxy, height, yaw, step):
     # Exact up to bilinear sampling; the floor disk rim is a hard edge, skip a band there.
     interior = np.ones(err.shape[:2], bool)
     if height is not None:
-        import cv2
         edge = cv2.morphologyEx((truth.label == synth.FLOOR).astype(np.uint8),
                                 cv2.MORPH_GRADIENT, np.ones((5, 5), np.uint8))
         interior = edge == 0
@@ -229,6 +229,58 @@ def test_cached_and_cold_warps_are_identical():
     assert np.array_equal(warp.warp_panorama(img, 180.0, 0.4, "floor"), rolled)
     fractional = warp.warp_panorama(img, 180.7, 0.4, "floor")
     assert np.abs(fractional.astype(int) - rolled).mean() < 2
+
+
+def exact_lookup(shape, yaw, step, proxy, height, rows):
+    """Source pixel coordinates, source pitch and stretch of output `rows`, traced in float64."""
+    h, w = shape
+    d = equirect.directions(equirect.column_yaws(w)[None, :], equirect.row_pitches(h)[rows, None])
+    c = step * np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw))])
+    px, py, pz, stretch = warp.trace(d[..., 0], d[..., 1], d[..., 2], c[0], c[1],
+                                     Proxy.make(proxy, height))
+    src_yaw, src_pitch = equirect.angles(np.stack([px, py, pz], -1))
+    u, v = equirect.pixel_coords(src_yaw, src_pitch, w, h)
+    return u, v, src_pitch, stretch
+
+
+@pytest.mark.parametrize("width,proxy,height,step", [
+    (256, "sphere", None, 0.4), (256, "floor", 0.3, 0.9), (1024, "sphere", None, 0.9),
+    (1024, "floor", 0.6, 0.9), (1024, "floor", 0.3, 0.7), (4096, "floor", 0.05, 0.9)])
+def test_yaws_off_the_pixel_grid_are_exact_to_well_under_a_pixel(width, proxy, height, step):
+    """Off-grid yaws interpolate the yaw-0 maps. Against a float64 trace their tables are off
+    by their 1/32-px fixed point (≤ 0.022 px on its own) plus < 0.01 px of interpolation."""
+    shape = (width // 2, width)
+    for yaw in (37.0, 1234.5 * 360 / width):  # a dial yaw, and half a column off the grid
+        smap = warp.warp_sampling_map(shape, yaw, step, proxy, height)
+        table_u, table_v = cv2.convertMaps(smap.map1, smap.map2, cv2.CV_32FC1)
+        stretch = warp.stretch_map(shape, yaw, step, proxy, height)
+        err, octaves = [], []
+        for r0 in range(0, shape[0], 128):
+            rows = slice(r0, r0 + 128)
+            u, v, pitch, st = exact_lookup(shape, yaw, step, proxy, height, rows)
+            du = (table_u[rows] - PAD - u + width / 2) % width - width / 2
+            # In source pixels along the sphere: a column near a pole is a short step.
+            err.append(np.hypot(du * np.cos(np.radians(pitch)), table_v[rows] - PAD - v))
+            octaves.append(np.abs(np.log2(stretch[rows] / st)))
+            if height is not None:  # it jumps at the rim, where float32 and float64 may differ
+                octaves[-1] = octaves[-1][abs(pitch + math.degrees(math.asin(height))) > 1e-3]
+        err, octaves = np.concatenate(err), np.concatenate(octaves)
+        assert err.max() < 0.04 and err.mean() < 0.015, (yaw, err.max(), err.mean())
+        assert octaves.max() < 0.01, (yaw, octaves.max())  # stretch images step 1/64 octave
+
+
+def test_a_new_yaw_off_the_pixel_grid_is_not_traced(monkeypatch):
+    img = gradient_pano(128)
+    warp.clear_caches()
+    warp.warp_panorama(img, 0.0, 0.4, "floor")
+    monkeypatch.setattr(warp, "_relative_maps", lambda *args: pytest.fail("traced a map"))
+    out = warp.warp_panorama(img, 37.3, 0.4, "floor")
+    assert warp.stretch_map(img.shape, 37.3, 0.4, "floor").shape == img.shape[:2]
+    monkeypatch.undo()
+    # The pixels of sampling at the exactly traced coordinates, to rounding.
+    u, v = equirect.pixel_coords(*warp.source_directions(img.shape, 37.3, 0.4, "floor"),
+                                 img.shape[1], img.shape[0])
+    assert np.abs(out.astype(int) - equirect.sample_float(img, u, v)).max() <= 1
 
 
 def test_perspective_view_matches_direction_lookup():
