@@ -143,6 +143,18 @@ def sample_shifted(image: np.ndarray, smap: SamplingMap, shift: int,
     return out
 
 
+def sample_bands(image: np.ndarray, bands, shift: int = 0,
+                 interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+    """`sample` with tables made band by band, so that none is ever held whole: `bands`
+    yields (rows, map1, map2), and the columns of each band land `shift` to the right."""
+    padded = pad_for_sampling(image)
+    out = np.empty_like(image)
+    for rows, map1, map2 in bands:
+        part = cv2.remap(padded, map1, map2, interpolation, borderMode=cv2.BORDER_REPLICATE)
+        out[rows] = np.roll(part.reshape(out[rows].shape), shift, axis=1)
+    return out
+
+
 def sample_float(image: np.ndarray, u: np.ndarray, v: np.ndarray,
                  interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """Sample with float coordinate maps (for one-off views that are not cached)."""

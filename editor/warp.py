@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
-                       sample_shifted)
+                       sample_bands, sample_shifted)
 from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
 
 PROXIES = ("sphere", "floor")
@@ -180,48 +180,41 @@ def _hard_pixels(src_pitch, step: float, proxy: Proxy):
     return np.flatnonzero(hard)
 
 
-def _rows_at(maps, rows: slice, roll: int, frac: float, step: float, proxy: Proxy,
-             wanted=(0, 1)):
-    """`rows` of the relative maps `wanted` (0 offset, 1 pitch, 2 stretch) at a yaw of
-    roll + frac columns: output column x is at column x - roll - frac of the yaw-0 maps.
-
-    Linear interpolation between the two columns around it, but the hard pixels (maps[3])
-    are traced; offsets need no unwrapping, they jump by 360° only across the traced seam.
+def _rows_at(maps, rows: slice, frac: float, step: float, proxy: Proxy, wanted=(0, 1)):
+    """`rows` of the relative maps `wanted` (0 offset, 1 pitch, 2 stretch), each column x
+    taken at x - frac: interpolated linearly from column x - 1, but the hard pixels
+    (maps[3]) are traced. Offsets need no unwrapping: they jump by 360° only across the
+    traced seam.
     """
-    out = []
-    for i in wanted:
-        a = maps[i][rows]
-        here = np.roll(a, roll, axis=1) if roll else a
-        if frac:
-            before = np.roll(a, roll + 1, axis=1)
-            before -= here
-            before *= np.float32(frac)
-            here = before + here
-        out.append(here)
+    out = [maps[i][rows] for i in wanted]
     if not frac:
         return out
+    for k, a in enumerate(out):
+        before = np.roll(a, 1, axis=1)
+        before -= a
+        before *= np.float32(frac)
+        out[k] = before + a
     height, width = maps[0].shape
     lo, hi = np.searchsorted(maps[3], (rows.start * width, rows.stop * width))
     r, c = np.divmod(maps[3][lo:hi], width)
     exact = _trace_relative(row_pitches(height)[r], column_yaws(width, frac)[c], step, proxy)
     for o, i in zip(out, wanted):
-        o[r - rows.start, (c + roll) % width] = exact[i]
+        o[r - rows.start, c] = exact[i]
     return out
 
 
-def _sampling_map(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
-                  proxy: Proxy | None = None) -> SamplingMap:
-    """Fixed-point remap tables of the relative maps at a yaw of roll + frac columns."""
+def _table_bands(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
+                 proxy: Proxy | None = None):
+    """Fixed-point remap tables of the relative maps at a yaw of roll + frac columns, as
+    (rows, map1, map2) bands in the maps' column order: output column x is column x - roll."""
     height, width = maps[0].shape
-    map1 = np.empty((height, width, 2), np.int16)
-    map2 = np.empty((height, width), np.uint16)
-    columns = np.arange(width, dtype=np.float32)[None, :]
+    columns = ((np.arange(width) + roll) % width).astype(np.float32)[None, :]
     px_per_deg = np.float32(width / 360.0)
     rows_per_deg = np.float32(height / 180.0)
     w = np.float32(width)
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        off, pit = _rows_at(maps, rows, roll, frac, step, proxy)
+        off, pit = _rows_at(maps, rows, frac, step, proxy)
         u = off * px_per_deg  # in place from here on: fewer passes over the band
         u += columns
         np.add(u, w, out=u, where=u < 0)
@@ -230,7 +223,17 @@ def _sampling_map(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
         v = np.float32(90.0) - pit
         v *= rows_per_deg
         v += np.float32(PAD - 0.5)
-        map1[rows], map2[rows] = cv2.convertMaps(u, v, cv2.CV_16SC2)
+        yield (rows, *cv2.convertMaps(u, v, cv2.CV_16SC2))
+
+
+def _sampling_map(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
+                  proxy: Proxy | None = None) -> SamplingMap:
+    """Whole fixed-point remap tables of the relative maps at a yaw of roll + frac columns."""
+    height, width = maps[0].shape
+    map1 = np.empty((height, width, 2), np.int16)
+    map2 = np.empty((height, width), np.uint16)
+    for rows, m1, m2 in _table_bands(maps, roll, frac, step, proxy):
+        map1[rows], map2[rows] = np.roll(m1, roll, axis=1), np.roll(m2, roll, axis=1)
     return SamplingMap(map1, map2, (height, width))
 
 
@@ -353,15 +356,19 @@ def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "
         Proxy.make(proxy, camera_height)
         return image.copy()
     height, width = image.shape[:2]
+    prox, step = Proxy.make(proxy, camera_height), check_step(step)
     roll, frac = _split_yaw(yaw_deg, width)
-    key = (height, width, check_step(step), Proxy.make(proxy, camera_height), frac, roll)
-    if roll and not frac and _sampling_cache.get(key) is None and key not in _seen_once:
-        # A whole-column yaw met for the first time: the yaw-0 tables applied to the rolled
-        # source (no table copied). Met again, it gets rolled tables of its own (the fastest),
-        # as a yaw off the pixel grid does at once (it needs tables of its own anyway).
+    key = (height, width, step, prox, frac, roll)
+    if (roll or frac) and _sampling_cache.get(key) is None and key not in _seen_once:
+        # A yaw met for the first time gets no tables of its own (met again, it does: the
+        # fastest). On the pixel grid: the yaw-0 tables applied to the rolled source. Off
+        # it: tables interpolated from the yaw-0 maps, made and used band by band.
         _seen_once.add(key)
         if len(_seen_once) > 256:
             _seen_once.clear()
+        if frac:
+            return sample_bands(image, _table_bands(_relative(height, width, step, prox), roll,
+                                                    frac, step, prox), roll)
         return sample_shifted(image, warp_sampling_map(image.shape, 0.0, step, proxy,
                                                        camera_height), roll)
     smap = warp_sampling_map(image.shape, yaw_deg, step, proxy, camera_height)
@@ -384,7 +391,7 @@ def stretch_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     out = np.empty_like(maps[2])
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        out[rows] = _rows_at(maps, rows, roll, frac, step, prox, (2,))[0]
+        out[rows] = np.roll(_rows_at(maps, rows, frac, step, prox, (2,))[0], roll, axis=1)
     return out
 
 

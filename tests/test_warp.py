@@ -274,7 +274,8 @@ def test_a_new_yaw_off_the_pixel_grid_is_not_traced(monkeypatch):
     warp.clear_caches()
     warp.warp_panorama(img, 0.0, 0.4, "floor")
     monkeypatch.setattr(warp, "_relative_maps", lambda *args: pytest.fail("traced a map"))
-    out = warp.warp_panorama(img, 37.3, 0.4, "floor")
+    out = warp.warp_panorama(img, 37.3, 0.4, "floor")  # met first: tables made band by band
+    assert np.array_equal(warp.warp_panorama(img, 37.3, 0.4, "floor"), out)  # kept whole
     assert warp.stretch_map(img.shape, 37.3, 0.4, "floor").shape == img.shape[:2]
     monkeypatch.undo()
     # The pixels of sampling at the exactly traced coordinates, to rounding.
