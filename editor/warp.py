@@ -180,26 +180,33 @@ def _hard_pixels(src_pitch, step: float, proxy: Proxy):
     return np.flatnonzero(hard)
 
 
-def _rows_at(maps, rows: slice, frac: float, step: float, proxy: Proxy, wanted=(0, 1)):
+def _hard_traced(maps, frac: float, step: float, proxy: Proxy):
+    """The hard pixels of `maps`: rows, columns, and the relative maps traced at x - frac."""
+    height, width = maps[0].shape
+    r, c = np.divmod(maps[3], width)
+    return r, c, _trace_relative(row_pitches(height)[r], column_yaws(width, frac)[c], step, proxy)
+
+
+def _rows_at(maps, rows: slice, frac: float, hard, wanted=(0, 1)):
     """`rows` of the relative maps `wanted` (0 offset, 1 pitch, 2 stretch), each column x
-    taken at x - frac: interpolated linearly from column x - 1, but the hard pixels
-    (maps[3]) are traced. Offsets need no unwrapping: they jump by 360° only across the
-    traced seam.
+    taken at x - frac: interpolated linearly from column x - 1, but the `hard` pixels
+    (_hard_traced) are traced. Offsets need no unwrapping: they jump by 360° only across
+    the traced seam.
     """
     out = [maps[i][rows] for i in wanted]
     if not frac:
         return out
     for k, a in enumerate(out):
-        before = np.roll(a, 1, axis=1)
-        before -= a
-        before *= np.float32(frac)
-        out[k] = before + a
-    height, width = maps[0].shape
-    lo, hi = np.searchsorted(maps[3], (rows.start * width, rows.stop * width))
-    r, c = np.divmod(maps[3][lo:hi], width)
-    exact = _trace_relative(row_pitches(height)[r], column_yaws(width, frac)[c], step, proxy)
+        d = np.empty_like(a)  # a[x - 1] - a[x], columns wrapping around
+        np.subtract(a[:, :-1], a[:, 1:], out=d[:, 1:])
+        np.subtract(a[:, -1:], a[:, :1], out=d[:, :1])
+        d *= np.float32(frac)
+        d += a
+        out[k] = d
+    r, c, exact = hard
+    lo, hi = np.searchsorted(r, (rows.start, rows.stop))
     for o, i in zip(out, wanted):
-        o[r - rows.start, c] = exact[i]
+        o[r[lo:hi] - rows.start, c[lo:hi]] = exact[i][lo:hi]
     return out
 
 
@@ -212,9 +219,10 @@ def _table_bands(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
     px_per_deg = np.float32(width / 360.0)
     rows_per_deg = np.float32(height / 180.0)
     w = np.float32(width)
+    hard = _hard_traced(maps, frac, step, proxy) if frac else None
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        off, pit = _rows_at(maps, rows, frac, step, proxy)
+        off, pit = _rows_at(maps, rows, frac, hard)
         u = off * px_per_deg  # in place from here on: fewer passes over the band
         u += columns
         np.add(u, w, out=u, where=u < 0)
@@ -389,9 +397,10 @@ def stretch_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     roll, frac = _split_yaw(yaw_deg, width)
     maps = _relative(height, width, step, prox)
     out = np.empty_like(maps[2])
+    hard = _hard_traced(maps, frac, step, prox) if frac else None
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        out[rows] = np.roll(_rows_at(maps, rows, frac, step, prox, (2,))[0], roll, axis=1)
+        out[rows] = np.roll(_rows_at(maps, rows, frac, hard, (2,))[0], roll, axis=1)
     return out
 
 
