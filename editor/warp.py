@@ -6,11 +6,14 @@ the unit sphere cut by a flat floor at z = −camera_height. For each output
 pixel we cast the ray from the new viewpoint, intersect the proxy exactly and
 look up the old panorama in the direction of the hit point.
 
-Speed comes from structure, not approximation: the geometry depends on yaw
-only through the angle relative to the motion, so one map per (size, step,
-proxy) serves every yaw that is a whole number of pixel columns (a roll), the
-map is mirror-symmetric about the direction of motion (half is computed), and
-sampling is OpenCV's fixed-point ``remap``.
+Speed comes from structure: the geometry depends on yaw only through the
+angle relative to the motion, so one traced map per (size, step, proxy) serves
+every yaw. A whole number of pixel columns is a roll; the fraction of a column
+left is a linear interpolation between neighbouring columns, about 0.01 px off
+the exact trace at most (the few pixels where it would be worse are traced; see
+_hard_pixels and tests/test_warp.py). The map is mirror-symmetric about the
+direction of motion (half is traced), and sampling is OpenCV's fixed-point
+``remap``.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import cv2
 import numpy as np
 
 from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
-                       sample_shifted)
+                       sample_bands, sample_shifted)
 from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
 
 PROXIES = ("sphere", "floor")
@@ -102,32 +105,36 @@ def _wrap_degrees(a):
     return np.where(a < -180.0, a + np.float32(360.0), a)
 
 
+def _trace_relative(pitch, yaw, step: float, proxy: Proxy):
+    """Source yaw offset and pitch (degrees) and stretch, in float32, of the output
+    directions at `pitch` and `yaw` (degrees, broadcast) relative to a motion along yaw 0."""
+    p, y = np.radians(pitch).astype(np.float32), np.radians(yaw).astype(np.float32)
+    cp = np.cos(p)
+    px, py, pz, st = trace(cp * np.cos(y), cp * np.sin(y), np.sin(p), np.float32(step),
+                           np.float32(0.0), proxy)
+    off = _wrap_degrees(np.degrees(np.arctan2(py, px)) - np.asarray(yaw, np.float32))
+    return off, np.degrees(np.arctan2(pz, np.hypot(px, py))), st
+
+
 def _relative_maps(height: int, width: int, step: float, proxy: Proxy, shift: float):
     """Source yaw offset (degrees), source pitch and stretch for motion along yaw 0.
 
     Columns are at yaw (x + 0.5 - shift)·Δ - 180. With shift 0 the columns are
     symmetric about yaw 0 and only the eastern half is traced.
     """
-    pitches = np.radians(row_pitches(height)).astype(np.float32)[:, None]
+    pitches = row_pitches(height)[:, None]
     yaws = column_yaws(width, shift)
     symmetric = shift == 0.0 and width % 2 == 0
     half = width // 2
     if symmetric:
         yaws = yaws[half:]
-    yaw_deg = yaws.astype(np.float32)[None, :]
-    yaw = np.radians(yaws).astype(np.float32)[None, :]
-    cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
-    cx, cy = np.float32(step), np.float32(0.0)
+    yaws = yaws[None, :]
     offset = np.empty((height, width), np.float32)
     src_pitch = np.empty((height, width), np.float32)
     stretch = np.empty((height, width), np.float32)
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        cp, sp = np.cos(pitches[rows]), np.sin(pitches[rows])
-        dz = np.broadcast_to(sp, (sp.shape[0], yaw.shape[1]))
-        px, py, pz, st = trace(cp * cos_yaw, cp * sin_yaw, dz, cx, cy, proxy)
-        off = _wrap_degrees(np.degrees(np.arctan2(py, px)) - yaw_deg)
-        pit = np.degrees(np.arctan2(pz, np.hypot(px, py)))
+        off, pit, st = _trace_relative(pitches[rows], yaws, step, proxy)
         if symmetric:
             offset[rows, half:] = off
             offset[rows, :half] = -off[:, ::-1]
@@ -140,23 +147,101 @@ def _relative_maps(height: int, width: int, step: float, proxy: Proxy, shift: fl
     return offset, src_pitch, stretch
 
 
-def _sampling_map(offset, src_pitch) -> SamplingMap:
-    """Fixed-point remap tables of the relative maps (motion along yaw 0)."""
-    height, width = offset.shape
-    map1 = np.empty((height, width, 2), np.int16)
-    map2 = np.empty((height, width), np.uint16)
-    columns = np.arange(width, dtype=np.float32)[None, :]
+POLE_BOX = 10  # half-size (px) of the box traced around the old zenith and nadir, per unit of
+# magnification there: the interpolation error falls as magnification / distance, to < 0.01 px
+
+
+def _hard_pixels(src_pitch, step: float, proxy: Proxy):
+    """Flat indices of the pixels that yaws off the pixel grid trace instead of interpolating.
+
+    Column 0, whose column before is across the seam of the yaw-0 maps (straight behind):
+    in the rows that see past the old viewpoint's poles, yaw offsets wrap by 360° there.
+    Around the rays to the old zenith and nadir (straight behind too), where the source yaw
+    turns on the spot. And where the floor's rim (a kink in the geometry, a jump in the
+    stretch) passes between a column and the one before.
+    """
+    height, width = src_pitch.shape
+    hard = np.zeros((height, width), bool)
+    hard[:, 0] = True
+    for z in (1.0, -1.0 if proxy.kind == "sphere" else -proxy.camera_height):
+        # The point (0, 0, z) is seen at pitch atan2(z, step), from hypot(step, z) away and
+        # obliquely: it is magnified hypot(step, z) / |z| across the line of sight.
+        size = math.ceil(POLE_BOX * math.hypot(step, z) / abs(z))
+        row = round((90.0 - math.degrees(math.atan2(z, step))) * height / 180.0)
+        hard[max(0, row - size):row + size + 1, np.arange(-size, size + 1) % width] = True
+    if proxy.kind == "floor":
+        # Floor hits are below the rim's pitch, sphere hits above (at it, either: rounding).
+        lo, hi = (np.float32(-math.degrees(math.asin(proxy.camera_height)) + d)
+                  for d in (-1e-3, 1e-3))
+        rows = np.flatnonzero((src_pitch.min(axis=1) < hi) & (src_pitch.max(axis=1) > lo))
+        floor, wall = src_pitch[rows] < lo, src_pitch[rows] > hi
+        hard[rows] |= ~(floor & np.roll(floor, 1, axis=1) | wall & np.roll(wall, 1, axis=1))
+        hard[:, width // 2] = True  # rows straight ahead can touch the rim between two columns
+    return np.flatnonzero(hard)
+
+
+def _hard_traced(maps, frac: float, step: float, proxy: Proxy):
+    """The hard pixels of `maps`: rows, columns, and the relative maps traced at x - frac."""
+    height, width = maps[0].shape
+    r, c = np.divmod(maps[3], width)
+    return r, c, _trace_relative(row_pitches(height)[r], column_yaws(width, frac)[c], step, proxy)
+
+
+def _rows_at(maps, rows: slice, frac: float, hard, wanted=(0, 1)):
+    """`rows` of the relative maps `wanted` (0 offset, 1 pitch, 2 stretch), each column x
+    taken at x - frac: interpolated linearly from column x - 1, but the `hard` pixels
+    (_hard_traced) are traced. Offsets need no unwrapping: they jump by 360° only across
+    the traced seam.
+    """
+    out = [maps[i][rows] for i in wanted]
+    if not frac:
+        return out
+    for k, a in enumerate(out):
+        d = np.empty_like(a)  # a[x - 1] - a[x], columns wrapping around
+        np.subtract(a[:, :-1], a[:, 1:], out=d[:, 1:])
+        np.subtract(a[:, -1:], a[:, :1], out=d[:, :1])
+        d *= np.float32(frac)
+        d += a
+        out[k] = d
+    r, c, exact = hard
+    lo, hi = np.searchsorted(r, (rows.start, rows.stop))
+    for o, i in zip(out, wanted):
+        o[r[lo:hi] - rows.start, c[lo:hi]] = exact[i][lo:hi]
+    return out
+
+
+def _table_bands(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
+                 proxy: Proxy | None = None):
+    """Fixed-point remap tables of the relative maps at a yaw of roll + frac columns, as
+    (rows, map1, map2) bands in the maps' column order: output column x is column x - roll."""
+    height, width = maps[0].shape
+    columns = ((np.arange(width) + roll) % width).astype(np.float32)[None, :]
     px_per_deg = np.float32(width / 360.0)
     rows_per_deg = np.float32(height / 180.0)
     w = np.float32(width)
+    hard = _hard_traced(maps, frac, step, proxy) if frac else None
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
-        u = columns + offset[rows] * px_per_deg
-        u = np.where(u < 0, u + w, u)
-        u = np.where(u >= w, u - w, u) + np.float32(PAD)
-        v = (np.float32(90.0) - src_pitch[rows]) * rows_per_deg \
-            + np.float32(PAD - 0.5)
-        map1[rows], map2[rows] = cv2.convertMaps(u, v, cv2.CV_16SC2)
+        off, pit = _rows_at(maps, rows, frac, hard)
+        u = off * px_per_deg  # in place from here on: fewer passes over the band
+        u += columns
+        np.add(u, w, out=u, where=u < 0)
+        np.subtract(u, w, out=u, where=u >= w)
+        u += np.float32(PAD)
+        v = np.float32(90.0) - pit
+        v *= rows_per_deg
+        v += np.float32(PAD - 0.5)
+        yield (rows, *cv2.convertMaps(u, v, cv2.CV_16SC2))
+
+
+def _sampling_map(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
+                  proxy: Proxy | None = None) -> SamplingMap:
+    """Whole fixed-point remap tables of the relative maps at a yaw of roll + frac columns."""
+    height, width = maps[0].shape
+    map1 = np.empty((height, width, 2), np.int16)
+    map2 = np.empty((height, width), np.uint16)
+    for rows, m1, m2 in _table_bands(maps, roll, frac, step, proxy):
+        map1[rows], map2[rows] = np.roll(m1, roll, axis=1), np.roll(m2, roll, axis=1)
     return SamplingMap(map1, map2, (height, width))
 
 
@@ -209,11 +294,13 @@ def _split_yaw(yaw_deg: float, width: int) -> tuple[int, float]:
     return whole % width, round(frac, 6)
 
 
-def _relative(height, width, step, proxy, frac):
+def _relative(height, width, step, proxy, frac=0.0):
+    """The cached relative maps (offset, pitch, stretch) and their hard pixels."""
     key = (height, width, step, proxy, frac)
     maps = _relative_cache.get(key)
     if maps is None:
         maps = _relative_maps(height, width, step, proxy, frac)
+        maps += (_hard_pixels(maps[1], step, proxy),)
         _relative_cache.put(key, maps, sum(m.nbytes for m in maps))
     return maps
 
@@ -224,7 +311,9 @@ def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
 
     Tables for a whole-column yaw are the yaw-0 tables rolled: the fractional parts
     (map2) move with the columns and the integer x (map1) gains the shift, so a new yaw
-    costs a few integer passes rather than a trace.
+    costs a few integer passes rather than a trace. A yaw off the pixel grid gets tables
+    of its own, interpolated from the yaw-0 relative maps (a few passes over them, and a
+    trace of their hard pixels only).
     """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
@@ -234,30 +323,31 @@ def warp_sampling_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     smap = _sampling_cache.get(key)
     if smap is not None:
         return smap
-    base_key = (height, width, step, prox, frac, 0)
-    base = _sampling_cache.get(base_key)
-    if base is None:
-        offset, src_pitch, _ = _relative(height, width, step, prox, frac)
-        base = _sampling_map(offset, src_pitch)
-        _sampling_cache.put(base_key, base, base.nbytes)
-    if roll == 0:
-        return base
-    map1 = np.roll(base.map1, roll, axis=1)
-    x = map1[..., 0]
-    x += np.int16(roll)
-    np.subtract(x, np.int16(width), out=x, where=x >= width + PAD)
-    smap = SamplingMap(map1, np.roll(base.map2, roll, axis=1), (height, width))
+    if frac or not roll:
+        smap = _sampling_map(_relative(height, width, step, prox), roll, frac, step, prox)
+    else:
+        base = warp_sampling_map(shape, 0.0, step, proxy, camera_height)
+        map1 = np.roll(base.map1, roll, axis=1)
+        x = map1[..., 0]
+        x += np.int16(roll)
+        np.subtract(x, np.int16(width), out=x, where=x >= width + PAD)
+        smap = SamplingMap(map1, np.roll(base.map2, roll, axis=1), (height, width))
     _sampling_cache.put(key, smap, smap.nbytes)
     return smap
 
 
 def source_directions(shape, yaw_deg: float, step: float, proxy: str = "sphere",
                       camera_height: float | None = None):
-    """Source (yaw, pitch) in degrees that each output pixel of a warp looks up."""
+    """Source (yaw, pitch) in degrees that each output pixel of a warp looks up.
+
+    Traced at every yaw (off the pixel grid, the warp's tables interpolate these, to about
+    0.01 px). Each fraction of a column costs a trace and a cached map, so this is for
+    checks, not for interactive use.
+    """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
     roll, frac = _split_yaw(yaw_deg, width)
-    offset, src_pitch, _ = _relative(height, width, check_step(step), prox, frac)
+    offset, src_pitch = _relative(height, width, check_step(step), prox, frac)[:2]
     out_yaw = column_yaws(width)[None, :].astype(np.float32)
     return _wrap_degrees(out_yaw + np.roll(offset, roll, axis=1)), np.roll(src_pitch, roll, axis=1)
 
@@ -274,17 +364,21 @@ def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "
         Proxy.make(proxy, camera_height)
         return image.copy()
     height, width = image.shape[:2]
+    prox, step = Proxy.make(proxy, camera_height), check_step(step)
     roll, frac = _split_yaw(yaw_deg, width)
-    key = (height, width, check_step(step), Proxy.make(proxy, camera_height), frac, roll)
-    if roll and _sampling_cache.get(key) is None and key not in _seen_once:
-        # A yaw met for the first time: the yaw-0 tables applied to the rolled source
-        # (no table copied). Met again, it gets rolled tables of its own (the fastest).
+    key = (height, width, step, prox, frac, roll)
+    if (roll or frac) and _sampling_cache.get(key) is None and key not in _seen_once:
+        # A yaw met for the first time gets no tables of its own (met again, it does: the
+        # fastest). On the pixel grid: the yaw-0 tables applied to the rolled source. Off
+        # it: tables interpolated from the yaw-0 maps, made and used band by band.
         _seen_once.add(key)
         if len(_seen_once) > 256:
             _seen_once.clear()
-        base = warp_sampling_map(image.shape, (yaw_deg % 360.0) - roll * 360.0 / width,
-                                 step, proxy, camera_height)
-        return sample_shifted(image, base, roll)
+        if frac:
+            return sample_bands(image, _table_bands(_relative(height, width, step, prox), roll,
+                                                    frac, step, prox), roll)
+        return sample_shifted(image, warp_sampling_map(image.shape, 0.0, step, proxy,
+                                                       camera_height), roll)
     smap = warp_sampling_map(image.shape, yaw_deg, step, proxy, camera_height)
     return sample(image, smap)
 
@@ -294,14 +388,20 @@ def stretch_map(shape, yaw_deg: float, step: float, proxy: str = "sphere",
     """Per output pixel, source solid angle / output solid angle (float32, H×W).
 
     1 where the warp keeps the sampling density, < 1 where it magnifies (detail
-    is missing there), > 1 where it squeezes.
+    is missing there), > 1 where it squeezes. Off the pixel grid it is interpolated
+    like the warp's tables (to < 0.01 octave).
     """
     height, width = shape[:2]
     prox = Proxy.make(proxy, camera_height)
     step = check_step(step)
     roll, frac = _split_yaw(yaw_deg, width)
-    _, _, stretch = _relative(height, width, step, prox, frac)
-    return np.roll(stretch, roll, axis=1)
+    maps = _relative(height, width, step, prox)
+    out = np.empty_like(maps[2])
+    hard = _hard_traced(maps, frac, step, prox) if frac else None
+    for r0 in range(0, height, BAND):
+        rows = slice(r0, min(r0 + BAND, height))
+        out[rows] = np.roll(_rows_at(maps, rows, frac, hard, (2,))[0], roll, axis=1)
+    return out
 
 
 def stretch_to_image(stretch: np.ndarray) -> np.ndarray:
