@@ -163,7 +163,8 @@ def _hard_pixels(src_pitch, step: float, proxy: Proxy):
     height, width = src_pitch.shape
     hard = np.zeros((height, width), bool)
     hard[:, 0] = True
-    for z in (1.0, -1.0 if proxy.kind == "sphere" else -proxy.camera_height):
+    floor_h = float(proxy.camera_height or 0.0)  # set for every floor proxy
+    for z in (1.0, -1.0 if proxy.kind == "sphere" else -floor_h):
         # The point (0, 0, z) is seen at pitch atan2(z, step), from hypot(step, z) away and
         # obliquely: it is magnified hypot(step, z) / |z| across the line of sight.
         size = math.ceil(POLE_BOX * math.hypot(step, z) / abs(z))
@@ -171,7 +172,7 @@ def _hard_pixels(src_pitch, step: float, proxy: Proxy):
         hard[max(0, row - size):row + size + 1, np.arange(-size, size + 1) % width] = True
     if proxy.kind == "floor":
         # Floor hits are below the rim's pitch, sphere hits above (at it, either: rounding).
-        lo, hi = (np.float32(-math.degrees(math.asin(proxy.camera_height)) + d)
+        lo, hi = (np.float32(-math.degrees(math.asin(floor_h)) + d)
                   for d in (-1e-3, 1e-3))
         rows = np.flatnonzero((src_pitch.min(axis=1) < hi) & (src_pitch.max(axis=1) > lo))
         floor, wall = src_pitch[rows] < lo, src_pitch[rows] > hi
@@ -211,7 +212,7 @@ def _rows_at(maps, rows: slice, frac: float, hard, wanted=(0, 1)):
 
 
 def _table_bands(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
-                 proxy: Proxy | None = None):
+                 proxy: Proxy | None = None):  # None: the sphere
     """Fixed-point remap tables of the relative maps at a yaw of roll + frac columns, as
     (rows, map1, map2) bands in the maps' column order: output column x is column x - roll."""
     height, width = maps[0].shape
@@ -219,7 +220,7 @@ def _table_bands(maps, roll: int = 0, frac: float = 0.0, step: float = 0.0,
     px_per_deg = np.float32(width / 360.0)
     rows_per_deg = np.float32(height / 180.0)
     w = np.float32(width)
-    hard = _hard_traced(maps, frac, step, proxy) if frac else None
+    hard = _hard_traced(maps, frac, step, proxy or Proxy.make()) if frac else None
     for r0 in range(0, height, BAND):
         rows = slice(r0, min(r0 + BAND, height))
         off, pit = _rows_at(maps, rows, frac, hard)

@@ -1,0 +1,70 @@
+"""The depth warp (mesh, z-buffer, holes) against a naive numpy z-buffer splat, same run.
+
+The splat projects every source pixel to its nearest output pixel and keeps the nearest
+(np.minimum.at), which is the cheapest forward warp there is and leaves cracks wherever the
+move magnifies; the mesh warp covers those and marks only true disocclusions. Also the
+quality of both against the demo world rendered at the new viewpoint. Run:
+
+    python benchmarks/bench_depth.py [--width 2048] [--step 0.4] [--yaw 30]
+"""
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine, timeit  # noqa: E402
+from editor import synth  # noqa: E402
+from editor.depth_warp import _project, depth_warp  # noqa: E402
+
+
+def naive_splat(image, depth, yaw, step):
+    h, w = depth.shape
+    u, v, key = _project(depth, yaw, step)
+    px = np.rint(u).astype(np.int64) % w
+    py = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+    pix = (py * w + px).ravel()
+    zbuf = np.full(h * w, np.inf)
+    z = key.ravel()
+    np.minimum.at(zbuf, pix, z)
+    win = z <= zbuf[pix]
+    out = np.zeros((h * w, 3), np.uint8)
+    out[pix[win]] = image.reshape(-1, 3)[win]
+    covered = np.isfinite(zbuf)
+    return out.reshape(h, w, 3), ~covered.reshape(h, w)
+
+
+def psnr(a, b, mask):
+    mse = ((a.astype(float) - b.astype(float))[mask] ** 2).mean()
+    return 10 * math.log10(255 ** 2 / mse)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--width", type=int, default=2048)
+    ap.add_argument("--step", type=float, default=0.4)
+    ap.add_argument("--yaw", type=float, default=30.0)
+    args = ap.parse_args()
+    src = synth.render_demo(0.0, 0.0, args.width)
+    a = math.radians(args.yaw)
+    truth = synth.render_demo(args.step * math.cos(a), args.step * math.sin(a), args.width)
+    t_splat = timeit(lambda: naive_splat(src.image, src.depth, args.yaw, args.step))[0]
+    t_mesh = timeit(lambda: depth_warp(src.image, src.depth, args.yaw, args.step))[0]
+    splat, splat_holes = naive_splat(src.image, src.depth, args.yaw, args.step)
+    mesh = depth_warp(src.image, src.depth, args.yaw, args.step)
+    print(f"depth warp, demo world {args.width}×{args.width // 2}, step {args.step} towards "
+          f"{args.yaw:g}° — {machine()}")
+    print(f"  naive z-buffer splat   {t_splat * 1000:7.0f} ms   1.00×   uncovered "
+          f"{splat_holes.mean() * 100:5.2f} %   PSNR where covered "
+          f"{psnr(splat, truth.image, ~splat_holes):.1f} dB")
+    print(f"  mesh warp (this)       {t_mesh * 1000:7.0f} ms   {t_mesh / t_splat:.2f}×   holes "
+          f"{mesh.holes.mean() * 100:5.2f} %   PSNR outside holes "
+          f"{psnr(mesh.image, truth.image, ~mesh.holes):.1f} dB")
+
+
+if __name__ == "__main__":
+    main()
