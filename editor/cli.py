@@ -513,6 +513,7 @@ def world_info(world) -> dict:
             "proxy": lin.proxy, "camera_height": lin.camera_height, "backend": lin.backend,
             "settings": lin.settings, "seed": lin.seed, "seconds": lin.seconds,
             "source": lin.source, "has_distorted": s.distorted is not None,
+            "depth": (s.depth_origin or "exact") if s.depth is not None else None,
         })
     links = [{"from": l.source, "to": l.target, "yaw": l.yaw, "distance": l.distance}
              for l in world.links.values()]

@@ -28,11 +28,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import images
+from . import depth, images
 from .world_lock import LockFileError, LockHeld, WorldLock, lock_timeout
 from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World, check_scene_id
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 APPLICATION_ID = 0x556E526C  # "UnRl" in the SQLite header, so `file` and we can tell
 SCHEMA_V1 = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -48,9 +48,11 @@ CREATE TABLE links (
     source TEXT NOT NULL, target TEXT NOT NULL, yaw REAL NOT NULL, distance REAL NOT NULL,
     PRIMARY KEY (source, target));
 """
-# Each entry upgrades a file from version k to k + 1 inside the saving transaction;
-# version 1 is the first, so there is nothing to upgrade yet.
-MIGRATIONS: dict[int, list[str]] = {}
+# Each entry upgrades a file from version k to k + 1 inside the saving transaction (new
+# files are made as version 1 and upgraded the same way, so the path is always exercised).
+MIGRATIONS: dict[int, list[str]] = {
+    1: ["ALTER TABLE scenes ADD COLUMN depth_origin TEXT"],   # 2: per-scene depth
+}
 MAX_TEXT = 1 << 20
 PANORAMA_QUALITY = 95  # JPEG quality of generated panoramas in a world file
 MAX_CELL = 100_000  # grid cells beyond this are damage, not a world
@@ -90,6 +92,7 @@ class SceneRecord:
     cell: tuple[int, int] | None
     size: tuple[int, int]
     lineage: Lineage
+    depth_origin: str | None = None
 
 
 def _strict_json(text: str):
@@ -273,7 +276,7 @@ class Document:
                                  f"this version reads up to {SCHEMA_VERSION})")
         if version < 1:
             raise WorldFileError(self.path, f"unknown file format version {version}")
-        readers = {1: self._read_v1}
+        readers = {1: lambda: self._read_rows(False), 2: lambda: self._read_rows(True)}
         meta, scenes, links = readers[version]()
         self._schema_version = version
         height = _finite(float(meta.get("camera_height", 0.3)), "camera height")
@@ -283,9 +286,10 @@ class Document:
                       _text(meta.get("prompt", ""), "prompt"), height)
         world.lossless = meta.get("lossless") == "1"
         for rec in scenes:
-            scene = Scene(rec.id, rec.title, rec.position, rec.cell, rec.prompt, rec.lineage)
+            scene = Scene(rec.id, rec.title, rec.position, rec.cell, rec.prompt, rec.lineage,
+                          depth_origin=rec.depth_origin)
             for kind, fmt, w, h in self._image_index(rec.id):
-                shape = (h, w) if kind == "stretch" else (h, w, 3)
+                shape = (h, w) if kind in ("stretch", "depth") else (h, w, 3)
                 setattr(scene, kind, self._lazy_ref(rec.id, kind, shape))
             world.scenes[rec.id] = scene
         for source, target, yaw, distance in links:
@@ -300,15 +304,18 @@ class Document:
     def _has_tables(self) -> bool:
         return bool(self._conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0])
 
-    def _read_v1(self):
+    def _read_rows(self, with_depth: bool):
+        """Meta, scene records and links of a version 1 (no depth) or 2 file."""
         conn = self._conn
         meta = {}
         for key, value in conn.execute("SELECT key, value FROM meta"):
             meta[_text(key, "meta key")] = _text(value, f"meta {key}")
-        scenes, cells = [], {}
-        rows = conn.execute("SELECT id, title, prompt, x, y, col, row, width, height, lineage "
-                            "FROM scenes ORDER BY ord")
-        for sid, title, prompt, x, y, col, row, w, h, lineage in rows:
+        scenes: list[SceneRecord] = []
+        cells: dict[tuple[int, int], str] = {}
+        rows = conn.execute("SELECT id, title, prompt, x, y, col, row, width, height, lineage, "
+                            + ("depth_origin" if with_depth else "NULL") +
+                            " FROM scenes ORDER BY ord")
+        for sid, title, prompt, x, y, col, row, w, h, lineage, origin in rows:
             sid = check_scene_id(_text(sid, "scene id"))
             cell = None
             if col is not None and row is not None:
@@ -317,10 +324,13 @@ class Document:
                 raise ValueError(f"scenes {cells[cell]} and {sid} are both in cell {cell}")
             if cell is not None:
                 cells[cell] = sid
+            if origin is not None and origin not in depth.ORIGINS:
+                raise ValueError(f"scene {sid}: depth origin {origin!r} is not one of "
+                                 f"{', '.join(depth.ORIGINS)}")
             scenes.append(SceneRecord(sid, _text(title, "title"), _text(prompt, "prompt"),
                                       (_finite(x, "x"), _finite(y, "y")), cell,
                                       (_size(w, "width"), _size(h, "height")),
-                                      _lineage(lineage, sid)))
+                                      _lineage(lineage, sid), origin))
         links = []
         for a, b, yaw, d in conn.execute("SELECT source, target, yaw, distance FROM links"):
             a, b = _text(a, "link"), _text(b, "link")
@@ -381,7 +391,8 @@ class Document:
         w, h = s.size
         col, row = s.cell if s.cell is not None else (None, None)
         return (s.id, order, s.title, s.prompt, float(s.position[0]), float(s.position[1]),
-                col, row, w, h, json.dumps(s.lineage.to_dict(), allow_nan=False, sort_keys=True))
+                col, row, w, h, json.dumps(s.lineage.to_dict(), allow_nan=False, sort_keys=True),
+                s.depth_origin if s.depth is not None else None)
 
     def is_saved(self, world: World) -> bool:
         return not self._changes(world)[0] and self._saved_links == world.links \
@@ -443,6 +454,8 @@ class Document:
         95, several times smaller than PNG) unless the world asks for lossless PNG."""
         if kind == "stretch":
             return "png16log2", images.encode_stretch(ref.get())
+        if kind == "depth":
+            return "png16log2depth", depth.encode(ref.get())
         if kind == "thumbnail":
             return "jpeg", images.encode_jpeg(ref.get())
         if ref.encoded is not None:
@@ -503,8 +516,8 @@ class Document:
                 conn.execute("DELETE FROM scenes WHERE id = ?", (sid,))
                 conn.execute("DELETE FROM images WHERE scene = ?", (sid,))
             conn.executemany("INSERT OR REPLACE INTO scenes (id, ord, title, prompt, x, y, col, "
-                             "row, width, height, lineage) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
-                             changed_rows)
+                             "row, width, height, lineage, depth_origin) "
+                             "VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", changed_rows)
             conn.executemany("DELETE FROM images WHERE scene = ? AND kind = ?",
                              [k for k in deletes if k[0] not in removed])
             conn.executemany("INSERT OR REPLACE INTO images (scene, kind, format, width, height, "
@@ -593,9 +606,9 @@ class Document:
                     if statement.strip():
                         conn.execute(statement)
                 conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                conn.execute("PRAGMA user_version = 1")
                 conn.execute("COMMIT")
-                doc = cls(tmp, conn)
+                doc = cls(tmp, conn)  # its first save upgrades it to SCHEMA_VERSION
                 doc.backs_refs = back_refs
                 doc._save_into(conn, world, progress, back_refs=back_refs)
             finally:
@@ -622,13 +635,17 @@ def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.nda
     damaged = WorldFileError(path, f"scene {scene_id}: its {kind} image is damaged")
     if not isinstance(data, bytes):
         raise damaged  # TEXT or a number where the encoded image belongs
+    if not data.startswith((b"\x89PNG\r\n\x1a\n", b"\xff\xd8")) and data[8:12] != b"WEBP":
+        raise damaged  # only our own formats ever reach a decoder
+    decoders = {"stretch": images.decode_stretch, "depth": depth.decode}
     try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
-        array = images.decode_stretch(data) if kind == "stretch" else images.decode(data)
+        array = decoders.get(kind, images.decode)(data)
     except cv2.error:
         raise damaged from None
-    if array is None or array.dtype != (np.float32 if kind == "stretch" else np.uint8):
+    floating = kind in decoders
+    if array is None or array.dtype != (np.float32 if floating else np.uint8):
         raise damaged
-    if kind != "stretch":
+    if not floating:
         if array.ndim == 2:
             array = cv2.cvtColor(array, cv2.COLOR_GRAY2BGR)
         elif array.ndim != 3 or array.shape[2] not in (3, 4):

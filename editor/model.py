@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch")
+IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch", "depth")
 
 
 class WorldError(ValueError):
@@ -138,6 +138,8 @@ class Scene:
     thumbnail: ImageRef | None = None
     distorted: ImageRef | None = None
     stretch: ImageRef | None = None
+    depth: ImageRef | None = None         # ray distance per pixel (editor.depth), inf = sky
+    depth_origin: str | None = None       # exact, estimated, carried or proxy
 
     @property
     def size(self) -> tuple[int, int]:
@@ -350,7 +352,8 @@ class World:
     def update_scene(self, scene_id: str, **changes) -> dict:
         """Change scene fields (title, prompt, position, cell, lineage, images); returns old values."""
         scene = self.scene(scene_id)
-        allowed = {"title", "prompt", "position", "cell", "lineage", *IMAGE_KINDS}
+        allowed = {"title", "prompt", "position", "cell", "lineage", "depth_origin",
+                   *IMAGE_KINDS}
         unknown = set(changes) - allowed
         if unknown:
             raise WorldError(f"cannot change {', '.join(sorted(unknown))} of a scene")

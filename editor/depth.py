@@ -1,0 +1,164 @@
+"""Per-scene depth: files in and out, the world file's encoding, completing holes (no Qt).
+
+A depth map is the Euclidean distance from the scene's viewpoint along each pixel's ray,
+in world units (the unit of `step` and camera height), float32 H×W, `inf` for the sky.
+Files: `.npy` (float32 H×W) and `.exr` (through the OpenEXR project's own Python
+bindings — the OpenCV wheels are built without OpenEXR — as Blender writes a depth pass: the
+channel named Z or …Depth…, else the only or first one). A depth of another 2:1 size is resized to the panorama's
+(nearest, so silhouettes stay sharp); NaN, values ≤ 0 or another shape are refused with a
+one-line error naming the file. In a world file depth is a 16-bit PNG of log2 distance
+over 2^-10 … 2^17 (relative error ≤ 0.015 %), 65535 for infinity.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .paths import file_problem
+
+ORIGINS = ("exact", "estimated", "carried", "proxy")
+LOG_MIN, LOG_MAX = -10.0, 17.0
+INFINITY_CODE = 65535
+SUFFIXES = (".npy", ".exr")
+
+
+class DepthFileError(ValueError):
+    """A depth file that cannot be used; the message names the file and the problem."""
+
+
+def load_depth(path, shape) -> np.ndarray:
+    """The depth in `path` for a panorama of `shape` (H, W, …)."""
+    path = Path(path)
+    problem = file_problem(path)
+    if problem:
+        raise DepthFileError(f"{path}: {problem}")
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        try:
+            depth = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise DepthFileError(f"{path}: not a NumPy array file ({exc})") from None
+    elif suffix == ".exr":
+        depth = _read_exr(path)
+    else:
+        raise DepthFileError(f"{path}: depth must be a .npy or .exr file")
+    return check(depth, shape, str(path))
+
+
+def _read_exr(path: Path) -> np.ndarray:
+    import OpenEXR
+    try:
+        with OpenEXR.File(str(path)) as f:
+            channels = f.channels()
+            names = list(channels)
+            wanted = [n for n in names if n.split(".")[-1] in ("Z", "z")
+                      or "depth" in n.lower()] or names
+            if not wanted:
+                raise DepthFileError(f"{path}: the OpenEXR image has no channels")
+            pixels = np.asarray(channels[wanted[0]].pixels)
+    except DepthFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 — the bindings raise RuntimeError and others
+        raise DepthFileError(f"{path}: not an OpenEXR image Unroll can read ({exc})") from None
+    return pixels[..., 0] if pixels.ndim == 3 else pixels
+
+
+def check(depth, shape, what: str) -> np.ndarray:
+    """Validate (and resize, from another 2:1 size) a depth map for a panorama of `shape`."""
+    depth = np.asarray(depth)
+    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
+        raise DepthFileError(f"{what}: depth must be a 2-D array of numbers, got shape "
+                             f"{depth.shape} of {depth.dtype}")
+    h, w = shape[:2]
+    if depth.shape != (h, w):
+        dh, dw = depth.shape
+        if dw != 2 * dh:
+            raise DepthFileError(f"{what}: depth is {dw}×{dh}, the panorama {w}×{h} (a depth "
+                                 "of another size must be 2:1 too)")
+        depth = cv2.resize(depth.astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+    depth = depth.astype(np.float32)
+    if np.isnan(depth).any():
+        raise DepthFileError(f"{what}: depth contains NaN")
+    if (depth <= 0).any():
+        raise DepthFileError(f"{what}: depth has values ≤ 0 (distances must be positive)")
+    return depth
+
+
+def save_depth(path, depth: np.ndarray) -> None:
+    """Write `depth` as .npy (float32) or .exr."""
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        np.save(path, depth.astype(np.float32))
+    elif path.suffix.lower() == ".exr":
+        import OpenEXR
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        with OpenEXR.File(header, {"Z": depth.astype(np.float32)}) as f:
+            f.write(str(path))
+    else:
+        raise DepthFileError(f"{path}: depth must be written as .npy or .exr")
+
+
+def encode(depth: np.ndarray) -> bytes:
+    """16-bit PNG of log2 distance; 65535 = infinity."""
+    finite = np.isfinite(depth)
+    scale = (INFINITY_CODE - 1) / (LOG_MAX - LOG_MIN)
+    level = (np.log2(np.clip(np.where(finite, depth, 1.0), 2.0 ** LOG_MIN, 2.0 ** LOG_MAX))
+             - LOG_MIN) * scale
+    code = np.where(finite, np.rint(level), INFINITY_CODE).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", code)
+    if not ok:
+        raise ValueError("depth encoding failed")
+    return buf.tobytes()
+
+
+def decode(data: bytes) -> np.ndarray | None:
+    code = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if code is None or code.dtype != np.uint16 or code.ndim != 2:
+        return None
+    scale = (LOG_MAX - LOG_MIN) / (INFINITY_CODE - 1)
+    depth = np.exp2(code.astype(np.float32) * np.float32(scale) + np.float32(LOG_MIN))
+    depth[code == INFINITY_CODE] = np.inf
+    return depth
+
+
+SKY_KEY = np.float32(1e30)  # infinity, as a number that dilation can carry
+
+
+def complete_holes(depth: np.ndarray, holes: np.ndarray) -> np.ndarray:
+    """Depth inside `holes` from the far side of their boundary: a disocclusion shows what
+    lies behind, so each hole grows in from the part of its rim that is farther than the
+    midpoint (in log depth) between its nearest and farthest rim pixels."""
+    out = np.where(np.isinf(depth), SKY_KEY, depth).astype(np.float32)
+    holes = holes.astype(bool)
+    if not holes.any():
+        return depth.astype(np.float32)
+    kernel = np.ones((3, 3), np.uint8)
+    count, labels = cv2.connectedComponents(holes.astype(np.uint8), connectivity=8)
+    ring = (cv2.dilate(holes.astype(np.uint8), kernel) > 0) & ~holes
+    ring_label = cv2.dilate(labels.astype(np.float32), kernel).astype(np.int64)[ring]
+    logd = np.log(np.maximum(out[ring], 1e-12))
+    lo = np.full(count, np.inf)
+    hi = np.full(count, -np.inf)
+    np.minimum.at(lo, ring_label, logd)
+    np.maximum.at(hi, ring_label, logd)
+    seeds = np.zeros_like(holes)
+    seeds[ring] = logd >= (lo[ring_label] + hi[ring_label]) / 2
+    grown = np.where(seeds, out, 0.0).astype(np.float32)
+    known = seeds.copy()
+    missing = holes.copy()
+    for _ in range(max(out.shape)):
+        if not missing.any():
+            break
+        nxt = cv2.dilate(grown, kernel)
+        take = missing & (cv2.dilate(known.astype(np.uint8), kernel) > 0)
+        if not take.any():
+            break
+        grown[take] = nxt[take]
+        known |= take
+        missing &= ~take
+    result = np.where(holes, grown, out)
+    result[missing] = SKY_KEY  # out of reach of any rim: far away
+    return np.where(result >= SKY_KEY / 2, np.inf, result).astype(np.float32)

@@ -1,0 +1,86 @@
+"""Per-scene depth: files, the world file (and its migration from format 1), hole filling."""
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from editor import depth, document, synth
+from editor.model import ImageRef
+
+ROOT = Path(__file__).resolve().parent.parent
+FORMAT_1 = ROOT / "tests" / "data" / "world-format-1.world"
+
+
+def test_a_world_of_format_1_opens_unchanged_and_gains_depth_on_save(tmp_path):
+    path = tmp_path / "old.world"
+    shutil.copy(FORMAT_1, path)
+    before = path.read_bytes()
+    world, doc = document.open_world(path)
+    assert set(world.scenes) == {"s1", "s2"} and world.scenes["s1"].depth is None
+    assert path.read_bytes() == before  # opening writes nothing
+    truth = synth.render_demo(0.0, 0.0, 64).depth
+    world.update_scene("s1", depth=ImageRef(truth), depth_origin="exact")
+    doc.save(world)
+    doc.close()
+    with sqlite3.connect(path) as db:
+        assert db.execute("PRAGMA user_version").fetchone()[0] == document.SCHEMA_VERSION == 2
+    db.close()
+    again, doc = document.open_world(path)
+    got = again.scenes["s1"].depth.get()
+    finite = np.isfinite(truth)
+    assert np.array_equal(np.isinf(got), ~finite)
+    assert np.abs(got[finite] / truth[finite] - 1).max() < 1.5e-4  # ≤ 0.015 %
+    assert again.scenes["s1"].depth_origin == "exact" and again.scenes["s2"].depth is None
+    doc.close()
+    r = subprocess.run([sys.executable, "-m", "editor", "info", str(path), "--json"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert [s["depth"] for s in json.loads(r.stdout)["scenes"]] == ["exact", None]
+
+
+def test_depth_files_npy_and_exr_round_trip_and_resize(tmp_path):
+    truth = synth.render_demo(0.0, 0.0, 128).depth
+    for name in ("d.npy", "d.exr"):
+        depth.save_depth(tmp_path / name, truth)
+        got = depth.load_depth(tmp_path / name, (64, 128, 3))
+        finite = np.isfinite(truth)
+        assert np.array_equal(np.isinf(got), ~finite)
+        assert np.allclose(got[finite], truth[finite], rtol=1e-6)
+    bigger = depth.load_depth(tmp_path / "d.npy", (128, 256, 3))  # another 2:1 size
+    assert bigger.shape == (128, 256) and np.isinf(bigger[0, 0])
+
+
+@pytest.mark.parametrize("array, needle", [
+    (np.full((64, 100), 1.0, np.float32), "100×64"),
+    (np.full((64, 128), np.nan, np.float32), "NaN"),
+    (np.zeros((64, 128), np.float32), "≤ 0"),
+    (np.ones((2, 64, 128), np.float32), "2-D"),
+])
+def test_bad_depth_files_are_one_clear_error(tmp_path, array, needle):
+    np.save(tmp_path / "bad.npy", array)
+    with pytest.raises(depth.DepthFileError, match=needle):
+        depth.load_depth(tmp_path / "bad.npy", (64, 128, 3))
+    (tmp_path / "junk.exr").write_bytes(b"not an exr")
+    with pytest.raises(depth.DepthFileError, match="junk.exr"):
+        depth.load_depth(tmp_path / "junk.exr", (64, 128, 3))
+
+
+def test_holes_are_completed_from_their_far_side():
+    d = np.full((20, 40), 5.0, np.float32)
+    d[:, :20] = 1.0                      # a near wall on the left, far behind on the right
+    holes = np.zeros(d.shape, bool)
+    holes[5:15, 15:25] = True            # a disocclusion straddling the edge
+    out = depth.complete_holes(np.where(holes, np.nan, d), holes)
+    assert np.isfinite(out).all() and (out[holes] == 5.0).all()  # what lies behind
+    sky = np.full((10, 20), np.inf, np.float32)
+    sky[:, :5] = 2.0
+    gap = np.zeros(sky.shape, bool)
+    gap[3:6, 4:8] = True
+    filled = depth.complete_holes(np.where(gap, np.nan, sky), gap)
+    assert np.isinf(filled[gap]).all()   # sky shows through, not the near surface
