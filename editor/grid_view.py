@@ -33,6 +33,9 @@ NODE_W, NODE_H = 136.0, 104.0
 THUMB_H = 68.0
 ACCENT = QColor(64, 156, 255)
 START = QColor(255, 190, 40)
+# Centre to centre, per axis, an off-grid card keeps this far from every other card: the
+# bounding rects stay 8 px apart (on-grid cards, a CELL apart, already are).
+CLEAR_X, CLEAR_Y = NODE_W + 16, NODE_H + 16
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,40 @@ def pos_to_cell(pos: QPointF) -> tuple[int, int]:
     return (round(pos.x() / CELL), round(pos.y() / CELL))
 
 
+def free_spot(ideal: QPointF, taken: list[QPointF]) -> QPointF:
+    """The point nearest `ideal` where a card overlaps none of the cards centred at `taken`.
+
+    Each taken card keeps a box of half-size CLEAR_X × CLEAR_Y clear of other centres, so
+    the nearest free point is `ideal` itself or on a box edge: straight across from `ideal`,
+    or at a corner where a vertical and a horizontal edge meet (only edges that touch can
+    meet, which keeps the candidates few). Only cards near `ideal` can matter: the search
+    widens until the spot found is provably clear of the rest. Ties go to the first
+    candidate, so the same world is always laid out the same way."""
+    x0, y0 = ideal.x(), ideal.y()
+    cards = np.array([(p.x(), p.y()) for p in taken], float).reshape(-1, 2)
+    reach = math.hypot(CLEAR_X, CLEAR_Y)  # a card farther than spot + reach cannot block it
+    side, eps = np.array([-1.0, 1.0]), 1e-6
+    radius = 2 * CELL
+    while True:
+        near = cards[np.hypot(cards[:, 0] - x0, cards[:, 1] - y0) < radius]
+        x, y = near[:, 0], near[:, 1]
+        v_x, v_y = (x[:, None] + side * CLEAR_X).ravel(), np.repeat(y, 2)  # vertical edges
+        h_y, h_x = (y[:, None] + side * CLEAR_Y).ravel(), np.repeat(x, 2)  # horizontal edges
+        across_x = v_x[abs(v_y - y0) <= CLEAR_Y + eps]
+        across_y = h_y[abs(h_x - x0) <= CLEAR_X + eps]
+        v, h = np.nonzero((abs(h_y[None, :] - v_y[:, None]) <= CLEAR_Y + eps)
+                          & (abs(v_x[:, None] - h_x[None, :]) <= CLEAR_X + eps))
+        cx = np.concatenate([[x0], across_x, np.full(len(across_y), x0), v_x[v]])
+        cy = np.concatenate([[y0], np.full(len(across_x), y0), across_y, h_y[h]])
+        blocked = ((abs(cx[:, None] - x) < CLEAR_X - eps)
+                   & (abs(cy[:, None] - y) < CLEAR_Y - eps)).any(axis=1)
+        distance = np.where(blocked, np.inf, np.hypot(cx - x0, cy - y0))
+        best = int(np.argmin(distance))  # the first of equals
+        if len(near) == len(cards) or distance[best] + reach <= radius:
+            return QPointF(float(cx[best]), float(cy[best]))
+        radius *= 2
+
+
 class SceneNode(QGraphicsObject):
     """A scene: thumbnail, title, start marker; a placeholder while it is being made."""
 
@@ -70,6 +107,7 @@ class SceneNode(QGraphicsObject):
         super().__init__()
         self.grid, self.scene_id = grid, scene_id
         self.placeholder_title = placeholder_title
+        self.pending: Pending | None = None  # what a placeholder stands for
         self.progress: float | None = None
         self._pixmap: QPixmap | None = None
         self.setFlag(QGraphicsItem.ItemIsSelectable, scene_id is not None)
@@ -82,6 +120,11 @@ class SceneNode(QGraphicsObject):
     @property
     def is_placeholder(self) -> bool:
         return self.scene_id is None
+
+    @property
+    def pressed(self) -> bool:
+        """Held by the mouse: the layout leaves it where the drag has it."""
+        return self._press_pos is not None
 
     def boundingRect(self) -> QRectF:
         return QRectF(-NODE_W / 2 - 4, -NODE_H / 2 - 4, NODE_W + 8, NODE_H + 8)
@@ -163,6 +206,7 @@ class SceneNode(QGraphicsObject):
             painter.drawText(QRectF(rect.left() + 6, rect.top() + 6, 60, 14), Qt.AlignLeft,
                              "off-grid")
 
+
     # -- interaction -------------------------------------------------------------------------
     def mousePressEvent(self, event):
         self._press_pos = self.pos()
@@ -183,14 +227,14 @@ class SceneNode(QGraphicsObject):
     def mouseReleaseEvent(self, event):
         mode = getattr(self, "_mode", "move")
         self._mode = "move"
+        press, self._press_pos = self._press_pos, None
         if mode in ("connect", "spawn"):
             self.grid.end_rubber(self, event.scenePos(), mode)
             return
         super().mouseReleaseEvent(event)
-        if self.is_placeholder or self._press_pos is None:
-            return
-        if (self.pos() - self._press_pos).manhattanLength() > 4:
-            self.grid.node_dropped(self, self._press_pos)
+        if not self.is_placeholder and press is not None \
+                and (self.pos() - press).manhattanLength() > 4:
+            self.grid.node_dropped(self)
 
     def mouseDoubleClickEvent(self, event):
         if self.scene_id:
@@ -390,7 +434,8 @@ class GridView(QGraphicsView):
         for sig, slot in self._connections():
             sig.connect(slot)
         for sid in bridge.world.scenes:
-            self._add_node(sid)
+            self._add_node(sid, layout=False)
+        self._layout()
         for a, b in bridge.world.links:
             self._sync_link(a, b)
         self._refresh_scene_rect()
@@ -402,22 +447,67 @@ class GridView(QGraphicsView):
                 (b.linkRemoved, self._sync_link), (b.worldChanged, self._world_changed)]
 
     def scene_pos(self, scene: Scene) -> QPointF:
+        """Where a scene belongs: its cell, or (off-grid) its world position in cells; the
+        card may be nudged from there so that it covers no other (`_layout`)."""
         if scene.cell is not None:
             return cell_to_pos(scene.cell)
         step = grid_step(self.world)
         return QPointF(scene.position[1] / step * CELL, -scene.position[0] / step * CELL)
 
-    def _add_node(self, sid: str) -> None:
+    def _layout(self) -> None:
+        """Place every card: on-grid ones (and placeholders for a cell) in their cell, then
+        each off-grid one at the free spot nearest where it belongs, scenes in id order, then
+        placeholders in job order, so the same world always looks the same."""
+        taken, moved, floating = [], set(), []
+        for sid, node in sorted(self.nodes.items()):
+            scene = self.world.scenes[sid]
+            if scene.cell is None:
+                floating.append((node, lambda scene=scene: self.scene_pos(scene)))
+            else:
+                taken.append(cell_to_pos(scene.cell))
+                moved |= self._place(node, taken[-1])
+        for _, node in sorted(self.placeholders.items()):
+            if node.pending.cell is None:
+                # Relative to its parent's card, which is placed by now.
+                floating.append((node, lambda node=node: self._pending_pos(node.pending)))
+            else:
+                taken.append(cell_to_pos(node.pending.cell))
+                self._place(node, taken[-1])
+        for node, ideal in floating:
+            taken.append(free_spot(ideal(), taken))
+            moved |= self._place(node, taken[-1])
+        for key, item in self.links.items():
+            if key & moved:
+                self._place_link(item)
+
+    @staticmethod
+    def _place(node: SceneNode, pos: QPointF) -> set[str]:
+        """Move `node` to `pos`; the scene id if it moved (its links follow), else nothing."""
+        if node.pos() == pos or node.pressed:
+            return set()
+        node.setPos(pos)
+        return {node.scene_id} if node.scene_id else set()
+
+    def _pending_pos(self, pending: Pending) -> QPointF:
+        parent = self.nodes.get(pending.parent)
+        if parent is None:
+            return QPointF()
+        a = math.radians(pending.yaw)
+        return parent.pos() + QPointF(math.sin(a), -math.cos(a)) * CELL * pending.step_factor
+
+    def _add_node(self, sid: str, layout: bool = True) -> None:
         node = SceneNode(self, sid)
-        node.setPos(self.scene_pos(self.world.scenes[sid]))
         self.scene().addItem(node)
         self.nodes[sid] = node
-        self._refresh_scene_rect()
+        if layout:
+            self._layout()
+            self._refresh_scene_rect()
 
     def _remove_node(self, sid: str) -> None:
         node = self.nodes.pop(sid, None)
         if node is not None:
             self.scene().removeItem(node)
+        self._layout()
         self._update_ghosts()
 
     def _scene_changed(self, sid: str, field: str) -> None:
@@ -425,10 +515,7 @@ class GridView(QGraphicsView):
         if node is None:
             return
         if field in ("cell", "position"):
-            node.setPos(self.scene_pos(self.world.scenes[sid]))
-            for key, item in self.links.items():
-                if sid in key:
-                    self._place_link(item)
+            self._layout()
             self._update_ghosts()
         if field in ("thumbnail", "panorama"):
             node.invalidate()
@@ -491,7 +578,7 @@ class GridView(QGraphicsView):
         if scene is None or scene.cell is None:
             return
         taken = {s.cell for s in self.world.scenes.values()}
-        taken |= {tuple(p.data(0)) for p in self.placeholders.values() if p.data(0)}
+        taken |= {p.pending.cell for p in self.placeholders.values()}
         for dc, dr in CARDINALS.values():
             cell = (scene.cell[0] + dc, scene.cell[1] + dr)
             if cell not in taken:
@@ -507,13 +594,12 @@ class GridView(QGraphicsView):
         self.spawnRequested.emit(parent_id, yaw_of_cell_offset(dc, dr), math.hypot(dc, dr),
                                  tuple(cell))
 
-    def node_dropped(self, node: SceneNode, old_pos: QPointF) -> None:
+    def node_dropped(self, node: SceneNode) -> None:
         cell = pos_to_cell(node.pos())
         scene = self.world.scenes[node.scene_id]
-        node.setPos(old_pos)  # the model decides; the view follows its event
-        occupant = self.world.scene_at(cell)
-        if occupant is None and cell != scene.cell:
+        if self.world.scene_at(cell) is None and cell != scene.cell:
             self.moveRequested.emit(node.scene_id, cell)
+        self._layout()  # the model decided: the card goes where it now belongs
 
     def begin_rubber(self, node: SceneNode) -> None:
         self._rubber = QGraphicsLineItem(QLineF(node.pos(), node.pos()))
@@ -552,8 +638,7 @@ class GridView(QGraphicsView):
         def added(job_id):
             pending = jobs.jobs[job_id].meta.get("pending")
             if pending is not None:
-                self.add_placeholder(job_id, pending.parent, pending.yaw, pending.step_factor,
-                                     pending.cell, pending.title)
+                self.add_placeholder(job_id, pending)
 
         def changed(job_id):
             job = jobs.jobs.get(job_id)
@@ -564,18 +649,12 @@ class GridView(QGraphicsView):
         jobs.jobChanged.connect(changed)
         jobs.jobEnded.connect(self.remove_placeholder)
 
-    def add_placeholder(self, job_id: int, parent_id: str, yaw: float, step_factor: float,
-                        cell, title: str) -> None:
-        node = SceneNode(self, None, title)
-        parent = self.nodes.get(parent_id)
-        if cell is not None:
-            node.setPos(cell_to_pos(cell))
-            node.setData(0, tuple(cell))
-        elif parent is not None:
-            a = math.radians(yaw)
-            node.setPos(parent.pos() + QPointF(math.sin(a), -math.cos(a)) * CELL * step_factor)
+    def add_placeholder(self, job_id: int, pending: Pending) -> None:
+        node = SceneNode(self, None, pending.title)
+        node.pending = pending
         self.scene().addItem(node)
         self.placeholders[job_id] = node
+        self._layout()
         self._update_ghosts()
 
     def set_placeholder_progress(self, job_id: int, fraction: float) -> None:
@@ -588,6 +667,7 @@ class GridView(QGraphicsView):
         node = self.placeholders.pop(job_id, None)
         if node is not None:
             self.scene().removeItem(node)
+            self._layout()
         self._update_ghosts()
 
     # -- navigation --------------------------------------------------------------------------

@@ -197,13 +197,90 @@ def test_drag_is_one_move_request(qtbot, window):
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     node = window.grid.nodes["s2"]
-    old = node.pos()
     node.setPos(QPointF(2 * 160.0, 2 * 160.0))
     with qtbot.waitSignal(window.grid.moveRequested) as sig:
-        window.grid.node_dropped(node, old)
+        window.grid.node_dropped(node)
     assert sig.args == ["s2", (2, 2)]
     assert window.world.scenes["s2"].cell == (2, 2) and window.undo_stack.count() == 2
     assert window.grid.nodes["s2"].pos() == QPointF(320.0, 320.0)
+
+
+def grid_cards(grid):
+    return list(grid.nodes.values()) + list(grid.placeholders.values())
+
+
+def assert_cards_apart(grid):
+    rects = [(c.scene_id, c.sceneBoundingRect()) for c in grid_cards(grid)]
+    for i, (a, ra) in enumerate(rects):
+        for b, rb in rects[i + 1:]:
+            assert not ra.intersects(rb), f"{a} overlaps {b}"
+
+
+@pytest.fixture(scope="module")
+def one_spawn(small_demo_pano):
+    """One real spawn's pixels, reused for every spawn of the layout worlds (no new warps)."""
+    return spawn.spawn_scene(small_demo_pano, spawn.SpawnRequest("s1", 90.0, 0.35))
+
+
+def world_of_spawns(pano, result, spawns):
+    """s1 at (0, 0), then (parent, yaw, step) spawns: in the cardinal cell if free, else
+    off-grid (make_spawned_scene's rule, as in the editor and the CLI)."""
+    from dataclasses import replace
+    world = spawn.world_from_panorama(pano, "Layout", "", "test")
+    for parent, yaw, step in spawns:
+        spawn.apply_spawn(world, replace(result, request=spawn.SpawnRequest(parent, yaw, step)))
+    return world
+
+
+LAYOUT_WORLDS = {
+    "the issue": [("s1", 90.0, 0.35), ("s1", 80.0, 0.35)],
+    "stacked on cells": [("s1", 90.0, 0.35), ("s1", 90.0, 0.35), ("s1", 90.0, 0.35),
+                         ("s2", 270.0, 0.35), ("s1", 0.0, 0.35), ("s1", 1.0, 0.35)],
+    "a fan": [("s1", 90.0, 0.35)] + [("s1", y, 0.35) for y in (60, 70, 80, 100, 110, 120)],
+    "random": [(f"s{k}", float(y), float(st)) for k, (y, st) in enumerate(zip(
+        np.random.default_rng(3).uniform(0, 360, 14),
+        np.random.default_rng(4).uniform(0.15, 0.6, 14)), start=1)],
+}
+
+
+@pytest.mark.parametrize("name", LAYOUT_WORLDS)
+def test_off_grid_cards_never_cover_other_cards(qtbot, small_demo_pano, one_spawn, name):
+    from editor.bridge import WorldBridge
+    from editor.grid_view import GridView
+    world = world_of_spawns(small_demo_pano, one_spawn, LAYOUT_WORLDS[name])
+    assert any(s.cell is None for s in world.scenes.values())
+    grid = GridView(WorldBridge(world))
+    qtbot.addWidget(grid)
+    assert_cards_apart(grid)
+    for sid, node in grid.nodes.items():  # on-grid cards stay in their cells
+        if world.scenes[sid].cell is not None:
+            assert node.pos() == grid.scene_pos(world.scenes[sid])
+    again = GridView(WorldBridge(world))  # deterministic: the same world, the same picture
+    qtbot.addWidget(again)
+    assert {k: n.pos() for k, n in again.nodes.items()} == \
+           {k: n.pos() for k, n in grid.nodes.items()}
+
+
+def test_cards_stay_apart_while_spawning_and_after_undo(qtbot, window):
+    window.spawner.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, window)
+    for yaw in (80.0, 90.0, 100.0):  # off-grid: the cell east is taken
+        window.spawner.spawn("s1", yaw, 0.3)
+    assert len(window.grid.placeholders) == 3
+    assert_cards_apart(window.grid)  # the placeholders too
+    wait_jobs(qtbot, window)
+    assert len(window.grid.nodes) == 5
+    assert_cards_apart(window.grid)
+    s2 = window.grid.nodes["s2"]
+    s2.setPos(QPointF(0, 160.0))  # drag s2 to (0, 1): the off-grid cards get its old place
+    window.grid.node_dropped(s2)
+    assert window.world.scenes["s2"].cell == (0, 1)
+    assert_cards_apart(window.grid)
+    window.undo_stack.undo()
+    window.undo_stack.undo()
+    assert_cards_apart(window.grid)
+    window.grid.select("s3")
+    assert window.grid.current() == "s3"
 
 
 def test_save_open_and_title(qtbot, window, tmp_path):
