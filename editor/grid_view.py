@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from PySide6.QtCore import QLineF, QPointF, QRectF, Qt, Signal
+from PySide6.QtCore import QLineF, QPointF, QRectF, QSizeF, Qt, Signal
 from PySide6.QtGui import (QAction, QColor, QFont, QImage, QPainter, QPainterPath,
                            QPen, QPixmap)
 from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject,
@@ -202,10 +202,23 @@ class SceneNode(QGraphicsObject):
             star.closeSubpath()
             painter.drawPath(star)
         if scene.cell is None:
-            painter.setPen(QColor(180, 180, 180))
-            painter.drawText(QRectF(rect.left() + 6, rect.top() + 6, 60, 14), Qt.AlignLeft,
-                             "off-grid")
+            self._paint_tag(painter, thumb_rect.topLeft() + QPointF(4, 4), "off-grid")
 
+    @staticmethod
+    def _paint_tag(painter: QPainter, top_left: QPointF, text: str) -> None:
+        """Light text on a dark pill, readable on any thumbnail (a bright sky included)."""
+        font = QFont(painter.font())
+        font.setPointSizeF(7.5)
+        font.setBold(True)
+        painter.setFont(font)
+        metrics = painter.fontMetrics()
+        pill = QRectF(top_left, QSizeF(metrics.horizontalAdvance(text) + 10,
+                                       metrics.height() + 2))
+        painter.setPen(Qt.NoPen)
+        painter.setBrush(QColor(16, 18, 22, 215))
+        painter.drawRoundedRect(pill, pill.height() / 2, pill.height() / 2)
+        painter.setPen(QColor(240, 240, 240))
+        painter.drawText(pill, Qt.AlignCenter, text)
 
     # -- interaction -------------------------------------------------------------------------
     def mousePressEvent(self, event):

@@ -283,6 +283,36 @@ def test_cards_stay_apart_while_spawning_and_after_undo(qtbot, window):
     assert window.grid.current() == "s3"
 
 
+def test_off_grid_tag_is_readable_on_a_white_sky(qtbot, small_demo_pano, one_spawn):
+    from PySide6.QtGui import QImage, QPainter
+    from editor.bridge import WorldBridge
+    from editor.grid_view import GridView
+    from editor.model import ImageRef
+    world = world_of_spawns(small_demo_pano, one_spawn, LAYOUT_WORLDS["the issue"])
+    for scene in world.scenes.values():
+        scene.thumbnail = ImageRef(np.full((64, 128, 3), 255, np.uint8))
+    grid = GridView(WorldBridge(world))
+    qtbot.addWidget(grid)
+
+    def tag_corner(sid):
+        """The thumbnail's top-left corner, where the tag goes, as gray levels."""
+        node = grid.nodes[sid]
+        box = node.boundingRect()
+        image = QImage(int(box.width()), int(box.height()), QImage.Format_Grayscale8)
+        image.fill(0)
+        painter = QPainter(image)
+        painter.translate(-box.topLeft())
+        node.paint(painter, None)
+        painter.end()
+        gray = np.frombuffer(image.constBits(), np.uint8).reshape(
+            image.height(), image.bytesPerLine())
+        return gray[14:26, 14:44]  # a few px inside the thumbnail's corner (at 8, 8)
+
+    assert tag_corner("s2").min() > 200  # on the grid: no tag, the white sky
+    corner = tag_corner("s3")
+    assert np.median(corner) < 80 and corner.max() > 200  # light text on a dark pill
+
+
 def test_save_open_and_title(qtbot, window, tmp_path):
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
