@@ -7,6 +7,8 @@ from PySide6.QtWidgets import (QHBoxLayout, QHeaderView, QProgressBar, QPushButt
 
 from .jobs import JobManager, JobState
 
+MIN_VISIBLE_ROWS = 3  # however small the dock is made, this many whole rows show
+
 
 class JobsPanel(QWidget):
     def __init__(self, manager: JobManager, parent=None):
@@ -20,8 +22,13 @@ class JobsPanel(QWidget):
         header = self.tree.header()
         header.setStretchLastSection(False)
         header.setSectionResizeMode(0, QHeaderView.Stretch)
+        # The state grows as jobs end ("finished (12.3 s)"); the title takes what is left.
+        header.setSectionResizeMode(1, QHeaderView.ResizeToContents)
         header.setSectionResizeMode(3, QHeaderView.ResizeToContents)
         header.resizeSection(2, 160)
+        row_height = QPushButton("Cancel").sizeHint().height()  # each row holds one
+        self.tree.setMinimumHeight(header.sizeHint().height() + MIN_VISIBLE_ROWS * row_height
+                                   + 2 * self.tree.frameWidth())
         layout.addWidget(self.tree)
         row = QHBoxLayout()
         self.clear_button = QPushButton("Clear finished")
@@ -49,6 +56,7 @@ class JobsPanel(QWidget):
         self.tree.setItemWidget(item, 2, bar)
         self.tree.setItemWidget(item, 3, cancel)
         self.items[job_id] = (item, bar, cancel)
+        self.tree.scrollToItem(item)  # the newest job is the one just asked for
 
     def _changed(self, job_id: int) -> None:
         job = self.manager.jobs.get(job_id)

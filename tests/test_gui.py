@@ -519,6 +519,39 @@ def test_job_manager_ends_every_job_exactly_once(qtbot):
     jm.shutdown()
 
 
+def test_jobs_panel_fits_the_state_and_shows_the_newest_job(qtbot):
+    import threading
+    from editor.jobs_panel import MIN_VISIBLE_ROWS, JobsPanel
+    jm = JobManager()
+    panel = JobsPanel(jm)
+    qtbot.addWidget(panel)
+    panel.resize(900, panel.minimumSizeHint().height())  # the dock made as small as it goes
+    panel.show()
+    tree, header = panel.tree, panel.tree.header()
+    release = threading.Event()
+    jobs = [jm.submit(f"Spawn from Plaza → yaw {10 * k}°, step 0.35", lambda p, c: 1)
+            for k in range(5)]
+    qtbot.waitUntil(lambda: all(j.state.ended for j in jobs), timeout=5000)
+    jobs[0].started -= 754.3  # a long one: "finished (754.3 s)"
+    jm.jobChanged.emit(jobs[0].id)
+    blocker = jm.submit("Grow 3 ring(s) around Plaza", lambda p, c: release.wait(5))
+    jobs += [blocker] + [jm.submit(f"Queued {k}", lambda p, c: 1) for k in range(3)]
+    try:
+        qtbot.waitUntil(lambda: tree.topLevelItem(5).text(1) == "running", timeout=5000)
+        assert tree.topLevelItem(0).text(1) == "finished (754.3 s)"
+        assert header.sectionSize(1) >= max(tree.sizeHintForColumn(1),
+                                             header.sectionSizeHint(1))
+        assert header.sectionSize(0) > 300  # the title takes the width that is left
+        assert sum(header.sectionSize(i) for i in range(4)) == tree.viewport().width()
+        viewport = tree.viewport().rect()
+        assert viewport.height() >= MIN_VISIBLE_ROWS * tree.visualItemRect(
+            tree.topLevelItem(0)).height()
+        assert viewport.contains(tree.visualItemRect(tree.topLevelItem(8)))
+    finally:
+        release.set()
+        jm.shutdown()
+
+
 def test_the_real_app_starts_offscreen_on_the_demo_world(tmp_path):
     """End to end: run_editor as `unroll` does, render the demo world, quit."""
     script = (
