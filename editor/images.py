@@ -171,6 +171,14 @@ def thumbnail(panorama: np.ndarray, width: int = THUMBNAIL_WIDTH) -> np.ndarray:
     return cv2.resize(panorama, (width, h), interpolation=cv2.INTER_AREA)
 
 
+def fit_width(image: np.ndarray, max_width: int | None) -> np.ndarray:
+    """A 2:1 panorama (or map) scaled down to at most `max_width`; narrower ones as they are."""
+    if max_width and image.shape[1] > max_width:
+        w = max(2, max_width // 2 * 2)
+        return cv2.resize(image, (w, w // 2), interpolation=cv2.INTER_AREA)
+    return image
+
+
 def save_image(path: str | os.PathLike, image: np.ndarray) -> None:
     """Write an image file atomically (temp file + rename) in the format of its suffix."""
     path = Path(path)

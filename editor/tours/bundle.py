@@ -112,13 +112,6 @@ def jpeg_with_gpano(image: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     return gpano.add_to_jpeg(buf.tobytes(), image.shape[1], image.shape[0], 0.0)
 
 
-def fit_width(image: np.ndarray, max_width: int | None) -> np.ndarray:
-    if max_width and image.shape[1] > max_width:
-        w = max(2, max_width // 2 * 2)
-        return cv2.resize(image, (w, w // 2), interpolation=cv2.INTER_AREA)
-    return image
-
-
 def json_for_html(data) -> str:
     """JSON safe inside <script type="application/json">: no </script>, no HTML parsing."""
     text = json.dumps(data, ensure_ascii=False, allow_nan=False)
@@ -235,7 +228,7 @@ def scenes_in_order(world: World, max_width, progress, cancel):
         if scene.panorama is None:
             raise ExportError(f"scene {sid} ({scene.title}) has no panorama")
         was_loaded = scene.panorama.loaded
-        pano = fit_width(scene.panorama.get(), max_width)
+        pano = images.fit_width(scene.panorama.get(), max_width)
         yield scene, names[sid], pano
         if not was_loaded:
             scene.panorama.release()

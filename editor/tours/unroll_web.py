@@ -15,9 +15,10 @@ import json
 import re
 from pathlib import Path
 
+from ..images import fit_width
 from ..model import World, grid_step
 from ..paths import resource
-from .bundle import (Builder, TourImportError, fit_width, inside, jpeg_with_gpano, json_for_html,
+from .bundle import (Builder, TourImportError, inside, jpeg_with_gpano, json_for_html,
                      pano_from_bytes, read_text, scene_order, scenes_in_order)
 from .jsobject import parse_js_object
 
