@@ -14,7 +14,17 @@ from PySide6.QtWidgets import (QButtonGroup, QCheckBox, QDialog, QHBoxLayout, QL
                                QPushButton, QRadioButton, QSlider, QStackedWidget, QVBoxLayout,
                                QWidget)
 
-from .pano_view import PanoView, _pyramid
+from .pano_view import Levels, PanoView, _pyramid, grid_overlay, stretch_overlay
+
+
+def compare_levels(distorted: np.ndarray, restored: np.ndarray,
+                   stretch: np.ndarray | None) -> tuple[Levels, Levels]:
+    """The pyramids of the distorted and the restored views; they share one stretch overlay
+    and grid (the costliest part, and the same for both)."""
+    overlay = _pyramid(stretch_overlay(stretch)) if stretch is not None else []
+    grid = _pyramid(grid_overlay(distorted.shape[0]))
+    return (Levels(_pyramid(distorted), overlay, grid),
+            Levels(_pyramid(restored), overlay, grid))
 
 
 class WipeView(PanoView):
@@ -27,10 +37,9 @@ class WipeView(PanoView):
         self.flip_mode = False
         self.showing_second = False
 
-    def set_pair(self, first, second, stretch=None):
-        self.set_panorama(first, stretch=stretch)
-        self._second = _pyramid(second)
-        self.update()
+    def set_pair(self, first: Levels, second: Levels):
+        self._second = second.image
+        self.set_levels(first)
 
     def render_frame(self):
         frame = super().render_frame()
@@ -100,16 +109,13 @@ class CompareDialog(QDialog):
         row = QHBoxLayout(pair)
         row.setContentsMargins(0, 0, 0, 0)
         self.left, self.right = PanoView(), PanoView()
-        for view, label, image in ((self.left, "Distorted (warp)", distorted),
-                                   (self.right, "Restored", restored)):
+        for view, label in ((self.left, "Distorted (warp)"), (self.right, "Restored")):
             col = QVBoxLayout()
             col.addWidget(QLabel(label))
             col.addWidget(view, 1)
-            view.set_panorama(image, stretch=stretch)
             view.set_view(*start_view, emit=False)
             row.addLayout(col)
         self.wipe = WipeView()
-        self.wipe.set_pair(distorted, restored, stretch)
         self.wipe.set_view(*start_view, emit=False)
         self.stack.addWidget(pair)
         self.stack.addWidget(self.wipe)
@@ -124,6 +130,13 @@ class CompareDialog(QDialog):
         self.slider.valueChanged.connect(lambda v: self.wipe.set_split(v / 1000))
         self.flip_button.clicked.connect(self.flip)
         self._mode(0, True)
+
+        self._show_levels(*compare_levels(distorted, restored, stretch))
+
+    def _show_levels(self, distorted: Levels, restored: Levels) -> None:
+        self.left.set_levels(distorted)
+        self.right.set_levels(restored)
+        self.wipe.set_pair(distorted, restored)
 
     def _sync(self, source, yaw, pitch, fov):
         for v in (self.left, self.right, self.wipe):

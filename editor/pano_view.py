@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -62,6 +63,21 @@ def grid_overlay(height: int, step_deg: int = 30) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class Levels:
+    """What a PanoView draws from: mip pyramids of a panorama and of its overlays. Made once
+    (in a worker, when large) and shared by the views that show them."""
+
+    image: list[np.ndarray]
+    stretch: list[np.ndarray]  # of the stretch overlay; empty without a stretch map
+    grid: list[np.ndarray]
+
+    @classmethod
+    def of(cls, pano: np.ndarray, stretch: np.ndarray | None = None) -> "Levels":
+        return cls(_pyramid(pano), _pyramid(stretch_overlay(stretch)) if stretch is not None
+                   else [], _pyramid(grid_overlay(pano.shape[0])))
+
+
 class PanoView(QWidget):
     viewChanged = Signal(float, float, float)  # yaw, pitch, hfov
     hotspotActivated = Signal(str)
@@ -96,10 +112,15 @@ class PanoView(QWidget):
     # -- content -----------------------------------------------------------------------------
     def set_panorama(self, pano: np.ndarray | None, hotspots: list[Hotspot] = (),
                      stretch: np.ndarray | None = None, banner: str = "") -> None:
-        self._levels = _pyramid(pano) if pano is not None else []
-        self._stretch_levels = (_pyramid(stretch_overlay(stretch))
-                                if stretch is not None and pano is not None else [])
-        self._grid_levels = _pyramid(grid_overlay(pano.shape[0])) if pano is not None else []
+        self.set_levels(Levels.of(pano, stretch) if pano is not None else None, hotspots,
+                        banner)
+
+    def set_levels(self, levels: Levels | None, hotspots: list[Hotspot] = (),
+                   banner: str = "") -> None:
+        """Show ready-made pyramids (None: nothing); the view direction stays."""
+        self._levels = levels.image if levels is not None else []
+        self._stretch_levels = levels.stretch if levels is not None else []
+        self._grid_levels = levels.grid if levels is not None else []
         self.hotspots = list(hotspots)
         self.banner = banner
         self._frame_key = None
