@@ -62,6 +62,9 @@ class MainWindow(QMainWindow):
         self.resize(1500, 900)
         self.jobs = JobManager(max_workers=1, parent=self)
         self.previews = JobManager(max_workers=1, parent=self)
+        # Work for the views (compare at full resolution): never queued behind a spawn, nor
+        # cancelled with the previews.
+        self.view_jobs = JobManager(max_workers=1, parent=self)
         self.session = WorldSession(self.dialogs, self.jobs, recovery_folder, self)
         self.budget = ImageBudget()
         self.bridge = WorldBridge(self.session.world, self)
@@ -335,7 +338,8 @@ class MainWindow(QMainWindow):
         dlg = CompareDialog(scene.title, scene.distorted.get(),
                             scene.panorama.get() if candidate is None else candidate,
                             scene.stretch.get() if scene.stretch is not None else None,
-                            (self.pano.yaw, self.pano.pitch, self.pano.hfov), self)
+                            (self.pano.yaw, self.pano.pitch, self.pano.hfov), self,
+                            self.view_jobs)
         self._compare_dialogs.append(dlg)
         dlg.finished.connect(lambda _: self._compare_dialogs.remove(dlg))
         dlg.show()
@@ -368,6 +372,7 @@ class MainWindow(QMainWindow):
         self._closed = True
         self.jobs.shutdown()
         self.previews.shutdown()
+        self.view_jobs.shutdown()
         self.session.shutdown()
         event.accept()
 

@@ -3,6 +3,10 @@
 Side by side in two synchronized 360° views (look around in one, the other
 follows), or in one view with a wipe slider, or flipping between the two; the
 stretch map can be overlaid in every mode.
+
+A pair wider than PREVIEW_WIDTH opens at once at that width and is refined to full
+resolution in a job: the pyramids and stretch overlay of a 6144×3072 pair take a second
+or more, too long to hold the GUI thread (benchmarks/bench_compare.py).
 """
 
 from __future__ import annotations
@@ -14,17 +18,26 @@ from PySide6.QtWidgets import (QButtonGroup, QCheckBox, QDialog, QHBoxLayout, QL
                                QPushButton, QRadioButton, QSlider, QStackedWidget, QVBoxLayout,
                                QWidget)
 
+from .images import fit_width
+from .jobs import Job, JobManager, JobState
 from .pano_view import Levels, PanoView, _pyramid, grid_overlay, stretch_overlay
+from .restore import check_cancel
+
+PREVIEW_WIDTH = 2048
 
 
-def compare_levels(distorted: np.ndarray, restored: np.ndarray,
-                   stretch: np.ndarray | None) -> tuple[Levels, Levels]:
-    """The pyramids of the distorted and the restored views; they share one stretch overlay
-    and grid (the costliest part, and the same for both)."""
-    overlay = _pyramid(stretch_overlay(stretch)) if stretch is not None else []
+def compare_levels(distorted: np.ndarray, restored: np.ndarray, stretch: np.ndarray | None,
+                   max_width: int | None = None, cancel=None) -> tuple[Levels, Levels]:
+    """The pyramids of the distorted and the restored views, at most `max_width` wide; they
+    share one stretch overlay and grid (the costliest part, and the same for both)."""
+    distorted, restored = fit_width(distorted, max_width), fit_width(restored, max_width)
+    overlay = _pyramid(stretch_overlay(fit_width(stretch, max_width))) \
+        if stretch is not None else []
+    check_cancel(cancel)
     grid = _pyramid(grid_overlay(distorted.shape[0]))
-    return (Levels(_pyramid(distorted), overlay, grid),
-            Levels(_pyramid(restored), overlay, grid))
+    first = Levels(_pyramid(distorted), overlay, grid)
+    check_cancel(cancel)
+    return first, Levels(_pyramid(restored), overlay, grid)
 
 
 class WipeView(PanoView):
@@ -37,8 +50,8 @@ class WipeView(PanoView):
         self.flip_mode = False
         self.showing_second = False
 
-    def set_pair(self, first: Levels, second: Levels):
-        self._second = second.image
+    def set_pair(self, first: Levels | None, second: Levels | None):
+        self._second = second.image if second is not None else []
         self.set_levels(first)
 
     def render_frame(self):
@@ -78,7 +91,9 @@ class WipeView(PanoView):
 
 class CompareDialog(QDialog):
     def __init__(self, title: str, distorted: np.ndarray, restored: np.ndarray,
-                 stretch: np.ndarray | None, start_view=(0.0, 0.0, 90.0), parent=None):
+                 stretch: np.ndarray | None, start_view=(0.0, 0.0, 90.0), parent=None,
+                 jobs: JobManager | None = None):
+        """`jobs` refines a pair wider than PREVIEW_WIDTH; without it, all is built here."""
         super().__init__(parent)
         self.setWindowTitle(f"Compare — {title}")
         self.resize(1200, 560)
@@ -102,6 +117,9 @@ class CompareDialog(QDialog):
         self.slider.setValue(500)
         bar.addWidget(QLabel("Wipe"))
         bar.addWidget(self.slider, 1)
+        self.note = QLabel()  # says while what is shown is not yet the full resolution
+        self.note.setStyleSheet("color: #e0a030")
+        bar.addWidget(self.note)
         layout.addLayout(bar)
 
         self.stack = QStackedWidget()
@@ -131,12 +149,46 @@ class CompareDialog(QDialog):
         self.flip_button.clicked.connect(self.flip)
         self._mode(0, True)
 
-        self._show_levels(*compare_levels(distorted, restored, stretch))
+        self.jobs = jobs
+        self.refining: Job | None = None
+        refine = jobs is not None and max(distorted.shape[1], restored.shape[1]) > PREVIEW_WIDTH
+        self._show_levels(*compare_levels(distorted, restored, stretch,
+                                          max_width=PREVIEW_WIDTH if refine else None))
+        if refine:
+            small = self.left.panorama.shape
+            self.note.setText(f"Showing {small[1]}×{small[0]}, refining to "
+                              f"{distorted.shape[1]}×{distorted.shape[0]}…")
+            jobs.jobEnded.connect(self._refine_ended)
+            self.refining = jobs.submit(
+                f"Compare {title} at full resolution",
+                lambda progress, cancel: compare_levels(distorted, restored, stretch,
+                                                        cancel=cancel), kind="compare")
+        self.finished.connect(self._closing)
 
-    def _show_levels(self, distorted: Levels, restored: Levels) -> None:
+    def _show_levels(self, distorted: Levels | None, restored: Levels | None) -> None:
         self.left.set_levels(distorted)
         self.right.set_levels(restored)
         self.wipe.set_pair(distorted, restored)
+
+    def _refine_ended(self, job_id: int) -> None:
+        job = self.refining
+        if job is None or job.id != job_id:
+            return
+        self.refining = None
+        self.jobs.jobEnded.disconnect(self._refine_ended)
+        self.jobs.clear_ended()  # the manager keeps no copy of the levels
+        if job.state == JobState.FINISHED and not job.cancel_event.is_set():  # still open
+            self._show_levels(*job.result)
+            self.note.clear()
+        elif job.state == JobState.FAILED:
+            self.note.setText(f"Full resolution failed: {job.error}")
+
+    def _closing(self) -> None:
+        """Stop refining (its result is dropped when it ends) and let the pixels go now, not
+        when the window that owns this dialog does."""
+        if self.refining is not None:
+            self.jobs.cancel(self.refining.id)
+        self._show_levels(None, None)
 
     def _sync(self, source, yaw, pitch, fov):
         for v in (self.left, self.right, self.wipe):

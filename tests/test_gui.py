@@ -468,6 +468,81 @@ def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
     dlg.close()
 
 
+@pytest.fixture
+def refined_compare(qtbot, window, monkeypatch):
+    """A spawned 256 px scene, and compare mode previewing anything wider than 128 px."""
+    from editor import compare
+    monkeypatch.setattr(compare, "PREVIEW_WIDTH", 128)
+    window.spawner.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    return compare
+
+
+def test_compare_shows_a_small_level_first_and_refines_it(qtbot, window, refined_compare):
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    assert dlg.isVisible() and dlg.refining is not None
+    assert {v.panorama.shape[1] for v in (dlg.left, dlg.right, dlg.wipe)} == {128}
+    assert dlg.wipe._second[0].shape[1] == 128 and dlg.left.has_stretch
+    assert "refining" in dlg.note.text() and dlg.note.isVisible()
+    dlg.left.set_view(30.0, 0.0, 80.0)  # looking around meanwhile
+    qtbot.waitUntil(lambda: dlg.left.panorama.shape[1] == 256, timeout=10000)
+    scene = window.world.scenes["s2"]
+    assert np.array_equal(dlg.left.panorama, scene.distorted.get())
+    assert np.array_equal(dlg.right.panorama, scene.panorama.get())
+    assert dlg.wipe._second[0].shape[1] == 256 and dlg.left.has_stretch
+    assert dlg.note.text() == "" and dlg.refining is None and not window.view_jobs.jobs
+    assert dlg.right.yaw == 30.0  # the view stayed where it was
+    dlg.close()
+
+
+@pytest.mark.parametrize("when", ["while the job runs", "with its result on the way"])
+def test_closing_compare_while_it_refines(qtbot, window, refined_compare, monkeypatch, when):
+    import concurrent.futures
+    import threading
+    release = threading.Event()
+    real = refined_compare.compare_levels
+
+    def held_at_full(*images, max_width=None, cancel=None):
+        if max_width is None:  # the job's call
+            release.wait(10)
+        return real(*images, max_width=max_width, cancel=cancel)
+
+    monkeypatch.setattr(refined_compare, "compare_levels", held_at_full)
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    job = dlg.refining
+    if when == "while the job runs":
+        qtbot.waitUntil(lambda: job.state == JobState.RUNNING, timeout=5000)
+    else:  # the worker has reported "finished"; the GUI thread has not seen it yet
+        release.set()
+        concurrent.futures.wait([job.future], timeout=10)
+    dlg.close()
+    release.set()
+    qtbot.waitUntil(lambda: job.state.ended, timeout=10000)
+    qtbot.wait(20)
+    assert job.state == (JobState.CANCELLED if when == "while the job runs"
+                         else JobState.FINISHED)  # too late to cancel: dropped
+    assert dlg.refining is None and dlg.left.panorama is None and dlg.wipe.panorama is None
+    assert not window.view_jobs.jobs and not window.dialogs_script.errors
+
+
+def test_compare_says_when_refining_fails(qtbot, window, refined_compare, monkeypatch):
+    real = refined_compare.compare_levels
+
+    def fails_at_full(*images, max_width=None, cancel=None):
+        if max_width is None:
+            raise MemoryError("6144×3072 is too much")
+        return real(*images, max_width=max_width, cancel=cancel)
+
+    monkeypatch.setattr(refined_compare, "compare_levels", fails_at_full)
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    qtbot.waitUntil(lambda: dlg.refining is None, timeout=10000)
+    assert "too much" in dlg.note.text() and dlg.left.panorama.shape[1] == 128
+    dlg.close()
+
+
 def test_rerun_restoration_keeps_old_until_chosen(qtbot, window):
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
