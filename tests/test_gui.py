@@ -197,13 +197,120 @@ def test_drag_is_one_move_request(qtbot, window):
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     node = window.grid.nodes["s2"]
-    old = node.pos()
     node.setPos(QPointF(2 * 160.0, 2 * 160.0))
     with qtbot.waitSignal(window.grid.moveRequested) as sig:
-        window.grid.node_dropped(node, old)
+        window.grid.node_dropped(node)
     assert sig.args == ["s2", (2, 2)]
     assert window.world.scenes["s2"].cell == (2, 2) and window.undo_stack.count() == 2
     assert window.grid.nodes["s2"].pos() == QPointF(320.0, 320.0)
+
+
+def grid_cards(grid):
+    return list(grid.nodes.values()) + list(grid.placeholders.values())
+
+
+def assert_cards_apart(grid):
+    rects = [(c.scene_id, c.sceneBoundingRect()) for c in grid_cards(grid)]
+    for i, (a, ra) in enumerate(rects):
+        for b, rb in rects[i + 1:]:
+            assert not ra.intersects(rb), f"{a} overlaps {b}"
+
+
+@pytest.fixture(scope="module")
+def one_spawn(small_demo_pano):
+    """One real spawn's pixels, reused for every spawn of the layout worlds (no new warps)."""
+    return spawn.spawn_scene(small_demo_pano, spawn.SpawnRequest("s1", 90.0, 0.35))
+
+
+def world_of_spawns(pano, result, spawns):
+    """s1 at (0, 0), then (parent, yaw, step) spawns: in the cardinal cell if free, else
+    off-grid (make_spawned_scene's rule, as in the editor and the CLI)."""
+    from dataclasses import replace
+    world = spawn.world_from_panorama(pano, "Layout", "", "test")
+    for parent, yaw, step in spawns:
+        spawn.apply_spawn(world, replace(result, request=spawn.SpawnRequest(parent, yaw, step)))
+    return world
+
+
+LAYOUT_WORLDS = {
+    "the issue": [("s1", 90.0, 0.35), ("s1", 80.0, 0.35)],
+    "stacked on cells": [("s1", 90.0, 0.35), ("s1", 90.0, 0.35), ("s1", 90.0, 0.35),
+                         ("s2", 270.0, 0.35), ("s1", 0.0, 0.35), ("s1", 1.0, 0.35)],
+    "a fan": [("s1", 90.0, 0.35)] + [("s1", y, 0.35) for y in (60, 70, 80, 100, 110, 120)],
+    "random": [(f"s{k}", float(y), float(st)) for k, (y, st) in enumerate(zip(
+        np.random.default_rng(3).uniform(0, 360, 14),
+        np.random.default_rng(4).uniform(0.15, 0.6, 14)), start=1)],
+}
+
+
+@pytest.mark.parametrize("name", LAYOUT_WORLDS)
+def test_off_grid_cards_never_cover_other_cards(qtbot, small_demo_pano, one_spawn, name):
+    from editor.bridge import WorldBridge
+    from editor.grid_view import GridView
+    world = world_of_spawns(small_demo_pano, one_spawn, LAYOUT_WORLDS[name])
+    assert any(s.cell is None for s in world.scenes.values())
+    grid = GridView(WorldBridge(world))
+    qtbot.addWidget(grid)
+    assert_cards_apart(grid)
+    for sid, node in grid.nodes.items():  # on-grid cards stay in their cells
+        if world.scenes[sid].cell is not None:
+            assert node.pos() == grid.scene_pos(world.scenes[sid])
+    again = GridView(WorldBridge(world))  # deterministic: the same world, the same picture
+    qtbot.addWidget(again)
+    assert {k: n.pos() for k, n in again.nodes.items()} == \
+           {k: n.pos() for k, n in grid.nodes.items()}
+
+
+def test_cards_stay_apart_while_spawning_and_after_undo(qtbot, window):
+    window.spawner.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, window)
+    for yaw in (80.0, 90.0, 100.0):  # off-grid: the cell east is taken
+        window.spawner.spawn("s1", yaw, 0.3)
+    assert len(window.grid.placeholders) == 3
+    assert_cards_apart(window.grid)  # the placeholders too
+    wait_jobs(qtbot, window)
+    assert len(window.grid.nodes) == 5
+    assert_cards_apart(window.grid)
+    s2 = window.grid.nodes["s2"]
+    s2.setPos(QPointF(0, 160.0))  # drag s2 to (0, 1): the off-grid cards get its old place
+    window.grid.node_dropped(s2)
+    assert window.world.scenes["s2"].cell == (0, 1)
+    assert_cards_apart(window.grid)
+    window.undo_stack.undo()
+    window.undo_stack.undo()
+    assert_cards_apart(window.grid)
+    window.grid.select("s3")
+    assert window.grid.current() == "s3"
+
+
+def test_off_grid_tag_is_readable_on_a_white_sky(qtbot, small_demo_pano, one_spawn):
+    from PySide6.QtGui import QImage, QPainter
+    from editor.bridge import WorldBridge
+    from editor.grid_view import GridView
+    from editor.model import ImageRef
+    world = world_of_spawns(small_demo_pano, one_spawn, LAYOUT_WORLDS["the issue"])
+    for scene in world.scenes.values():
+        scene.thumbnail = ImageRef(np.full((64, 128, 3), 255, np.uint8))
+    grid = GridView(WorldBridge(world))
+    qtbot.addWidget(grid)
+
+    def tag_corner(sid):
+        """The thumbnail's top-left corner, where the tag goes, as gray levels."""
+        node = grid.nodes[sid]
+        box = node.boundingRect()
+        image = QImage(int(box.width()), int(box.height()), QImage.Format_Grayscale8)
+        image.fill(0)
+        painter = QPainter(image)
+        painter.translate(-box.topLeft())
+        node.paint(painter, None)
+        painter.end()
+        gray = np.frombuffer(image.constBits(), np.uint8).reshape(
+            image.height(), image.bytesPerLine())
+        return gray[14:26, 14:44]  # a few px inside the thumbnail's corner (at 8, 8)
+
+    assert tag_corner("s2").min() > 200  # on the grid: no tag, the white sky
+    corner = tag_corner("s3")
+    assert np.median(corner) < 80 and corner.max() > 200  # light text on a dark pill
 
 
 def test_save_open_and_title(qtbot, window, tmp_path):
@@ -361,6 +468,81 @@ def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
     dlg.close()
 
 
+@pytest.fixture
+def refined_compare(qtbot, window, monkeypatch):
+    """A spawned 256 px scene, and compare mode previewing anything wider than 128 px."""
+    from editor import compare
+    monkeypatch.setattr(compare, "PREVIEW_WIDTH", 128)
+    window.spawner.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    return compare
+
+
+def test_compare_shows_a_small_level_first_and_refines_it(qtbot, window, refined_compare):
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    assert dlg.isVisible() and dlg.refining is not None
+    assert {v.panorama.shape[1] for v in (dlg.left, dlg.right, dlg.wipe)} == {128}
+    assert dlg.wipe._second[0].shape[1] == 128 and dlg.left.has_stretch
+    assert "refining" in dlg.note.text() and dlg.note.isVisible()
+    dlg.left.set_view(30.0, 0.0, 80.0)  # looking around meanwhile
+    qtbot.waitUntil(lambda: dlg.left.panorama.shape[1] == 256, timeout=10000)
+    scene = window.world.scenes["s2"]
+    assert np.array_equal(dlg.left.panorama, scene.distorted.get())
+    assert np.array_equal(dlg.right.panorama, scene.panorama.get())
+    assert dlg.wipe._second[0].shape[1] == 256 and dlg.left.has_stretch
+    assert dlg.note.text() == "" and dlg.refining is None and not window.view_jobs.jobs
+    assert dlg.right.yaw == 30.0  # the view stayed where it was
+    dlg.close()
+
+
+@pytest.mark.parametrize("when", ["while the job runs", "with its result on the way"])
+def test_closing_compare_while_it_refines(qtbot, window, refined_compare, monkeypatch, when):
+    import concurrent.futures
+    import threading
+    release = threading.Event()
+    real = refined_compare.compare_levels
+
+    def held_at_full(*images, max_width=None, cancel=None):
+        if max_width is None:  # the job's call
+            release.wait(10)
+        return real(*images, max_width=max_width, cancel=cancel)
+
+    monkeypatch.setattr(refined_compare, "compare_levels", held_at_full)
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    job = dlg.refining
+    if when == "while the job runs":
+        qtbot.waitUntil(lambda: job.state == JobState.RUNNING, timeout=5000)
+    else:  # the worker has reported "finished"; the GUI thread has not seen it yet
+        release.set()
+        concurrent.futures.wait([job.future], timeout=10)
+    dlg.close()
+    release.set()
+    qtbot.waitUntil(lambda: job.state.ended, timeout=10000)
+    qtbot.wait(20)
+    assert job.state == (JobState.CANCELLED if when == "while the job runs"
+                         else JobState.FINISHED)  # too late to cancel: dropped
+    assert dlg.refining is None and dlg.left.panorama is None and dlg.wipe.panorama is None
+    assert not window.view_jobs.jobs and not window.dialogs_script.errors
+
+
+def test_compare_says_when_refining_fails(qtbot, window, refined_compare, monkeypatch):
+    real = refined_compare.compare_levels
+
+    def fails_at_full(*images, max_width=None, cancel=None):
+        if max_width is None:
+            raise MemoryError("6144×3072 is too much")
+        return real(*images, max_width=max_width, cancel=cancel)
+
+    monkeypatch.setattr(refined_compare, "compare_levels", fails_at_full)
+    dlg = window.compare("s2")
+    qtbot.addWidget(dlg)
+    qtbot.waitUntil(lambda: dlg.refining is None, timeout=10000)
+    assert "too much" in dlg.note.text() and dlg.left.panorama.shape[1] == 128
+    dlg.close()
+
+
 def test_rerun_restoration_keeps_old_until_chosen(qtbot, window):
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
@@ -410,6 +592,39 @@ def test_job_manager_ends_every_job_exactly_once(qtbot):
     assert jobs[0].state == JobState.FINISHED and jobs[1].state == JobState.FAILED
     assert jobs[2].state in (JobState.CANCELLED, JobState.FINISHED)
     jm.shutdown()
+
+
+def test_jobs_panel_fits_the_state_and_shows_the_newest_job(qtbot):
+    import threading
+    from editor.jobs_panel import MIN_VISIBLE_ROWS, JobsPanel
+    jm = JobManager()
+    panel = JobsPanel(jm)
+    qtbot.addWidget(panel)
+    panel.resize(900, panel.minimumSizeHint().height())  # the dock made as small as it goes
+    panel.show()
+    tree, header = panel.tree, panel.tree.header()
+    release = threading.Event()
+    jobs = [jm.submit(f"Spawn from Plaza → yaw {10 * k}°, step 0.35", lambda p, c: 1)
+            for k in range(5)]
+    qtbot.waitUntil(lambda: all(j.state.ended for j in jobs), timeout=5000)
+    jobs[0].started -= 754.3  # a long one: "finished (754.3 s)"
+    jm.jobChanged.emit(jobs[0].id)
+    blocker = jm.submit("Grow 3 ring(s) around Plaza", lambda p, c: release.wait(5))
+    jobs += [blocker] + [jm.submit(f"Queued {k}", lambda p, c: 1) for k in range(3)]
+    try:
+        qtbot.waitUntil(lambda: tree.topLevelItem(5).text(1) == "running", timeout=5000)
+        assert tree.topLevelItem(0).text(1) == "finished (754.3 s)"
+        assert header.sectionSize(1) >= max(tree.sizeHintForColumn(1),
+                                             header.sectionSizeHint(1))
+        assert header.sectionSize(0) > 300  # the title takes the width that is left
+        assert sum(header.sectionSize(i) for i in range(4)) == tree.viewport().width()
+        viewport = tree.viewport().rect()
+        assert viewport.height() >= MIN_VISIBLE_ROWS * tree.visualItemRect(
+            tree.topLevelItem(0)).height()
+        assert viewport.contains(tree.visualItemRect(tree.topLevelItem(8)))
+    finally:
+        release.set()
+        jm.shutdown()
 
 
 def test_the_real_app_starts_offscreen_on_the_demo_world(tmp_path):
