@@ -38,13 +38,21 @@ def printable(text: str) -> str:
     return "".join(c if unicodedata.category(c)[0] != "C" else repr(c)[1:-1] for c in text)
 
 
-def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True) -> None:
+def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
+                      depth: bool = False, spawning: bool = False) -> None:
     if need_step:
         p.add_argument("--yaw", type=float, required=True, help="direction of the move, degrees")
         p.add_argument("--step", type=float, required=True,
                        help="length of the move, fraction of the sphere radius, in [0, 1)")
-    p.add_argument("--proxy", choices=("sphere", "floor"), default="sphere",
-                   help="scene model: the unit sphere (the paper's) or sphere with a floor")
+    if spawning:
+        p.add_argument("--proxy", choices=("auto", "sphere", "floor", "depth"), default="auto",
+                       help="scene model: auto (default) is the parent's depth when it has "
+                            "one, else the floor; or the unit sphere (the paper's)")
+    else:
+        p.add_argument("--proxy", choices=("sphere", "floor", "depth") if depth else
+                       ("sphere", "floor"), default="sphere",
+                       help="scene model: the unit sphere (the paper's), sphere with a floor"
+                            + (", or the panorama's own depth (--depth)" if depth else ""))
     p.add_argument("--camera-height", type=float, default=None,
                    help="floor proxy: camera height above the floor (0..1, default 0.3)")
 
@@ -84,10 +92,17 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Write the panorama seen after moving by STEP towards YAW.")
     p.add_argument("src", help="equirectangular panorama (2:1)")
     p.add_argument("out", help="output image (format from the suffix)")
-    _add_warp_options(p)
+    _add_warp_options(p, depth=True)
     p.add_argument("--stretch", metavar="MAP.png", default=None,
                    help="also write the stretch map (128 = unchanged, darker = magnified, "
                         "64 grey levels per octave of solid angle)")
+    p.add_argument("--depth", metavar="D.npy|D.exr", default=None,
+                   help="--proxy depth: the source's depth (ray distance per pixel, in sphere "
+                        "radii; inf = sky)")
+    p.add_argument("--holes", metavar="HOLES.png", default=None,
+                   help="--proxy depth: also write the hole mask (255 = no source surface)")
+    p.add_argument("--out-depth", metavar="OUT.npy", default=None,
+                   help="--proxy depth: also write the warped depth (from the new viewpoint)")
 
     p = sub.add_parser("demo", help="render the procedural demo world from a position")
     p.add_argument("out")
@@ -119,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("spawn", help="warp + restore + add a linked neighbour; prints its id")
     p.add_argument("world")
     p.add_argument("--from", dest="source", required=True, metavar="SCENE")
-    _add_warp_options(p)
+    _add_warp_options(p, spawning=True)
     _add_restore_options(p)
     p.add_argument("--title", default=None)
 
@@ -129,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="centre scene (default: the start scene)")
     p.add_argument("--rings", type=int, required=True, help="4-neighbour moves from the centre")
     p.add_argument("--step", type=float, default=0.35)
-    _add_warp_options(p, need_step=False)
+    _add_warp_options(p, need_step=False, spawning=True)
     _add_restore_options(p)
 
     p = sub.add_parser("restore", help="heal a distorted panorama with a restoration backend")
@@ -257,6 +272,11 @@ def check_arguments(args) -> None:
 
 def cmd_warp(args) -> int:
     from . import images, warp
+    if args.proxy == "depth":
+        return _warp_with_depth(args)
+    for flag in ("depth", "holes", "out_depth"):
+        if getattr(args, flag):
+            raise CliError(f"--{flag.replace('_', '-')} needs --proxy depth")
     pano = images.load_panorama(args.src)
     height = args.camera_height if args.proxy == "floor" else None
     out = warp.warp_panorama(pano, args.yaw, args.step, args.proxy, height)
@@ -264,6 +284,33 @@ def cmd_warp(args) -> int:
     if args.stretch:
         s = warp.stretch_map(pano.shape, args.yaw, args.step, args.proxy, height)
         _write_image(args.stretch, warp.stretch_to_image(s))
+    return 0
+
+
+def _warp_with_depth(args) -> int:
+    import numpy as np
+
+    from . import depth, images, warp
+    from .depth_warp import depth_warp
+    if not args.depth:
+        raise CliError("--proxy depth needs --depth D.npy (or .exr)")
+    for path in (args.out_depth,):
+        if path and Path(path).suffix.lower() not in depth.SUFFIXES:
+            raise CliError(f"{path}: depth is written as .npy or .exr")
+    pano = images.load_panorama(args.src)
+    try:
+        d = depth.load_depth(args.depth, pano.shape)
+    except depth.DepthFileError as exc:
+        raise CliError(str(exc)) from None
+    out = depth_warp(pano, d, args.yaw, args.step)
+    _write_image(args.out, out.image)
+    if args.stretch:
+        _write_image(args.stretch, warp.stretch_to_image(out.stretch))
+    if args.holes:
+        _write_image(args.holes, np.where(out.holes, 255, 0).astype(np.uint8))
+    if args.out_depth:
+        depth.save_depth(args.out_depth, out.depth)
+    print(f"{out.holes.mean() * 100:.2f} % of the panorama is holes")
     return 0
 
 
@@ -417,10 +464,12 @@ def cmd_spawn(args) -> int:
     world, doc = _open_to_change(args)
     try:
         parent = world.scene(args.source)
-        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
+        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world,
+                                                parent)
         request = spawn.SpawnRequest(args.source, args.yaw, step, proxy, height,
                                      _spawn_settings(args, world), title=args.title)
-        result = spawn.spawn_scene(parent.panorama.get(), request)
+        result = spawn.spawn_scene(parent.panorama.get(), request, None, None,
+                                   parent.depth.get() if parent.depth is not None else None)
         scene = spawn.apply_spawn(world, result)
         _saved(document.save_world, world, doc.path, doc)
     finally:
@@ -435,10 +484,13 @@ def cmd_grow(args) -> int:
     from . import document, spawn
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
-    spawn.check_spawn(args.step, args.proxy, args.camera_height)
     world, doc = _open_to_change(args)
     try:
-        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
+        step, proxy, height = (spawn.check_spawn(args.step, args.proxy, args.camera_height,
+                                                 world) if args.proxy != "auto"
+                               else (spawn.check_spawn(args.step)[0], "auto",
+                                     args.camera_height if args.camera_height is not None
+                                     else world.camera_height))
         centre = args.source or world.start
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")

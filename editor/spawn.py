@@ -17,9 +17,12 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from . import images, synth, warp
+from .depth import complete_holes
+from .depth_warp import depth_warp
 from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, cell_towards,
                     free_cell, offset)
 from .restore import (RestoreSettings, check_cancel, get_restorer, resolve_backend,
@@ -48,18 +51,37 @@ class SpawnResult:
     stretch: np.ndarray
     backend: str
     seconds: float
+    depth: np.ndarray | None = None   # carried from the parent (holes completed), if any
+    holes: np.ndarray | None = None   # pixels no surface of the parent reached
+
+
+HOLE_STRETCH = np.float32(1 / 16)  # holes count as magnified 16×: every backend fills them
 
 
 def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=None,
-                cancel=None) -> SpawnResult:
-    """Warp the parent's panorama to the new viewpoint and restore it."""
+                cancel=None, parent_depth: np.ndarray | None = None) -> SpawnResult:
+    """Warp the parent's panorama to the new viewpoint and restore it. With the depth
+    proxy, the parent's depth gives the geometry: disoccluded holes are filled (OpenCV
+    inpainting first, then the backend restores them as badly magnified) and the new
+    scene carries the warped depth, its holes completed from their far side."""
     t0 = time.perf_counter()
     check_cancel(cancel)
-    height = request.camera_height if request.proxy == "floor" else None
-    distorted = warp.warp_panorama(parent_panorama, request.yaw, request.step,
+    carried = holes = None
+    if request.proxy == "depth":
+        if parent_depth is None:
+            raise WorldError(f"scene {request.parent!r} has no depth for the depth proxy")
+        dw = depth_warp(parent_panorama, parent_depth, request.yaw, request.step)
+        holes = dw.holes
+        distorted = cv2.inpaint(dw.image, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA) \
+            if holes.any() else dw.image
+        stretch = np.where(holes, HOLE_STRETCH, dw.stretch).astype(np.float32)
+        carried = complete_holes(dw.depth, holes)
+    else:
+        height = request.camera_height if request.proxy == "floor" else None
+        distorted = warp.warp_panorama(parent_panorama, request.yaw, request.step,
+                                       request.proxy, height)
+        stretch = warp.stretch_map(parent_panorama.shape, request.yaw, request.step,
                                    request.proxy, height)
-    stretch = warp.stretch_map(parent_panorama.shape, request.yaw, request.step,
-                               request.proxy, height)
     check_cancel(cancel)
     backend = resolve_backend(request.settings.backend)
     restorer = get_restorer(backend)
@@ -72,14 +94,26 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
         progress(1, 2)
     restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel)
     return SpawnResult(request, restored, distorted, stretch, backend,
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, carried, holes)
+
+
+PROXIES = ("auto", "sphere", "floor", "depth")
 
 
 def check_spawn(step: float, proxy: str = "sphere", camera_height: float | None = None,
-                world: World | None = None) -> tuple[float, str, float | None]:
+                world: World | None = None,
+                parent: Scene | None = None) -> tuple[float, str, float | None]:
     """(step, proxy, camera height) checked for a spawn; WarpParameterError names what is
-    wrong. The floor's height defaults to the world's."""
+    wrong. The floor's height defaults to the world's; `auto` is the depth proxy when the
+    parent has depth, else the floor."""
     step = warp.check_step(step)
+    if proxy == "auto":
+        proxy = "depth" if parent is not None and parent.depth is not None else "floor"
+    if proxy == "depth":
+        if parent is not None and parent.depth is None:
+            raise warp.WarpParameterError(f"scene {parent.id!r} has no depth; use the sphere "
+                                          "or floor proxy")
+        return step, "depth", None
     if proxy == "floor" and camera_height is None and world is not None:
         camera_height = world.camera_height
     made = warp.Proxy.make(proxy, camera_height)
@@ -114,7 +148,9 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
         cell=target_cell(world, parent, req), prompt=req.settings.prompt or parent.prompt,
         lineage=lineage, panorama=ImageRef(result.panorama),
         thumbnail=ImageRef(images.thumbnail(result.panorama)),
-        distorted=ImageRef(result.distorted), stretch=ImageRef(result.stretch))
+        distorted=ImageRef(result.distorted), stretch=ImageRef(result.stretch),
+        depth=ImageRef(result.depth) if result.depth is not None else None,
+        depth_origin="carried" if result.depth is not None else None)
 
 
 def links_for(world: World, scene: Scene, parent: str, grid_neighbours: bool = False):
@@ -219,18 +255,24 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
     snapshot in a worker; the scenes it made so far feed the next steps.
     """
     plan = plan_grow(world, centre, rings)
-    sources = {s.cell: s.panorama for s in world.scenes.values()
+    sources = {s.cell: (s.panorama, s.depth) for s in world.scenes.values()
                if s.cell is not None and s.panorama is not None}
-    made: dict[tuple[int, int], np.ndarray] = {}
+    made: dict[tuple[int, int], tuple] = {}
     settings = settings or RestoreSettings()
     for k, g in enumerate(plan):
         check_cancel(cancel)
         parent = world.scene_at(g.parent_cell)
-        pano = made[g.parent_cell] if g.parent_cell in made else sources[g.parent_cell].get()
-        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, proxy,
-                               camera_height, settings, cell=g.cell)
-        result = spawn_scene(pano, request, spawn_progress, cancel)
-        made[g.cell] = result.panorama
+        if g.parent_cell in made:
+            pano, depth = made[g.parent_cell]
+        else:
+            ref, dref = sources[g.parent_cell]
+            pano, depth = ref.get(), dref.get() if dref is not None else None
+        kind = proxy if proxy != "auto" else ("depth" if depth is not None else "floor")
+        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, kind,
+                               camera_height if kind == "floor" else None, settings,
+                               cell=g.cell)
+        result = spawn_scene(pano, request, spawn_progress, cancel, depth)
+        made[g.cell] = (result.panorama, result.depth)
         if progress:
             progress(k + 1, len(plan))
         yield Grown(g, result)
@@ -279,6 +321,8 @@ def world_from_image(path, title: str | None = None, prompt: str = "") -> World:
 def demo_world(width: int = 2048, seed: int = 0, title: str = "Demo world",
                supersample: int = synth.DEMO_SUPERSAMPLE) -> World:
     """The built-in world: one scene of the procedural plaza (antialiased), ready to grow."""
-    pano = synth.render_demo(0.0, 0.0, width, seed=seed, supersample=supersample).image
-    world = world_from_panorama(pano, title, DEMO_PROMPT, f"demo:seed={seed}", "Plaza")
+    render = synth.render_demo(0.0, 0.0, width, seed=seed, supersample=supersample)
+    world = world_from_panorama(render.image, title, DEMO_PROMPT, f"demo:seed={seed}", "Plaza")
+    # The renderer knows the true distance of every pixel: the demo world starts with it.
+    world.update_scene("s1", depth=ImageRef(render.depth), depth_origin="exact")
     return world

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -84,3 +85,50 @@ def test_holes_are_completed_from_their_far_side():
     gap[3:6, 4:8] = True
     filled = depth.complete_holes(np.where(gap, np.nan, sky), gap)
     assert np.isinf(filled[gap]).all()   # sky shows through, not the near surface
+
+
+def test_depth_carried_over_two_steps_lines_up_with_the_truth():
+    from editor import spawn
+    world = spawn.demo_world(512, supersample=1)
+    assert world.scenes["s1"].depth_origin == "exact"
+    for parent, yaw in (("s1", 0.0), ("s2", 0.0)):
+        scene = world.scenes[parent]
+        req = spawn.SpawnRequest(parent, yaw, 0.3, "depth",
+                                 settings=spawn.RestoreSettings(backend="classical"))
+        result = spawn.spawn_scene(scene.panorama.get(), req, parent_depth=scene.depth.get())
+        spawn.apply_spawn(world, result)
+    s3 = world.scenes["s3"]
+    assert s3.depth_origin == "carried" and s3.position == pytest.approx((0.6, 0.0))
+    truth = synth.render_demo(0.6, 0.0, 512).depth
+    got = s3.depth.get()
+    both = np.isfinite(truth) & np.isfinite(got)
+    rel = np.abs(got[both] / truth[both] - 1)
+    assert np.median(rel) < 0.01 and np.percentile(rel, 90) < 0.05
+    assert np.isfinite(got).sum() > 0.4 * got.size and not np.isnan(got).any()
+
+
+def test_the_command_line_warps_and_spawns_with_depth(tmp_path):
+    def unroll(*args):
+        return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], timeout=300,
+                              capture_output=True, text=True,
+                              env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    w = tmp_path / "d.world"
+    assert unroll("new", w, "--demo", "--width", 256).returncode == 0
+    r = unroll("spawn", w, "--from", "s1", "--yaw", 90, "--step", 0.3, "--backend", "classical")
+    assert r.returncode == 0, r.stderr  # --proxy auto: the parent has depth
+    info = json.loads(unroll("info", w, "--json").stdout)
+    assert [(s["depth"], s["proxy"]) for s in info["scenes"]] == [("exact", None),
+                                                                 ("carried", "depth")]
+    src = tmp_path / "p.png"
+    cv2.imwrite(str(src), synth.render_demo(0, 0, 256).image)
+    np.save(tmp_path / "d.npy", synth.render_demo(0, 0, 256).depth)
+    r = unroll("warp", src, tmp_path / "o.png", "--proxy", "depth", "--depth",
+               tmp_path / "d.npy", "--yaw", 45, "--step", 0.4, "--holes", tmp_path / "h.png",
+               "--out-depth", tmp_path / "o.npy")
+    assert r.returncode == 0, r.stderr
+    holes = cv2.imread(str(tmp_path / "h.png"), cv2.IMREAD_GRAYSCALE)
+    assert 0 < (holes == 255).mean() < 0.1 and set(np.unique(holes)) <= {0, 255}
+    assert np.load(tmp_path / "o.npy").shape == (128, 256)
+    bad = unroll("warp", src, tmp_path / "o.png", "--proxy", "depth", "--depth", src,
+                 "--yaw", 0, "--step", 0.3)
+    assert bad.returncode == 1 and "p.png: depth must be a .npy or .exr file" in bad.stderr
