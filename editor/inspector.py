@@ -74,13 +74,16 @@ class SpawnPanel(QGroupBox):
         self.step.setToolTip("Fraction of the sphere radius")
         form.addRow("Step", self.step)
         self.proxy = QComboBox()
-        self.proxy.addItems(["sphere", "floor"])
-        self.proxy.setToolTip("sphere: the paper's model; floor: sphere with a flat floor")
+        self.proxy.addItems(["auto", "sphere", "floor", "depth"])
+        self.proxy.setToolTip("auto: the scene's depth when it has one, else the floor; "
+                              "sphere: the paper's model; floor: sphere with a flat floor; "
+                              "depth: the scene's own depth (holes where the move reveals "
+                              "what was hidden)")
         self.height = QDoubleSpinBox()
         self.height.setRange(0.05, 0.95)
         self.height.setSingleStep(0.05)
         self.height.setValue(0.3)
-        self.height.setEnabled(False)
+        self.height.setEnabled(True)  # auto may mean the floor
         prow = QHBoxLayout()
         prow.addWidget(self.proxy)
         prow.addWidget(QLabel("camera height"))
@@ -133,7 +136,8 @@ class SpawnPanel(QGroupBox):
 
         self.dial.valueChanged.connect(lambda v: self._set_yaw(float(v), from_dial=True))
         self.yaw_box.valueChanged.connect(lambda v: self._set_yaw(v, from_box=True))
-        self.proxy.currentTextChanged.connect(lambda t: self.height.setEnabled(t == "floor"))
+        self.proxy.currentTextChanged.connect(
+            lambda t: self.height.setEnabled(t in ("floor", "auto")))
         for sig in (self.step.valueChanged, self.proxy.currentTextChanged,
                     self.height.valueChanged):
             sig.connect(lambda *_: self.paramsChanged.emit())
@@ -221,7 +225,7 @@ class SpawnPanel(QGroupBox):
 
     def proxy_params(self) -> tuple[str, float | None]:
         kind = self.proxy.currentText()
-        return kind, (round(self.height.value(), 3) if kind == "floor" else None)
+        return kind, (round(self.height.value(), 3) if kind in ("floor", "auto") else None)
 
 
 class WorldPanel(QGroupBox):

@@ -12,6 +12,14 @@ os.environ["XDG_CONFIG_HOME"] = os.path.join(_SANDBOX, "config")
 os.environ["XDG_DATA_HOME"] = os.path.join(_SANDBOX, "data")
 os.environ["UNROLL_RECOVERY_DIR"] = os.path.join(_SANDBOX, "recovery")
 
+# Property tests draw the same cases on every machine, so CI is repeatable; explore afresh
+# with HYPOTHESIS_PROFILE=explore.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False, max_examples=500)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
+
 
 @pytest.fixture(scope="session")
 def small_demo_pano():

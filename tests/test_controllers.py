@@ -189,3 +189,25 @@ def test_the_world_file_opened_by_the_session_is_locked(qtbot, rooms, tmp_path, 
     assert session.open(path)
     with pytest.raises(document.WorldLockedError):
         document.open_world(path, lock=True, timeout=0)
+
+
+def test_the_editor_spawns_through_depth_and_previews_its_holes(qtbot, rooms):
+    session, spawner, jobs, dialogs, values = rooms
+    session.set_world(spawn.demo_world(256, supersample=1), modified=True)
+    values["v"] = SpawnValues(0.0, 0.4, "auto", 0.3,
+                              restore.RestoreSettings(backend="classical"), True)
+    spawner.spawn("s1", 0.0, 0.4)
+    wait_idle(qtbot, jobs)
+    s2 = session.world.scenes["s2"]
+    assert s2.lineage.proxy == "depth" and s2.depth_origin == "carried" and not dialogs.errors
+    shown = []
+    spawner.previewReady.connect(lambda sid, image: shown.append(image))
+    spawner.set_current("s1")
+    qtbot.waitUntil(lambda: bool(shown), timeout=10000)
+    magenta = (shown[-1] == (255, 0, 255)).all(axis=2)
+    assert 0 < magenta.mean() < 0.1  # the disocclusions, marked
+    values["v"] = SpawnValues(0.0, 0.4, "depth", None,
+                              restore.RestoreSettings(backend="classical"), False)
+    session.world.update_scene("s2", depth=None)
+    assert spawner.spawn("s2", 90.0, 0.3) is None
+    assert "has no depth" in dialogs.errors[-1][1]

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from editor import document, spawn, tours
 from editor.tours.bundle import json_for_html
 
-HOSTILE_TEXT = ["", "nan", "inf", "-1e999", "1e999", "../../x", "/etc/passwd", "C:\\x",
+HOSTILE_TEXT = ["", "nan", "inf", "a\x00b.jpg", "x" * 300 + ".jpg", "-1e999", "1e999", "../../x", "/etc/passwd", "C:\\x",
                 "<img src=x onerror=alert(1)>", "a" * 300, "a\x00b", "\u202e", "__proto__",
                 "https://example.com/p.jpg", "images/../../../x.jpg"]
 VALUES = st.one_of(
@@ -111,6 +111,8 @@ def check_import(fmt, sources, tmp_path_factory, draw):
     assert set(again.scenes) == set(world.scenes)
 
 
+# The same cases on every machine (conftest's "repeatable" profile); HYPOTHESIS_PROFILE=explore
+# draws afresh.
 FUZZ = settings(max_examples=120, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])

@@ -567,7 +567,9 @@ def test_live_preview_shows_the_warp(qtbot, window):
     qtbot.waitUntil(lambda: window.spawner._preview_job is not None
                     and window.previews.jobs.get(window.spawner._preview_job) is None, timeout=5000)
     from editor.warp import warp_panorama
-    expected = warp_panorama(window.world.scenes["s1"].panorama.get(), 90.0, 0.35)
+    # The default proxy is auto: this scene has no depth, so the floor at the panel's height.
+    expected = warp_panorama(window.world.scenes["s1"].panorama.get(), 90.0, 0.35, "floor",
+                             window.spawn_panel.height.value())
     assert np.array_equal(window.pano.panorama, expected)
     window.spawn_panel.preview.setChecked(False)
     assert np.array_equal(window.pano.panorama, window.world.scenes["s1"].panorama.get())

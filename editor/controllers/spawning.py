@@ -21,9 +21,11 @@ from ..grid_view import Pending
 from ..jobs import JobManager
 from ..model import ImageRef
 from ..restore import get_restorer, resolve_backend
+from ..depth_warp import depth_warp
 from ..warp import WarpParameterError, warp_panorama
 
 PREVIEW_WIDTH = 1024
+HOLE_COLOUR = (255, 0, 255)  # BGR magenta: holes in the depth preview
 
 
 class SpawnController(QObject):
@@ -75,17 +77,19 @@ class SpawnController(QObject):
         values = self.values()
         try:
             step, proxy, height = spawn.check_spawn(step, values.proxy, values.camera_height,
-                                                    self.world)
+                                                    self.world, parent)
         except WarpParameterError as exc:
-            self.dialogs.error("Spawn", f"{exc}; spawn closer.")
+            self.dialogs.error("Spawn", f"{exc}.")
             return None
         request = spawn.SpawnRequest(parent_id, round(yaw % 360.0, 3), round(step, 4), proxy,
                                      height, self._settings(values),
                                      cell=tuple(cell) if cell is not None else None)
         source = parent.panorama  # decoded in the worker if it is not in memory yet
+        depth = parent.depth if proxy == "depth" else None
 
         def run(progress, cancel):
-            return spawn.spawn_scene(source.get(), request, progress, cancel)
+            return spawn.spawn_scene(source.get(), request, progress, cancel,
+                                     depth.get() if depth is not None else None)
 
         pending = Pending(parent_id, request.yaw, step / max(values.step, 1e-6), request.cell)
         return self.jobs.submit(f"Spawn from {parent.title} → yaw {request.yaw:.0f}°, "
@@ -118,8 +122,13 @@ class SpawnController(QObject):
             self.message.emit("Nothing to grow: those cells are filled")
             return None
         values = self.values()
-        step, proxy, height = spawn.check_spawn(values.step, values.proxy,
-                                                values.camera_height, self.world)
+        if values.proxy == "auto":  # decided per parent as the grow goes
+            step, proxy = spawn.check_spawn(values.step)[0], "auto"
+            height = values.camera_height or self.world.camera_height
+        else:
+            step, proxy, height = spawn.check_spawn(values.step, values.proxy,
+                                                    values.camera_height, self.world,
+                                                    self.world.scene(sid))
         snapshot, settings = self.world.copy_structure(), self._settings(values)
 
         def run(progress, cancel):
@@ -210,13 +219,24 @@ class SpawnController(QObject):
                  if pano.shape[1] > PREVIEW_WIDTH else pano)
         try:
             step, proxy, height = spawn.check_spawn(values.step, values.proxy,
-                                                    values.camera_height, self.world)
+                                                    values.camera_height, self.world, scene)
         except WarpParameterError:
             return
+        depth = scene.depth.get() if proxy == "depth" else None
+
+        def run(progress, cancel):
+            if depth is None:
+                return warp_panorama(small, values.yaw, step, proxy, height)
+            d = cv2.resize(depth, (small.shape[1], small.shape[0]),
+                           interpolation=cv2.INTER_NEAREST)
+            out = depth_warp(small, d, values.yaw, step)
+            image = out.image.copy()
+            image[out.holes] = HOLE_COLOUR  # what the move reveals, for restoration to fill
+            return image
+
         self.previews.cancel_all()
         job = self.previews.submit(
-            "preview", lambda p, c: warp_panorama(small, values.yaw, step, proxy, height),
-            on_done=lambda image: self._preview_done(job.id, sid, image))
+            "preview", run, on_done=lambda image: self._preview_done(job.id, sid, image))
         self._preview_job = job.id
 
     def _preview_done(self, job_id: int, sid: str, image) -> None:

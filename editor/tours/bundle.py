@@ -361,7 +361,12 @@ def inside(root: Path, rel: str, what: str) -> Path:
     if re.match(r"^[a-z][a-z0-9+.-]*://", rel, re.I) or rel.startswith("//"):
         raise TourImportError(f"{what}: {rel!r} is a remote address; Unroll imports offline "
                               "and cannot fetch it")
-    path = (root / rel).resolve()
+    if "\x00" in rel:
+        raise TourImportError(f"{what}: {rel!r} is not a usable file name (a NUL character)")
+    try:
+        path = (root / rel).resolve()
+    except (OSError, RuntimeError) as exc:  # a name too long, a loop of symbolic links
+        raise TourImportError(f"{what}: {rel!r} cannot be resolved ({exc})") from None
     if root.resolve() not in path.parents:
         raise TourImportError(f"{what}: {rel!r} points outside the tour's folder")
     problem = file_problem(path)
