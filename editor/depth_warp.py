@@ -117,30 +117,47 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
     n = len(ys)
     buf = _ZBuffer(h * w)
     halves = (("a", "b", "c"), ("b", "d", "c"))
-    for k, names in enumerate(halves):
-        tri_u = [cu[n_] for n_ in names]
-        # Unwrap across the seam: every corner on the first one's side.
-        tri_u[1:] = [t + np.float32(w) * np.round((tri_u[0] - t) / np.float32(w))
-                     for t in tri_u[1:]]
-        _rasterize(tri_u, [cv[n_] for n_ in names], [ck[n_] for n_ in names], w, h, buf,
-                   k * n)
+    # In bands of quad rows: every numpy call stays short (the GIL is released often, so
+    # the editor's event loop never waits long on a worker) and its arrays stay in cache.
+    bounds = np.searchsorted(ys, np.arange(0, h + BAND_ROWS, BAND_ROWS, dtype=np.float32))
+    for q0, q1 in zip(bounds[:-1], bounds[1:]):
+        if q0 == q1:
+            continue
+        for k, names in enumerate(halves):
+            tri_u = [cu[n_][q0:q1] for n_ in names]
+            # Unwrap across the seam: every corner on the first one's side.
+            tri_u[1:] = [t + np.float32(w) * np.round((tri_u[0] - t) / np.float32(w))
+                         for t in tri_u[1:]]
+            _rasterize(tri_u, [cv[n_][q0:q1] for n_ in names],
+                       [ck[n_][q0:q1] for n_ in names], w, h, buf, k * n + int(q0))
     # Interpolate source positions and stretch once per covered pixel.
-    covered = buf.tri >= 0
-    tid = buf.tri[covered]
-    half, q = np.divmod(tid, n)
-    l0, l1 = buf.l0[covered], buf.l1[covered]
-    l2 = 1 - l0 - l1
     src_x = np.zeros(h * w, np.float32)
     src_y = np.zeros(h * w, np.float32)
     stretch = np.ones(h * w, np.float32)
+    pixels = np.flatnonzero(buf.tri >= 0)
+    for chunk in np.array_split(pixels, max(1, len(pixels) // (BAND_ROWS * w))):
+        _interpolate(chunk, buf, n, halves, cu, cv, sx, sy, cos_quad, w, h, src_x, src_y,
+                     stretch)
+    zbuf = np.where(buf.tri >= 0, buf.z, np.inf).astype(np.float64)
+    return _compose(image, zbuf.reshape(h, w), src_x.reshape(h, w), src_y.reshape(h, w),
+                    stretch.reshape(h, w))
+
+
+BAND_ROWS = 32
+
+
+def _interpolate(pixels, buf, n, halves, cu, cv, sx, sy, cos_quad, w, h, src_x, src_y,
+                 stretch) -> None:
+    """Source position and stretch of the covered output `pixels`, from their triangles."""
+    half, q = np.divmod(buf.tri[pixels], n)
+    l0, l1 = buf.l0[pixels], buf.l1[pixels]
+    l2 = 1 - l0 - l1
     first = half == 0
     for names, sel in ((halves[0], first), (halves[1], ~first)):
-        qq = q[sel]
+        qq, at = q[sel], pixels[sel]
         weights = (l0[sel], l1[sel], l2[sel])
-        src_x[np.flatnonzero(covered)[sel]] = sum(wt * sx[n_][qq] for wt, n_ in zip(weights,
-                                                                                     names))
-        src_y[np.flatnonzero(covered)[sel]] = sum(wt * sy[n_][qq] for wt, n_ in zip(weights,
-                                                                                     names))
+        src_x[at] = sum(wt * sx[n_][qq] for wt, n_ in zip(weights, names))
+        src_y[at] = sum(wt * sy[n_][qq] for wt, n_ in zip(weights, names))
         # Solid angle of the patch at the old viewpoint over the one at the new: half a
         # source pixel (each triangle is half a quad) against the triangle's output area,
         # each weighted by the cosine of its pitch (equirectangular pixels shrink towards
@@ -150,11 +167,7 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
         tv = [cv[n_][qq] for n_ in names]
         area = 0.5 * np.abs((tv[1] - tv[2]) * (tu[0] - tu[2]) + (tu[2] - tu[1]) * (tv[0] - tv[2]))
         pitch_out = math.pi / 2 - ((tv[0] + tv[1] + tv[2]) / 3 + 0.5) * (math.pi / h)
-        stretch[np.flatnonzero(covered)[sel]] = (0.5 * cos_quad[qq]) / np.maximum(
-            area * np.cos(pitch_out), 1e-12)
-    zbuf = np.where(covered, buf.z, np.inf).astype(np.float64)
-    return _compose(image, zbuf.reshape(h, w), src_x.reshape(h, w), src_y.reshape(h, w),
-                    stretch.reshape(h, w))
+        stretch[at] = (0.5 * cos_quad[qq]) / np.maximum(area * np.cos(pitch_out), 1e-12)
 
 
 SKY = 1e30   # the z-buffer key of points at infinity: behind every surface
