@@ -12,7 +12,7 @@ from typing import Any
 from . import __version__
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models", "export",
-               "import")
+               "import", "depth")
 
 
 class CliError(Exception):
@@ -174,6 +174,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("world", help="NAME.world to create")
     p.add_argument("--title", default=None)
     p.add_argument("--force", action="store_true", help="replace an existing world file")
+
+    p = sub.add_parser("depth", help="estimate a panorama's depth with a monocular depth model "
+                                     "(ONNX; 12 overlapping views merged, metric by the floor)")
+    p.add_argument("src", help="equirectangular panorama (2:1)")
+    p.add_argument("out", help="OUT.npy (float32 ray distance, inf = sky) or OUT.exr")
+    p.add_argument("--model", required=True, metavar="M.onnx",
+                   help="pixel_values → predicted_depth (Hugging Face export, e.g. Depth "
+                        "Anything V2) or image → depth")
+    p.add_argument("--camera-height", type=float, default=0.3,
+                   help="the camera's height above the floor, for the metric scale")
 
     p = sub.add_parser("info", help="scenes, links, grid and lineage of a world")
     p.add_argument("world")
@@ -419,6 +429,26 @@ def cmd_restore(args) -> int:
     out = get_restorer(backend).restore(image, stretch, settings,
                                         _TerminalProgress(f"restoring ({backend})"))
     _write_image(args.out, out)
+    return 0
+
+
+def cmd_depth(args) -> int:
+    from . import depth, images
+    from .depth_model import estimate_depth, load_depth_model
+    if Path(args.out).suffix.lower() not in depth.SUFFIXES:
+        raise CliError(f"{args.out}: depth is written as .npy or .exr")
+    if not 0 < args.camera_height < 10:
+        raise CliError(f"--camera-height must be above 0 (sphere radii), got {args.camera_height}")
+    pano = images.load_panorama(args.src)
+    model = load_depth_model(args.model)
+    print(f"depth model {model.describe()}", file=sys.stderr)
+    progress = _TerminalProgress("estimating depth", "view")
+    try:
+        d = estimate_depth(model, pano, args.camera_height, progress)
+    finally:
+        progress.close()
+    depth.save_depth(args.out, d)
+    print(args.out)
     return 0
 
 
