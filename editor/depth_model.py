@@ -98,9 +98,10 @@ def load_depth_model(path) -> DepthModel:
 def icosahedron_views() -> list[tuple[float, float]]:
     """(yaw, pitch) in degrees of the 12 vertices of an icosahedron."""
     phi = (1 + math.sqrt(5)) / 2
-    verts = [(0, s1, s2 * phi) for s1 in (-1, 1) for s2 in (-1, 1)]
-    verts += [(s1, s2 * phi, 0) for s1 in (-1, 1) for s2 in (-1, 1)]
-    verts += [(s2 * phi, 0, s1) for s1 in (-1, 1) for s2 in (-1, 1)]
+    verts: list[tuple[float, float, float]] = []
+    for s1 in (-1.0, 1.0):
+        for s2 in (-1.0, 1.0):
+            verts += [(0.0, s1, s2 * phi), (s1, s2 * phi, 0.0), (s2 * phi, 0.0, s1)]
     out = []
     for x, y, z in verts:
         n = math.sqrt(x * x + y * y + z * z)
@@ -158,10 +159,11 @@ def estimate_depth(model: DepthModel, pano: np.ndarray, camera_height: float = 0
     rho = num / np.maximum(den, 1e-12)
     median = np.median(rho[rho > 0]) if (rho > 0).any() else 1.0
     sky = rho <= SKY * median
-    pitch = row_pitches(h)[:, None] * np.ones((1, w))
-    floor = (pitch < FLOOR_PITCH) & ~sky
+    pitches = row_pitches(h)[:, None] * np.ones((1, w))
+    floor = (pitches < FLOOR_PITCH) & ~sky
     if floor.any():  # on the floor, 1/r = sin(-pitch) / camera height
-        metric = np.median(np.sin(np.radians(-pitch[floor])) / camera_height / rho[floor])
+        metric = float(np.median(np.sin(np.radians(-pitches[floor])) / camera_height
+                                 / rho[floor]))
     else:
         metric = 1.0
     with np.errstate(divide="ignore"):
