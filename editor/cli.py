@@ -12,7 +12,7 @@ from typing import Any
 from . import __version__
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models", "export",
-               "import", "depth")
+               "import", "depth", "scene")
 
 
 class CliError(Exception):
@@ -130,6 +130,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-height", type=float, default=None,
                    help="the world's default floor camera height (0..1, default 0.3)")
     p.add_argument("--force", action="store_true", help="replace an existing file")
+    known = p.add_mutually_exclusive_group()
+    known.add_argument("--depth", metavar="D.npy|D.exr", default=None,
+                       help="with --image: the panorama's depth (exact, e.g. a render's)")
+    known.add_argument("--depth-model", metavar="M.onnx", default=None,
+                       help="with --image: estimate its depth with this model")
 
     p = sub.add_parser("spawn", help="warp + restore + add a linked neighbour; prints its id")
     p.add_argument("world")
@@ -184,6 +189,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "Anything V2) or image → depth")
     p.add_argument("--camera-height", type=float, default=0.3,
                    help="the camera's height above the floor, for the metric scale")
+
+    p = sub.add_parser("scene", help="write one scene's images: panorama, distorted, stretch "
+                                     "map, depth, holes")
+    p.add_argument("world")
+    p.add_argument("id", help="the scene's id")
+    for kind, what in (("panorama", "PANO.png"), ("distorted", "DIST.png"),
+                       ("stretch", "MAP.png"), ("depth", "OUT.npy"), ("holes", "HOLES.png")):
+        p.add_argument(f"--{kind}", metavar=what, default=None)
 
     p = sub.add_parser("info", help="scenes, links, grid and lineage of a world")
     p.add_argument("world")
@@ -347,8 +360,11 @@ def cmd_new(args) -> int:
     path = Path(args.world)
     if path.exists() and not args.force:
         raise CliError(f"{path}: already exists (use --force to replace it)")
+    if (args.depth or args.depth_model) and not args.image:
+        raise CliError("--depth and --depth-model go with --image (the demo has its own depth)")
     if args.image:
         world = spawn.world_from_image(args.image, args.title, args.prompt or "")
+        _give_depth(world, args)
     elif args.model:
         if not args.prompt:
             raise CliError("--model generates the first panorama from --prompt; give one")
@@ -366,6 +382,31 @@ def cmd_new(args) -> int:
     _saved(document.save_world, world, path).close()
     print(f"created {path} with scene {world.start}")
     return 0
+
+
+def _give_depth(world, args) -> None:
+    """The first scene's depth from --depth (exact) or --depth-model (estimated)."""
+    from . import depth
+    from .model import ImageRef
+    scene = world.scenes[world.start]
+    pano = scene.panorama.get()
+    if args.depth:
+        try:
+            d, origin = depth.load_depth(args.depth, pano.shape), "exact"
+        except depth.DepthFileError as exc:
+            raise CliError(str(exc)) from None
+    elif args.depth_model:
+        from .depth_model import estimate_depth, load_depth_model
+        model = load_depth_model(args.depth_model)
+        progress = _TerminalProgress("estimating depth", "view")
+        try:
+            height = args.camera_height if args.camera_height is not None else 0.3
+            d, origin = estimate_depth(model, pano, height, progress), "estimated"
+        finally:
+            progress.close()
+    else:
+        return
+    world.update_scene(scene.id, depth=ImageRef(d), depth_origin=origin)
 
 
 def _saved(save, world, path, document=None):
@@ -449,6 +490,42 @@ def cmd_depth(args) -> int:
         progress.close()
     depth.save_depth(args.out, d)
     print(args.out)
+    return 0
+
+
+def cmd_scene(args) -> int:
+    import numpy as np
+
+    from . import depth, document, warp
+    wanted = [k for k in ("panorama", "distorted", "stretch", "depth", "holes")
+              if getattr(args, k)]
+    if not wanted:
+        raise CliError("say what to write: --panorama, --distorted, --stretch, --depth or "
+                       "--holes")
+    if args.depth and Path(args.depth).suffix.lower() not in depth.SUFFIXES:
+        raise CliError(f"{args.depth}: depth is written as .npy or .exr")
+    world, doc = document.open_world(args.world, read_only=True)
+    try:
+        scene = world.scene(args.id)
+        missing = [k for k in wanted if scene.image(k) is None]
+        if missing:
+            raise CliError(f"{args.world}: scene {args.id} has no {' and no '.join(missing)}")
+        for kind in wanted:
+            ref = scene.image(kind)
+            assert ref is not None  # checked above
+            image = ref.get()
+            out = getattr(args, kind)
+            if kind == "depth":
+                depth.save_depth(out, image)
+                continue
+            if kind == "stretch":
+                image = warp.stretch_to_image(image)
+            elif kind == "holes":
+                image = np.where(image, 255, 0).astype(np.uint8)
+            _write_image(out, image)
+            print(out)
+    finally:
+        doc.close()
     return 0
 
 

@@ -289,7 +289,7 @@ class Document:
             scene = Scene(rec.id, rec.title, rec.position, rec.cell, rec.prompt, rec.lineage,
                           depth_origin=rec.depth_origin)
             for kind, fmt, w, h in self._image_index(rec.id):
-                shape = (h, w) if kind in ("stretch", "depth") else (h, w, 3)
+                shape = (h, w) if kind in ("stretch", "depth", "holes") else (h, w, 3)
                 setattr(scene, kind, self._lazy_ref(rec.id, kind, shape))
             world.scenes[rec.id] = scene
         for source, target, yaw, distance in links:
@@ -456,6 +456,8 @@ class Document:
             return "png16log2", images.encode_stretch(ref.get())
         if kind == "depth":
             return "png16log2depth", depth.encode(ref.get())
+        if kind == "holes":
+            return "pngmask", images.encode_png(ref.get().astype(np.uint8) * 255)
         if kind == "thumbnail":
             return "jpeg", images.encode_jpeg(ref.get())
         if ref.encoded is not None:
@@ -637,13 +639,14 @@ def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.nda
         raise damaged  # TEXT or a number where the encoded image belongs
     if not data.startswith((b"\x89PNG\r\n\x1a\n", b"\xff\xd8")) and data[8:12] != b"WEBP":
         raise damaged  # only our own formats ever reach a decoder
-    decoders = {"stretch": images.decode_stretch, "depth": depth.decode}
+    decoders = {"stretch": images.decode_stretch, "depth": depth.decode, "holes": _mask}
     try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
         array = decoders.get(kind, images.decode)(data)
     except cv2.error:
         raise damaged from None
     floating = kind in decoders
-    if array is None or array.dtype != (np.float32 if floating else np.uint8):
+    if array is None or array.dtype != {"holes": np.bool_}.get(
+            kind, np.float32 if floating else np.uint8):
         raise damaged
     if not floating:
         if array.ndim == 2:
@@ -656,6 +659,11 @@ def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.nda
                              f"{array.shape[1]}×{array.shape[0]}, the file says "
                              f"{expected[1]}×{expected[0]}")
     return array
+
+
+def _mask(data: bytes) -> np.ndarray | None:
+    grey = images.decode(data)
+    return grey > 127 if grey is not None and grey.ndim == 2 else None
 
 
 def _temp_path(path: Path) -> Path:

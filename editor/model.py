@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch", "depth")
+IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch", "depth", "holes")
 
 
 class WorldError(ValueError):
@@ -140,6 +140,7 @@ class Scene:
     stretch: ImageRef | None = None
     depth: ImageRef | None = None         # ray distance per pixel (editor.depth), inf = sky
     depth_origin: str | None = None       # exact, estimated, carried or proxy
+    holes: ImageRef | None = None         # bool mask: what the depth warp could not see
 
     @property
     def size(self) -> tuple[int, int]:

@@ -150,7 +150,8 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
         thumbnail=ImageRef(images.thumbnail(result.panorama)),
         distorted=ImageRef(result.distorted), stretch=ImageRef(result.stretch),
         depth=ImageRef(result.depth) if result.depth is not None else None,
-        depth_origin="carried" if result.depth is not None else None)
+        depth_origin="carried" if result.depth is not None else None,
+        holes=ImageRef(result.holes) if result.holes is not None else None)
 
 
 def links_for(world: World, scene: Scene, parent: str, grid_neighbours: bool = False):

@@ -132,3 +132,28 @@ def test_the_command_line_warps_and_spawns_with_depth(tmp_path):
     bad = unroll("warp", src, tmp_path / "o.png", "--proxy", "depth", "--depth", src,
                  "--yaw", 0, "--step", 0.3)
     assert bad.returncode == 1 and "p.png: depth must be a .npy or .exr file" in bad.stderr
+
+
+def test_new_with_depth_and_scene_writes_a_scenes_images(tmp_path):
+    def unroll(*args):
+        return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], timeout=300,
+                              capture_output=True, text=True,
+                              env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    render = synth.render_demo(0, 0, 256)
+    cv2.imwrite(str(tmp_path / "p.png"), render.image)
+    depth.save_depth(tmp_path / "d.exr", render.depth)
+    w = tmp_path / "w.world"
+    r = unroll("new", w, "--image", tmp_path / "p.png", "--depth", tmp_path / "d.exr")
+    assert r.returncode == 0, r.stderr
+    assert unroll("spawn", w, "--from", "s1", "--yaw", 0, "--step", 0.4,
+                  "--backend", "none").returncode == 0
+    r = unroll("scene", w, "s2", "--depth", tmp_path / "o.npy", "--holes", tmp_path / "h.png",
+               "--stretch", tmp_path / "s.png", "--panorama", tmp_path / "pano.png")
+    assert r.returncode == 0, r.stderr
+    holes = cv2.imread(str(tmp_path / "h.png"), cv2.IMREAD_GRAYSCALE)
+    assert 0 < (holes == 255).mean() < 0.1
+    assert np.load(tmp_path / "o.npy").shape == (128, 256)
+    r = unroll("scene", w, "s1", "--holes", tmp_path / "x.png")
+    assert r.returncode == 1 and "s1 has no holes" in r.stderr
+    r = unroll("new", tmp_path / "v.world", "--demo", "--depth", tmp_path / "d.exr")
+    assert r.returncode == 1 and "--image" in r.stderr
