@@ -26,6 +26,7 @@ from .commands import (ConnectCommand, DisconnectCommand, RemoveSceneCommand, Se
                        SetWorldCommand, UpdateSceneCommand)
 from .compare import CompareDialog
 from .controllers.actions import editor_actions, install
+from .controllers.depth import DepthController
 from .controllers.session import WorldSession, recent_files
 from .controllers.spawning import SpawnController
 from .dialogs import IMAGE_SUFFIXES, Dialogs
@@ -94,6 +95,7 @@ class MainWindow(QMainWindow):
 
         self.spawner = SpawnController(self.session, self.jobs, self.previews,
                                        self.spawn_panel.values, self.dialogs, self)
+        self.depth = DepthController(self.session, self.jobs, self.dialogs, self)
         self.actions = install(self, editor_actions(self))
         self._add_recent_menu()
         self._connect()
@@ -160,6 +162,7 @@ class MainWindow(QMainWindow):
         s.titleChanged.connect(self._title_changed)
         s.message.connect(lambda text: self.statusBar().showMessage(text, 6000))
         sp.message.connect(lambda text: self.statusBar().showMessage(text, 4000))
+        self.depth.message.connect(lambda text: self.statusBar().showMessage(text, 6000))
         sp.previewReady.connect(self._show_preview)
         sp.previewEnded.connect(lambda: self.show_scene(g.current() or ""))
         sp.candidateChanged.connect(

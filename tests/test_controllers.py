@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
@@ -211,3 +212,26 @@ def test_the_editor_spawns_through_depth_and_previews_its_holes(qtbot, rooms):
     session.world.update_scene("s2", depth=None)
     assert spawner.spawn("s2", 90.0, 0.3) is None
     assert "has no depth" in dialogs.errors[-1][1]
+
+
+def test_depth_is_imported_or_estimated_as_one_undo_step(qtbot, rooms, tmp_path):
+    from editor import depth
+    from editor.controllers.depth import DepthController
+    from tests.test_depth_model import oracle_model
+    session, spawner, jobs, dialogs, values = rooms
+    control = DepthController(session, jobs, dialogs)
+    shape = session.world.scenes["s1"].panorama.get().shape
+    depth.save_depth(tmp_path / "d.npy", np.full(shape[:2], 2.0, np.float32))
+    assert control.import_depth("s1", tmp_path / "d.npy")
+    assert session.world.scenes["s1"].depth_origin == "exact"
+    session.undo_stack.undo()
+    assert session.world.scenes["s1"].depth is None
+    np.save(tmp_path / "bad.npy", np.zeros((3, 3), np.float32))
+    assert not control.import_depth("s1", tmp_path / "bad.npy")
+    assert "bad.npy" in dialogs.errors[-1][1]
+    job = control.estimate("s1", oracle_model(tmp_path / "m.onnx"))
+    wait_idle(qtbot, jobs)
+    assert job.state.value == "finished"
+    assert session.world.scenes["s1"].depth_origin == "estimated"
+    assert control.estimate("s1", tmp_path / "d.npy") is None  # not a model
+    assert "d.npy" in dialogs.errors[-1][1]

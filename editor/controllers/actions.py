@@ -68,6 +68,13 @@ def editor_actions(w) -> list[Action]:
         Action("rename", "&Edit", "Re&name scene…", lambda: w.rename_dialog(current()), "F2"),
         Action("set_start", "&Edit", "Set as s&tart scene", lambda: w.set_start(current())),
         Action("delete", "&Edit", "&Delete scene", lambda: w.delete_scene(current())),
+        Action("import_depth", "&Edit", "Import &depth…", lambda: w.depth.import_dialog(current()),
+               tip="A depth file (.npy, .exr) for the selected scene: exact depth, e.g. a "
+                   "render's", separator_before=True),
+        Action("estimate_depth", "&Edit", "&Estimate depth…",
+               lambda: w.depth.estimate_dialog(current()),
+               tip="Run a monocular depth model (ONNX; UNROLL_DEPTH_MODEL or chosen) on the "
+                   "selected scene"),
         Action("fit", "&View", "&Fit world in grid", w.grid.fit_all, "Ctrl+0"),
         Action("flat", "&View", "F&lat panorama", w.pano.set_flat, "Ctrl+L", checkable=True),
         Action("stretch", "&View", "&Stretch map overlay",
