@@ -239,8 +239,13 @@ class MainWindow(QMainWindow):
             return
         self.budget.touch(scene.panorama)
         candidate = self.spawner.candidate(sid)
+        try:
+            depth = scene.depth.get() if scene.depth is not None else None
+        except (WorldFileError, OSError):
+            depth = None
         self.pano.set_panorama(pano if candidate is None else candidate,
-                               hotspots(self.world, sid), stretch)
+                               hotspots(self.world, sid), stretch, depth=depth)
+        self.actions["depth"].setEnabled(depth is not None)
         self.actions["stretch"].setEnabled(stretch is not None)
         self.inspector.show_scene(self.world, scene, candidate is not None)
 
@@ -257,7 +262,7 @@ class MainWindow(QMainWindow):
         current = self.grid.current()
         if field == "title" and current and (current, sid) in self.world.links:
             self._refresh_hotspots(current)  # a hotspot's label is its target's title
-        elif sid == current and field in ("panorama", "stretch"):
+        elif sid == current and field in ("panorama", "stretch", "depth"):
             self.show_scene(sid)
 
     def _view_changed(self, yaw, pitch, fov) -> None:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, QTimer, Signal
-from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPainterPath, QPen
+from PySide6.QtGui import QColor, QFont, QImage, QLinearGradient, QPainter, QPainterPath, QPen
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
 from . import walk
@@ -50,6 +50,20 @@ def stretch_overlay(stretch: np.ndarray) -> np.ndarray:
     return out
 
 
+def depth_overlay(depth: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
+    """BGRA overlay of log distance (turbo: red near, blue far; the sky left clear) and the
+    (near, far) distances its colour scale spans (5th and 95th percentiles)."""
+    finite = np.isfinite(depth)
+    if not finite.any():
+        return np.zeros(depth.shape + (4,), np.uint8), (1.0, 1.0)
+    logd = np.log(np.where(finite, depth, 1.0))
+    lo, hi = np.percentile(logd[finite], [5, 95])
+    t = np.clip((logd - lo) / max(hi - lo, 1e-6), 0, 1)
+    colour = cv2.applyColorMap(np.rint(255 * (1 - t)).astype(np.uint8), cv2.COLORMAP_TURBO)
+    out = np.dstack([colour, np.where(finite, 160, 0).astype(np.uint8)])
+    return out, (float(np.exp(lo)), float(np.exp(hi)))
+
+
 def grid_overlay(height: int, step_deg: int = 30) -> np.ndarray:
     """BGRA overlay of yaw/pitch lines every `step_deg` (the equator and north brighter)."""
     w = 2 * height
@@ -71,11 +85,16 @@ class Levels:
     image: list[np.ndarray]
     stretch: list[np.ndarray]  # of the stretch overlay; empty without a stretch map
     grid: list[np.ndarray]
+    depth: tuple | list = ()      # of the depth overlay; empty without depth
+    depth_range: tuple[float, float] = (1.0, 1.0)
 
     @classmethod
-    def of(cls, pano: np.ndarray, stretch: np.ndarray | None = None) -> "Levels":
+    def of(cls, pano: np.ndarray, stretch: np.ndarray | None = None,
+           depth: np.ndarray | None = None) -> "Levels":
+        shaded, span = depth_overlay(depth) if depth is not None else (None, (1.0, 1.0))
         return cls(_pyramid(pano), _pyramid(stretch_overlay(stretch)) if stretch is not None
-                   else [], _pyramid(grid_overlay(pano.shape[0])))
+                   else [], _pyramid(grid_overlay(pano.shape[0])),
+                   _pyramid(shaded) if shaded is not None else [], span)
 
 
 class PanoView(QWidget):
@@ -93,6 +112,9 @@ class PanoView(QWidget):
         self.flat = False
         self.show_stretch = False
         self.show_grid = False
+        self.show_depth = False
+        self._depth_levels: list[np.ndarray] = []
+        self.depth_range = (1.0, 1.0)
         self.placeholder_text = "No scene selected"
         self._levels: list[np.ndarray] = []
         self._stretch_levels: list[np.ndarray] = []
@@ -111,9 +133,10 @@ class PanoView(QWidget):
 
     # -- content -----------------------------------------------------------------------------
     def set_panorama(self, pano: np.ndarray | None, hotspots: list[Hotspot] = (),
-                     stretch: np.ndarray | None = None, banner: str = "") -> None:
-        self.set_levels(Levels.of(pano, stretch) if pano is not None else None, hotspots,
-                        banner)
+                     stretch: np.ndarray | None = None, banner: str = "",
+                     depth: np.ndarray | None = None) -> None:
+        self.set_levels(Levels.of(pano, stretch, depth) if pano is not None else None,
+                        hotspots, banner)
 
     def set_levels(self, levels: Levels | None, hotspots: list[Hotspot] = (),
                    banner: str = "") -> None:
@@ -121,6 +144,8 @@ class PanoView(QWidget):
         self._levels = levels.image if levels is not None else []
         self._stretch_levels = levels.stretch if levels is not None else []
         self._grid_levels = levels.grid if levels is not None else []
+        self._depth_levels = list(levels.depth) if levels is not None else []
+        self.depth_range = levels.depth_range if levels is not None else (1.0, 1.0)
         self.hotspots = list(hotspots)
         self.banner = banner
         self._frame_key = None
@@ -141,6 +166,10 @@ class PanoView(QWidget):
     def has_stretch(self) -> bool:
         return bool(self._stretch_levels)
 
+    @property
+    def has_depth(self) -> bool:
+        return bool(self._depth_levels)
+
     def set_view(self, yaw: float, pitch: float | None = None, hfov: float | None = None,
                  emit: bool = True) -> None:
         yaw = (yaw + 180.0) % 360.0 - 180.0
@@ -158,7 +187,10 @@ class PanoView(QWidget):
         self._frame_key = None
         self.update()
 
-    def set_overlays(self, stretch: bool | None = None, grid: bool | None = None) -> None:
+    def set_overlays(self, stretch: bool | None = None, grid: bool | None = None,
+                     depth: bool | None = None) -> None:
+        if depth is not None:
+            self.show_depth = depth
         if stretch is not None:
             self.show_stretch = stretch
         if grid is not None:
@@ -182,7 +214,8 @@ class PanoView(QWidget):
         return index
 
     def _overlays(self):
-        return [levels for enabled, levels in ((self.show_stretch, self._stretch_levels),
+        return [levels for enabled, levels in ((self.show_depth, self._depth_levels),
+                                               (self.show_stretch, self._stretch_levels),
                                                (self.show_grid, self._grid_levels))
                 if enabled and levels]
 
@@ -238,6 +271,7 @@ class PanoView(QWidget):
             p.drawText(self.rect(), Qt.AlignCenter, self.placeholder_text)
             return
         key = (self.yaw, self.pitch, self.hfov, self.flat, self.show_stretch, self.show_grid,
+               self.show_depth,
                self.render_size())
         if key != self._frame_key:
             t = time.perf_counter()
@@ -252,6 +286,31 @@ class PanoView(QWidget):
             self._paint_compass(p)
         if self.banner:
             self._paint_banner(p)
+        if self.show_depth and self._depth_levels:
+            self._paint_depth_legend(p)
+
+    def _paint_depth_legend(self, p: QPainter) -> None:
+        """The depth overlay's colour scale: near (red) to far (blue), in sphere radii."""
+        near, far = self.depth_range
+        bar = QRectF(12, self.height() - 44, 200, 12)
+        gradient = QLinearGradient(bar.topLeft(), bar.topRight())
+        for t in np.linspace(0, 1, 9):
+            b, g, r = cv2.applyColorMap(np.array([[int(255 * (1 - t))]], np.uint8),
+                                        cv2.COLORMAP_TURBO)[0, 0]
+            gradient.setColorAt(float(t), QColor(int(r), int(g), int(b)))
+        p.setPen(QPen(QColor(255, 255, 255, 200), 1))
+        p.setBrush(gradient)
+        p.drawRect(bar)
+        p.setPen(QColor(255, 255, 255))
+        font = QFont(p.font())
+        font.setPointSizeF(8.5)
+        p.setFont(font)
+        p.drawText(QRectF(bar.left(), bar.top() - 16, 260, 14), Qt.AlignLeft,
+                   "depth, sphere radii (sky left clear)")
+        p.drawText(QRectF(bar.left(), bar.bottom() + 2, bar.width(), 14), Qt.AlignLeft,
+                   f"{near:.2g}")
+        p.drawText(QRectF(bar.left(), bar.bottom() + 2, bar.width(), 14), Qt.AlignRight,
+                   f"{far:.2g}")
 
     def _paint_banner(self, p: QPainter) -> None:
         font = QFont(p.font())

@@ -235,3 +235,25 @@ def test_depth_is_imported_or_estimated_as_one_undo_step(qtbot, rooms, tmp_path)
     assert session.world.scenes["s1"].depth_origin == "estimated"
     assert control.estimate("s1", tmp_path / "d.npy") is None  # not a model
     assert "d.npy" in dialogs.errors[-1][1]
+
+
+def test_the_viewer_shows_depth_as_colour_with_a_legend(qtbot, tmp_path):
+    from editor.app import MainWindow
+    w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
+    qtbot.addWidget(w)
+    w.resize(1280, 800)
+    w.show()
+    w.session.set_world(spawn.demo_world(256, supersample=1))
+    w.grid.select("s1")
+    assert w.actions["depth"].isEnabled() and w.pano.has_depth
+    plain = w.pano.render_frame()
+    w.actions["depth"].trigger()
+    shaded = w.pano.render_frame()
+    assert np.abs(shaded.astype(int) - plain.astype(int)).mean() > 5
+    near, far = w.pano.depth_range
+    assert 0.2 < near < far < 50
+    w.pano.grab().save(str(tmp_path / "depth.png"))
+    w.session.set_world(spawn.world_from_panorama(w.world.scenes["s1"].panorama.get()))
+    w.grid.select("s1")
+    assert not w.actions["depth"].isEnabled()
+    w.close()

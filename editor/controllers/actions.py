@@ -81,6 +81,9 @@ def editor_actions(w) -> list[Action]:
                lambda on: w.pano.set_overlays(stretch=on), "Ctrl+M", checkable=True),
         Action("gridlines", "&View", "&Yaw/pitch grid", lambda on: w.pano.set_overlays(grid=on),
                "Ctrl+G", checkable=True),
+        Action("depth", "&View", "&Depth overlay", lambda on: w.pano.set_overlays(depth=on),
+               "Ctrl+D", "The scene's depth as colour: red near, blue far (a legend shows the "
+               "scale)", checkable=True),
         Action("compare", "&View", "&Compare distorted / restored…",
                lambda: w.compare(current()), "Ctrl+K"),
         Action("inspector_dock", "&View", "Inspector", separator_before=True,
