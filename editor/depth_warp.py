@@ -107,7 +107,7 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
         right = np.roll(a, -1, axis=1)
         return {"a": a[:-1][keep], "b": right[:-1][keep], "c": a[1:][keep], "d": right[1:][keep]}
     cu, cv, ck = corners(u.astype(np.float32)), corners(v.astype(np.float32)), corners(key)
-    ys, xs = np.nonzero(keep)
+    ys, xs = np.divmod(np.flatnonzero(keep).astype(np.int32), np.int32(w))
     ys, xs = ys.astype(np.float32), xs.astype(np.float32)
     sx = {"a": xs, "b": xs + 1, "c": xs, "d": xs + 1}
     sy = {"a": ys, "b": ys, "c": ys + 1, "d": ys + 1}
@@ -177,6 +177,8 @@ def _project(depth: np.ndarray, yaw_deg: float, step: float):
     """Output pixel coordinates (u, v) and z-buffer keys (distance from the new viewpoint,
     SKY for infinity) of every source pixel centre."""
     h, w = depth.shape
+    # float64: in float32 a pixel centre can round across a triangle's edge, and then a
+    # no-move warp would leave pinholes.
     yaw = np.radians(column_yaws(w))[None, :]
     pitch = np.radians(row_pitches(h))[:, None]
     far = ~np.isfinite(depth)
@@ -203,7 +205,7 @@ class _ZBuffer:
 
     def __init__(self, n: int):
         self.z = np.full(n, np.inf, np.float32)
-        self.tri = np.full(n, -1, np.int64)
+        self.tri = np.full(n, -1, np.int32)  # 2 triangles a pixel: below 2^31
         self.l0 = np.zeros(n, np.float32)
         self.l1 = np.zeros(n, np.float32)
 
@@ -254,14 +256,14 @@ def _candidates(t, px, py, U, V, Z, denom, w, buf: _ZBuffer, base: int):
     l1 = ((v2 - v0) * (px - u2) + (u0 - u2) * (py - v2)) / d
     inside = (l0 >= -1e-6) & (l1 >= -1e-6) & (l0 + l1 <= 1 + 1e-6)
     t, l0, l1 = t[inside], l0[inside], l1[inside]
-    # Exact in float32: pixel indices stay below 2^24 (a 16384×8192 panorama is 2^27, so
-    # the wrap is done first and only the row product is formed in int64).
-    pix = py[inside].astype(np.int64) * w + np.mod(px[inside], w).astype(np.int64)
+    # int32: the largest panorama (16384×8192) has 2^27 pixels.
+    pix = py[inside].astype(np.int32) * np.int32(w) + np.mod(px[inside], w).astype(np.int32)
     z = l0 * Z[0][t] + l1 * Z[1][t] + (1 - l0 - l1) * Z[2][t]
     np.minimum.at(buf.z, pix, z)
     win = z <= buf.z[pix]
     pix = pix[win]
-    buf.tri[pix], buf.l0[pix], buf.l1[pix] = t[win] + base, l0[win], l1[win]
+    buf.tri[pix], buf.l0[pix], buf.l1[pix] = t[win].astype(np.int32) + np.int32(base), \
+        l0[win], l1[win]
 
 
 def _compose(image, zbuf, src_x, src_y, stretch) -> DepthWarp:
