@@ -28,7 +28,7 @@ from .compare import CompareDialog
 from .controllers.actions import editor_actions, install
 from .controllers.depth import DepthController
 from .controllers.session import WorldSession, recent_files
-from .controllers.spawning import SpawnController
+from .controllers.spawning import HOLE_COLOUR, SpawnController
 from .dialogs import IMAGE_SUFFIXES, Dialogs
 from .document import WorldFileError
 from .grid_view import GridView
@@ -343,7 +343,11 @@ class MainWindow(QMainWindow):
             self.dialogs.error("Compare", "Only spawned scenes have a distorted / restored pair.")
             return None
         candidate = self.spawner.candidate(sid)
-        dlg = CompareDialog(scene.title, scene.distorted.get(),
+        distorted = scene.distorted.get()
+        if scene.holes is not None:  # what the depth move revealed, before restoration
+            distorted = distorted.copy()
+            distorted[scene.holes.get()] = HOLE_COLOUR
+        dlg = CompareDialog(scene.title, distorted,
                             scene.panorama.get() if candidate is None else candidate,
                             scene.stretch.get() if scene.stretch is not None else None,
                             (self.pano.yaw, self.pano.pitch, self.pano.hfov), self,

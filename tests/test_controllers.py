@@ -257,3 +257,23 @@ def test_the_viewer_shows_depth_as_colour_with_a_legend(qtbot, tmp_path):
     w.grid.select("s1")
     assert not w.actions["depth"].isEnabled()
     w.close()
+
+
+def test_compare_marks_the_holes_of_a_depth_spawn(qtbot, tmp_path):
+    from editor.app import MainWindow
+    w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
+    qtbot.addWidget(w)
+    w.show()
+    w.session.set_world(spawn.demo_world(256, supersample=1))
+    w.spawn_panel.backend.setCurrentText("classical")
+    w.spawner.spawn("s1", 0.0, 0.4)
+    wait_jobs(qtbot, w)
+    holes = w.world.scenes["s2"].holes.get()
+    assert holes.any()
+    dlg = w.compare("s2")
+    shown = dlg.left.panorama
+    assert (shown[holes] == (255, 0, 255)).all() and not (shown[~holes] == (255, 0, 255)).all()
+    dlg.close()
+    w.session._modified_without_undo = False
+    w.undo_stack.setClean()
+    w.close()
