@@ -544,6 +544,16 @@ def cmd_models(args) -> int:
             print(f"learned: not available ({exc})")
     except ImportError as exc:
         print(f"learned: not available ({exc})")
+    depth_model = os.environ.get("UNROLL_DEPTH_MODEL")
+    if not depth_model:
+        print("depth: no model configured (set UNROLL_DEPTH_MODEL or pass --model M.onnx to "
+              "unroll depth)")
+    else:
+        from .depth_model import DepthModelError, load_depth_model
+        try:
+            print(f"depth: {load_depth_model(depth_model).describe()}")
+        except DepthModelError as exc:
+            print(f"depth: {exc}")
     from . import diffusion
     folder = diffusion.configured_model()
     if folder is None:
