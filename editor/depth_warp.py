@@ -95,7 +95,7 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
     u, v, key = _project(depth, yaw_deg, step)
 
     # Quads (y, x)–(y+1, x+1), the right column wrapping round; cut where an edge jumps.
-    logd = np.log(depth.astype(np.float64))
+    logd = np.log(depth)  # float32: the cut test needs no more
     far = max(step, 1e-9) * w / math.pi  # parallax of half a pixel
     cut_v = cut_edges(logd, 0, far)                                        # (h-1) × w
     cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1, far)  # h × w
@@ -153,11 +153,14 @@ def _interpolate(pixels, buf, n, halves, cu, cv, sx, sy, cos_quad, w, h, src_x, 
     l0, l1 = buf.l0[pixels], buf.l1[pixels]
     l2 = 1 - l0 - l1
     first = half == 0
-    for names, sel in ((halves[0], first), (halves[1], ~first)):
+    # Corner offsets within the quad: triangle a-b-c has b one column right and c one row
+    # down; b-d-c has b and d right, d and c down. So the source position is the quad's
+    # corner plus the weights of the shifted corners.
+    for names, sel, dx, dy in ((halves[0], first, l1, l2), (halves[1], ~first, l0 + l1,
+                                                             l1 + l2)):
         qq, at = q[sel], pixels[sel]
-        weights = (l0[sel], l1[sel], l2[sel])
-        src_x[at] = sum(wt * sx[n_][qq] for wt, n_ in zip(weights, names))
-        src_y[at] = sum(wt * sy[n_][qq] for wt, n_ in zip(weights, names))
+        src_x[at] = sx["a"][qq] + dx[sel]
+        src_y[at] = sy["a"][qq] + dy[sel]
         # Solid angle of the patch at the old viewpoint over the one at the new: half a
         # source pixel (each triangle is half a quad) against the triangle's output area,
         # each weighted by the cosine of its pitch (equirectangular pixels shrink towards
