@@ -384,28 +384,43 @@ def img2img_steps(steps: int, strength: float) -> int:
 
 
 def denoise(pipe: Pipeline, settings: RestoreSettings, shape, init_latents=None,
-            progress=None, cancel=None) -> np.ndarray:
-    """Run the sampler; with `init_latents` it is img2img at `settings.strength`."""
+            progress=None, cancel=None, holes: np.ndarray | None = None) -> np.ndarray:
+    """Run the sampler; with `init_latents` it is img2img at `settings.strength`. With
+    `holes` (bool, latent size) too, the holes are denoised from pure noise (full strength)
+    while every other latent is held at the input noised to the current step until the
+    user's strength is reached (RePaint's / differential diffusion's masking)."""
     rng = np.random.default_rng(settings.seed)
     sched = make_scheduler(settings.scheduler, pipe.schedule, max(1, int(settings.steps)))
-    first = 0
+    first = start = 0
+    keep = None
     if init_latents is not None:
         n_run = img2img_steps(sched.steps, settings.strength)
-        if n_run == 0:
+        masked = holes is not None and bool(holes.any())
+        if n_run == 0 and not masked:
             return init_latents  # strength 0: the input's latents, untouched
-        first = sched.steps - n_run
+        start = first = sched.steps - n_run
         noise = rng.standard_normal(init_latents.shape).astype(np.float32)
-        x = sched.add_noise(init_latents, noise, first).astype(np.float32)
+        if holes is not None and masked:
+            start = 0
+            keep = np.broadcast_to(~holes[None, None], init_latents.shape)
+        x = sched.add_noise(init_latents, noise, start).astype(np.float32)
     else:
         x = (rng.standard_normal(shape).astype(np.float32) * sched.init_noise_sigma)
     context = encode_prompts(pipe, [settings.negative_prompt, settings.prompt], cancel)
     total_shift = 0
-    todo = sched.steps - first
-    for k, i in enumerate(range(first, sched.steps)):
+    todo = sched.steps - start
+    for k, i in enumerate(range(start, sched.steps)):
         check_cancel(cancel)
         out = _unet(pipe, sched.scale_input(x, i), sched.timesteps[i], context,
                     settings.guidance, cancel)
         x = sched.step(out, i, x, rng).astype(np.float32)
+        if keep is not None and i + 1 <= first:  # outside the holes: not started yet
+            # Held at the input noised to the next step; from `first` on they run as plain
+            # img2img would (at strength 0 they end as the input itself).
+            level = sched.add_noise(init_latents, noise, i + 1) if i + 1 < sched.steps \
+                else init_latents
+            held = np.roll(level, total_shift, axis=3)
+            x = np.where(np.roll(keep, total_shift, axis=3), held, x).astype(np.float32)
         if settings.extra.get("roll", True) and x.shape[3] > 1:
             # Seamless 360°: move the seam to a new column after every step.
             shift = int(rng.integers(0, x.shape[3]))
@@ -430,14 +445,21 @@ def txt2img(pipe: Pipeline, settings: RestoreSettings, width: int = 1024, progre
 
 
 def img2img(pipe: Pipeline, image: np.ndarray, settings: RestoreSettings, max_width=1024,
-            progress=None, cancel=None) -> np.ndarray:
+            progress=None, cancel=None, holes: np.ndarray | None = None) -> np.ndarray:
+    """Masked when `holes` are given: full strength inside them, `settings.strength`
+    elsewhere."""
     h0, w0 = image.shape[:2]
     w, h = working_size(w0, h0, max_width)
     small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if (w, h) != (w0, h0) \
         else image
     rng = np.random.default_rng(settings.seed + 1)
     init = encode_image(pipe, small, rng, cancel)
-    latents = denoise(pipe, settings, init.shape, init, progress, cancel)
+    hole_latents = None
+    if holes is not None and holes.any():  # any hole in an 8×8 cell makes it a hole
+        lh, lw = init.shape[2:]
+        hole_latents = cv2.resize(holes.astype(np.float32), (lw, lh),
+                                  interpolation=cv2.INTER_AREA) > 0
+    latents = denoise(pipe, settings, init.shape, init, progress, cancel, hole_latents)
     out = decode_latents(pipe, latents, cancel)
     if out.shape[:2] != (h0, w0):
         out = cv2.resize(out, (w0, h0), interpolation=cv2.INTER_CUBIC)
@@ -451,14 +473,15 @@ class DiffusionRestorer:
     uses: tuple[str, ...] = ("model", "prompt", "negative_prompt", "strength", "steps", "seed", "guidance",
             "scheduler")
 
-    def restore(self, image, stretch, settings, progress=None, cancel=None):
+    def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
         folder = settings.model or configured_model()
         if folder is None:
             raise ModelFolderError("the diffusion backend needs a model folder (--model DIR, "
                                    "or UNROLL_DIFFUSION_MODEL)")
         pipe = load_pipeline(folder)
         return img2img(pipe, image, settings,
-                       int((settings.extra or {}).get("max_width", 1024)), progress, cancel)
+                       int((settings.extra or {}).get("max_width", 1024)), progress, cancel,
+                       holes)
 
 
 register_backend("diffusion", DiffusionRestorer,

@@ -55,7 +55,10 @@ class Restorer(Protocol):
     uses: tuple[str, ...]   # the RestoreSettings fields it reads
 
     def restore(self, image: np.ndarray, stretch: np.ndarray, settings: RestoreSettings,
-                progress: Progress | None = None, cancel: CancelCheck | None = None) -> np.ndarray:
+                progress: Progress | None = None, cancel: CancelCheck | None = None,
+                holes: np.ndarray | None = None) -> np.ndarray:
+        """`holes` (bool, H×W): what no source surface reached (a depth warp's
+        disocclusions), to be filled; the stretch map counts them as badly magnified."""
         ...
 
 
@@ -80,7 +83,7 @@ class IdentityRestorer:
     name = "none"
     uses: tuple[str, ...] = ()
 
-    def restore(self, image, stretch, settings, progress=None, cancel=None):
+    def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
         check_cancel(cancel)
         if progress:
             progress(1, 1)
@@ -104,7 +107,9 @@ class ClassicalRestorer:
     uses: tuple[str, ...] = ("strength",)
     GAIN_PER_STRENGTH = 1.6   # strength 0.5 (the default) → detail × 1.8 where fully lost
 
-    def restore(self, image, stretch, settings, progress=None, cancel=None):
+    def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
+        if holes is not None and holes.any():  # fill the disocclusions first (Telea)
+            image = cv2.inpaint(image, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
         check_cancel(cancel)
         weight = missing_detail(stretch)
         if not weight.any():

@@ -248,10 +248,13 @@ def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=No
     return out
 
 
-def restore_lama(model: LoadedModel, image, stretch, progress=None, cancel=None):
-    """Inpaint where detail is lost, 512×512 tiles (wrapping), feathered back in."""
+def restore_lama(model: LoadedModel, image, stretch, progress=None, cancel=None, holes=None):
+    """Inpaint where detail is lost and in the holes, 512×512 tiles (wrapping), feathered
+    back in."""
     h, w = image.shape[:2]
     lost = missing_detail(stretch) > 0.5
+    if holes is not None:
+        lost |= holes
     out = image.astype(np.float32)
     size = LAMA_SIZE
     wrapped = cv2.copyMakeBorder(image, 0, 0, 0, size, cv2.BORDER_WRAP)
@@ -295,11 +298,11 @@ class LearnedRestorer:
     name = "learned"
     uses: tuple[str, ...] = ("model",)
 
-    def restore(self, image, stretch, settings, progress=None, cancel=None):
+    def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
         check_cancel(cancel)
         model = load_model(settings.model)
         if model.contract == LAMA_CONTRACT:
-            return restore_lama(model, image, stretch, progress, cancel)
+            return restore_lama(model, image, stretch, progress, cancel, holes)
         return restore_learned(model, image, stretch, progress, cancel)
 
 

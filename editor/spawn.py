@@ -92,7 +92,8 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
 
     if progress:
         progress(1, 2)
-    restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel)
+    restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel,
+                                holes=holes)
     return SpawnResult(request, restored, distorted, stretch, backend,
                        time.perf_counter() - t0, carried, holes)
 

@@ -157,3 +157,16 @@ def test_new_with_depth_and_scene_writes_a_scenes_images(tmp_path):
     assert r.returncode == 1 and "s1 has no holes" in r.stderr
     r = unroll("new", tmp_path / "v.world", "--demo", "--depth", tmp_path / "d.exr")
     assert r.returncode == 1 and "--image" in r.stderr
+
+
+def test_every_backend_is_handed_the_holes(small_demo_pano):
+    from editor import restore
+    image = small_demo_pano.copy()
+    holes = np.zeros(image.shape[:2], bool)
+    holes[40:60, 100:130] = True
+    image[holes] = 0
+    stretch = np.where(holes, np.float32(1 / 16), np.float32(1)).astype(np.float32)
+    out = restore.get_restorer("classical").restore(image, stretch, restore.RestoreSettings(),
+                                                    holes=holes)
+    assert out[holes].mean() > 40  # filled from around, not left black
+    assert np.array_equal(out[~holes], image[~holes])  # nothing else touched

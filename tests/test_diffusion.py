@@ -170,3 +170,21 @@ def test_cli_txt2img_world_and_img2img_spawn(tmp_path, pipe_dir):
     assert r.returncode == 0, r.stderr and out.exists()
     r = run_cli("restore", src, out, "--backend", "diffusion", "--model", tmp_path)
     assert r.returncode == 1 and "unet/model.onnx is missing" in r.stderr
+
+
+def test_masked_img2img_is_full_strength_in_holes_only(pipe):
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (128, 256, 3), dtype=np.uint8)
+    init = diffusion.encode_image(pipe, image, np.random.default_rng(1))
+    holes = np.zeros(init.shape[2:], bool)
+    holes[4:12, 8:20] = True                        # in latent cells
+    settings = RestoreSettings(prompt="x", strength=0.1, steps=10, seed=3)
+    plain = diffusion.denoise(pipe, settings, init.shape, init)
+    masked = diffusion.denoise(pipe, settings, init.shape, init, holes=holes)
+    full = diffusion.denoise(pipe, RestoreSettings(prompt="x", strength=1.0, steps=10, seed=3),
+                             init.shape, init)
+    inside = np.abs(masked - init)[:, :, holes].mean()
+    outside = np.abs(masked - init)[:, :, ~holes].mean()
+    assert inside > 3 * outside                     # the holes were regenerated
+    assert outside < 2 * np.abs(plain - init).mean() + 1e-6  # the rest kept at strength 0.1
+    assert inside > 0.5 * np.abs(full - init).mean()  # about as much as full strength

@@ -59,7 +59,7 @@ class SlowRestorer:
     name = "slow"
     fail = False
 
-    def restore(self, image, stretch, settings, progress=None, cancel=None):
+    def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
         for i in range(10):
             restore.check_cancel(cancel)
             time.sleep(0.2)
