@@ -388,6 +388,24 @@ class MainWindow(QMainWindow):
         self.session.shutdown()
         event.accept()
 
+    def quit_on_signal(self) -> None:
+        """SIGTERM (a logout, `timeout`, `kill`): no questions. Work the user changed stays
+        in the recovery file, offered at the next start; untouched work leaves nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        self.jobs.shutdown()
+        self.previews.shutdown()
+        self.view_jobs.shutdown()
+        if self.undo_stack.count():
+            self.session.autosave()
+            self.session.wait_for_autosave()
+            if self.document is not None:
+                self.document.close()  # releases the world's lock; the recovery file stays
+        else:
+            self.session.shutdown()
+        QApplication.instance().quit()
+
 
 def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
     """Open the editor window: on `path`, or on the built-in demo world."""
@@ -397,6 +415,11 @@ def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
     _install_excepthook()
     window = MainWindow()
     window.show()
+    import signal
+    signal.signal(signal.SIGTERM, lambda *_: QTimer.singleShot(0, window.quit_on_signal))
+    wake = QTimer(window)  # Python sees a signal only when it runs: wake it now and then
+    wake.timeout.connect(lambda: None)
+    wake.start(250)
     if not window.session.offer_recovery():
         if path and Path(path).suffix.lower() in IMAGE_SUFFIXES:
             if not window.session.new_from_image(path):  # `unroll pano.jpg`

@@ -173,7 +173,10 @@ FIREFOX_PREFS = {
     "identity.fxaccounts.enabled": False,
 }
 FIREFOX_BUDGET = 150  # seconds for the whole test, retries included
-FIREFOX_WARM_UP, FIREFOX_SHOT = 60, 30  # at most, each run; here ~4 s cold, ~2 s warm
+FIREFOX_WARM_UP, FIREFOX_SHOT = 60, 15  # at most, each run; here ~4 s cold, ~1 s warm
+# On a fresh Debian the tour's screenshot hangs now and then (3 runs in 12 in one check, a
+# plain page never): a fresh profile each attempt, four attempts within the budget.
+FIREFOX_ATTEMPTS = 4
 
 
 def firefox_profile(path):
@@ -225,7 +228,9 @@ def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
     shot = tmp_path / "shot.png"
     deadline = time.monotonic() + FIREFOX_BUDGET
     attempts, started = [], False
-    for attempt in (1, 2):
+    for attempt in range(1, FIREFOX_ATTEMPTS + 1):
+        if time.monotonic() > deadline - 5:
+            break
         profile = firefox_profile(tmp_path / f"profile{attempt}")
         t0 = time.monotonic()
         warm = firefox_screenshot(profile, "about:blank", tmp_path / "blank.png",

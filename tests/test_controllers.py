@@ -277,3 +277,21 @@ def test_compare_marks_the_holes_of_a_depth_spawn(qtbot, tmp_path):
     w.session._modified_without_undo = False
     w.undo_stack.setClean()
     w.close()
+
+
+def test_sigterm_quits_cleanly_and_leaves_no_recovery_for_untouched_work(tmp_path):
+    import signal
+    import time
+    recovery = tmp_path / "recovery"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), QT_QPA_PLATFORM="offscreen",
+               UNROLL_RECOVERY_DIR=str(recovery), UNROLL_AUTOSAVE_SECONDS="1")
+    p = subprocess.Popen([sys.executable, "-m", "editor"], env=env, stderr=subprocess.PIPE,
+                         text=True)
+    deadline = time.monotonic() + 60
+    while not list(recovery.glob("*.world")):  # the demo world, autosaved: it is running
+        assert p.poll() is None and time.monotonic() < deadline
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert not list(recovery.glob("*.world"))  # nothing to recover at the next start

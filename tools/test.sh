@@ -14,6 +14,8 @@ missing_libs() { for p in $QT_LIBS; do dpkg -s "$p" >/dev/null 2>&1 \
 if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
     want="$(missing_libs)"
     command -v chromium >/dev/null 2>&1 || want="$want chromium"
+    # Playwright's bundled node driver links libatomic, which the browsers do not pull in.
+    dpkg -s libatomic1 >/dev/null 2>&1 || want="$want libatomic1"
     command -v firefox-esr >/dev/null 2>&1 || want="$want firefox-esr"
     if [ -n "${want// /}" ]; then
         # shellcheck disable=SC2086
@@ -22,6 +24,7 @@ if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
             || echo "tools/test.sh: could not install $want; browser tests may be skipped" >&2
     fi
 fi
-python -m pip install -q -e '.[test]'
-python -m mypy  # the core's types (files listed in pyproject.toml)
-QT_QPA_PLATFORM=offscreen python -m pytest -q "$@"
+PYTHON="$(command -v python || command -v python3)"  # Debian has only python3 outside a venv
+"$PYTHON" -m pip install -q -e '.[test]'
+"$PYTHON" -m mypy  # the core's types (files listed in pyproject.toml)
+QT_QPA_PLATFORM=offscreen "$PYTHON" -m pytest -q "$@"
