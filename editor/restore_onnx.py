@@ -2,10 +2,14 @@
 
 Contracts (read from the session — names, ranks, shapes, dtypes — never assumed):
 
-- `unroll-restorer-v1` (ours): one input [1, 4, H, W] float32 — B, G, R in 0..1 and
-  clip(log2 stretch, −4, 4)/4 — and one output [1, 3, H, W] float32 B, G, R in 0..1;
-  H and W multiples of 8, any size. Shipped as resources/restorer.onnx, with its
-  SHA-256 and training settings in restorer.onnx.json (checked on load).
+- `unroll-restorer-v2` (ours, shipped): one input [1, 5, H, W] float32 — B, G, R in 0..1,
+  clip(log2 stretch, −4, 4)/4 and the hole mask (1 where no source surface reached; zeros
+  when there are no holes) — and one output [1, 3, H, W] float32 B, G, R in 0..1; H and W
+  multiples of 8, any size. Shipped as resources/restorer.onnx, with its SHA-256 and
+  training settings in restorer.onnx.json (checked on load). The output is used fully in
+  the holes and where the stretch map says detail was lost.
+- `unroll-restorer-v1` (ours, the earlier release; still loads): the same without the hole
+  mask, one input [1, 4, H, W].
 - LaMa inpainting: inputs `image` [B, 3, 512, 512] RGB 0..1 and `mask` [B, 1, 512, 512]
   (1 = hole), output [B, 3, 512, 512] in 0..255. The panorama is processed in
   512×512 tiles where the stretch map says detail was lost, composited back at
@@ -36,7 +40,9 @@ import numpy as np
 from .paths import resource
 from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
 
-LEARNED_CONTRACT = "unroll-restorer-v1"
+LEARNED_CONTRACT = "unroll-restorer-v2"
+LEARNED_CONTRACT_V1 = "unroll-restorer-v1"
+_CHANNELS = {4: LEARNED_CONTRACT_V1, 5: LEARNED_CONTRACT}
 LAMA_CONTRACT = "lama-inpainting"
 SHIPPED_MODEL = resource("restorer.onnx")
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider",
@@ -50,17 +56,24 @@ class ModelContractError(RestoreError):
     """A model file that fits none of the contracts, or fails its checksum."""
 
 
-def encode_input(bgr: np.ndarray, stretch: np.ndarray) -> np.ndarray:
-    """The [4, H, W] float32 input of the unroll-restorer-v1 contract."""
-    x = np.empty((4,) + bgr.shape[:2], np.float32)
+def encode_input(bgr: np.ndarray, stretch: np.ndarray, holes: np.ndarray | None = None,
+                 channels: int = 5) -> np.ndarray:
+    """The [5, H, W] float32 input of unroll-restorer-v2 (`channels=4`: v1's, no mask)."""
+    x = np.zeros((channels,) + bgr.shape[:2], np.float32)
     x[:3] = bgr.transpose(2, 0, 1).astype(np.float32) * np.float32(1 / 255)
     x[3] = np.clip(np.log2(np.clip(stretch, 1e-6, None)), -4, 4) * np.float32(0.25)
+    if channels == 5 and holes is not None:
+        x[4] = holes
     return x
 
 
-def composite_weight(stretch: np.ndarray) -> np.ndarray:
-    """How much of the model's output to use: 0 where nothing was lost, 1 from 2× on."""
-    return missing_detail(stretch, full_at=0.5)
+def composite_weight(stretch: np.ndarray, holes: np.ndarray | None = None) -> np.ndarray:
+    """How much of the model's output to use: 0 where nothing was lost, 1 from 2× on and
+    in the holes."""
+    weight = missing_detail(stretch, full_at=0.5)
+    if holes is not None:
+        weight[np.asarray(holes, bool)] = 1.0
+    return weight
 
 
 # -- sessions --------------------------------------------------------------------------------
@@ -146,10 +159,11 @@ def detect_contract(session, path: Path) -> LoadedModel:
             raise ModelContractError(f"{path}: input {arg.name} is {arg.type}; expected float")
         return _ELEM[arg.type]
 
-    if len(ins) == 1 and len(outs) >= 1 and len(ins[0].shape) == 4 and ins[0].shape[1] == 4 \
-            and len(outs[0].shape) == 4 and outs[0].shape[1] == 3:
-        return LoadedModel(path, session, LEARNED_CONTRACT, (ins[0].name,), outs[0].name,
-                           (dtype(ins[0]),), provider)
+    if len(ins) == 1 and len(outs) >= 1 and len(ins[0].shape) == 4 \
+            and ins[0].shape[1] in _CHANNELS and len(outs[0].shape) == 4 \
+            and outs[0].shape[1] == 3:
+        return LoadedModel(path, session, _CHANNELS[ins[0].shape[1]], (ins[0].name,),
+                           outs[0].name, (dtype(ins[0]),), provider)
     names = {i.name: i for i in ins}
     if set(names) == {"image", "mask"} and len(outs) >= 1:
         img, mask = names["image"], names["mask"]
@@ -158,9 +172,10 @@ def detect_contract(session, path: Path) -> LoadedModel:
             return LoadedModel(path, session, LAMA_CONTRACT, ("image", "mask"), outs[0].name,
                                (dtype(img), dtype(mask)), provider)
     raise ModelContractError(
-        f"{path}: fits no restoration contract. Found {found}. Expected either "
-        f"{LEARNED_CONTRACT} (one input [1,4,H,W] float: B,G,R 0..1 + log2 stretch/4; one "
-        f"output [1,3,H,W]) or LaMa (inputs image [B,3,512,512] and mask [B,1,512,512], "
+        f"{path}: fits no restoration contract. Found {found}. Expected "
+        f"{LEARNED_CONTRACT} (one input [1,5,H,W] float: B,G,R 0..1, log2 stretch/4, hole "
+        f"mask; one output [1,3,H,W]), {LEARNED_CONTRACT_V1} (the same, input [1,4,H,W] "
+        f"without the mask) or LaMa (inputs image [B,3,512,512] and mask [B,1,512,512], "
         f"output [B,3,512,512] in 0..255)")
 
 
@@ -220,9 +235,12 @@ def _bands(height: int, rows: int):
     return [(s, min(s + rows, height)) for s in starts]
 
 
-def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=None):
+def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=None,
+                    holes=None):
     h, w = image.shape[:2]
-    weight = composite_weight(stretch)
+    weight = composite_weight(stretch, holes)
+    channels = 5 if model.contract == LEARNED_CONTRACT else 4
+    mask = np.zeros((h, w), np.uint8) if holes is None else holes.astype(np.uint8)
     out = image.copy()
     bands = [b for b in _bands(h, TILE_ROWS) if weight[b[0]:b[1]].any()]
     pad_x = 16
@@ -231,11 +249,12 @@ def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=No
         a0, a1 = max(0, r0 - OVERLAP), min(h, r1 + OVERLAP)
         tile = cv2.copyMakeBorder(image[a0:a1], 0, 0, pad_x, pad_x, cv2.BORDER_WRAP)
         st = cv2.copyMakeBorder(stretch[a0:a1], 0, 0, pad_x, pad_x, cv2.BORDER_WRAP)
+        mk = cv2.copyMakeBorder(mask[a0:a1], 0, 0, pad_x, pad_x, cv2.BORDER_WRAP)
         th, tw = tile.shape[:2]
         ph, pw = (-th) % 8, (-tw) % 8
-        tile = cv2.copyMakeBorder(tile, 0, ph, 0, pw, cv2.BORDER_REFLECT)
-        st = cv2.copyMakeBorder(st, 0, ph, 0, pw, cv2.BORDER_REFLECT)
-        x = encode_input(tile, st)[None].astype(model.input_dtypes[0])
+        tile, st, mk = (cv2.copyMakeBorder(a, 0, ph, 0, pw, cv2.BORDER_REFLECT)
+                        for a in (tile, st, mk))
+        x = encode_input(tile, st, mk, channels)[None].astype(model.input_dtypes[0])
         y = _run(model, {model.input_names[0]: x}, cancel)[0].astype(np.float32)
         pred = y.transpose(1, 2, 0)[r0 - a0:r0 - a0 + (r1 - r0), pad_x:pad_x + w]
         band = image[r0:r1].astype(np.float32) / 255
@@ -303,7 +322,7 @@ class LearnedRestorer:
         model = load_model(settings.model)
         if model.contract == LAMA_CONTRACT:
             return restore_lama(model, image, stretch, progress, cancel, holes)
-        return restore_learned(model, image, stretch, progress, cancel)
+        return restore_learned(model, image, stretch, progress, cancel, holes)
 
 
 def onnxruntime_available() -> bool:

@@ -25,17 +25,25 @@ def save(graph, path):
     return path
 
 
-def ours(path, brighten=0.1):
-    """Our contract: restored = clip(BGR + brighten·(1 − stretch feature)), via Slice."""
+def ours(path, brighten=0.1, inputs=4, in_holes=0.5):
+    """Our contract (v1 with 4 inputs, v2 with 5): restored = clip(BGR + brighten
+    [+ in_holes·mask]), via Slice."""
+    nodes = [h.make_node("Slice", ["image", "s0", "s3", "ax"], ["bgr"]),
+             h.make_node("Add", ["bgr", "b"], ["lift"]),
+             h.make_node("Clip", ["lift", "lo", "hi"], ["restored"])]
+    if inputs == 5:
+        nodes[2:2] = [h.make_node("Slice", ["image", "s4", "s5", "ax"], ["mask"]),
+                      h.make_node("Mul", ["mask", "k"], ["fill"]),
+                      h.make_node("Add", ["lift", "fill"], ["lift2"])]
+        nodes[-1] = h.make_node("Clip", ["lift2", "lo", "hi"], ["restored"])
     g = h.make_graph(
-        [h.make_node("Slice", ["image", "s0", "s3", "ax"], ["bgr"]),
-         h.make_node("Add", ["bgr", "b"], ["lift"]),
-         h.make_node("Clip", ["lift", "lo", "hi"], ["restored"])],
-        "ours", [h.make_tensor_value_info("image", T.FLOAT, [1, 4, "h", "w"])],
+        nodes, "ours", [h.make_tensor_value_info("image", T.FLOAT, [1, inputs, "h", "w"])],
         [h.make_tensor_value_info("restored", T.FLOAT, [1, 3, "h", "w"])],
         [nh.from_array(np.array([0], np.int64), "s0"), nh.from_array(np.array([3], np.int64), "s3"),
+         nh.from_array(np.array([4], np.int64), "s4"), nh.from_array(np.array([5], np.int64), "s5"),
          nh.from_array(np.array([1], np.int64), "ax"),
          nh.from_array(np.array(brighten, np.float32), "b"),
+         nh.from_array(np.array(in_holes, np.float32), "k"),
          nh.from_array(np.array(0, np.float32), "lo"), nh.from_array(np.array(1, np.float32), "hi")])
     return save(g, path)
 
@@ -82,8 +90,8 @@ def pair():
 
 def test_our_contract_tiles_composite_and_wrap(tmp_path, pair):
     distorted, stretch = pair
-    model = restore_onnx.load_model(ours(tmp_path / "m.onnx"))
-    assert model.contract == restore_onnx.LEARNED_CONTRACT and "CPU" in model.describe()
+    model = restore_onnx.load_model(ours(tmp_path / "m.onnx"))  # v1 (no mask) still loads
+    assert model.contract == restore_onnx.LEARNED_CONTRACT_V1 and "CPU" in model.describe()
     out = restore_onnx.restore_learned(model, distorted, stretch)
     assert out.shape == distorted.shape
     untouched = restore_onnx.composite_weight(stretch) == 0
@@ -93,6 +101,30 @@ def test_our_contract_tiles_composite_and_wrap(tmp_path, pair):
     # The seam is processed like any other column.
     assert np.abs(out[:, 0].astype(int) - out[:, -1]).mean() < \
         2 * np.abs(np.diff(out.astype(int), axis=1)).mean() + 1
+
+
+def test_v2_contract_takes_the_hole_mask_and_fills_the_holes(tmp_path, pair):
+    distorted, stretch = pair
+    model = restore_onnx.load_model(ours(tmp_path / "v2.onnx", brighten=0.0, inputs=5))
+    assert model.contract == restore_onnx.LEARNED_CONTRACT == "unroll-restorer-v2"
+    plain = restore_onnx.restore_learned(model, distorted, stretch)  # no holes: a zero mask
+    assert np.array_equal(plain, distorted)
+    holes = np.zeros(stretch.shape, bool)
+    holes[100:110, 20:60] = True               # where the stretch map says nothing was lost
+    holes[60:70, :8] = holes[60:70, -8:] = True  # across the seam
+    assert (restore_onnx.composite_weight(stretch)[holes] == 0).mean() > 0.5
+    out = restore_onnx.restore_learned(model, distorted, stretch, holes=holes)
+    want = np.minimum(distorted[holes].astype(int) + 128, 255)
+    assert np.abs(out[holes].astype(int) - want).max() <= 1   # the output, fully, in holes
+    assert np.array_equal(out[~holes], distorted[~holes])
+    # The v1 model given holes uses its output there too, without the mask as an input.
+    v1 = restore_onnx.load_model(ours(tmp_path / "v1.onnx"))
+    out1 = restore_onnx.restore_learned(v1, distorted, stretch, holes=holes)
+    assert (out1[holes].astype(int) - distorted[holes] >= 20).mean() > 0.9
+    # Through the backend, as spawn calls it.
+    via = restore.get_restorer("learned").restore(
+        distorted, stretch, RestoreSettings(model=str(tmp_path / "v2.onnx")), holes=holes)
+    assert np.array_equal(via, out)
 
 
 def test_tiles_agree_with_a_single_run(tmp_path, pair, monkeypatch):
@@ -108,7 +140,7 @@ def test_checksum_is_verified(tmp_path):
     path = ours(tmp_path / "m.onnx")
     meta = tmp_path / "m.onnx.json"
     meta.write_text(json.dumps({"sha256": hashlib.sha256(path.read_bytes()).hexdigest()}))
-    assert restore_onnx.load_model(path).contract == restore_onnx.LEARNED_CONTRACT
+    assert restore_onnx.load_model(path).contract == restore_onnx.LEARNED_CONTRACT_V1
     meta.write_text(json.dumps({"sha256": "0" * 64}))
     restore_onnx._load_cached.cache_clear()
     with pytest.raises(ModelContractError, match="SHA-256"):
@@ -157,7 +189,7 @@ def test_cancel_inside_a_long_run_through_terminate(tmp_path, pair):
 def test_shipped_model_loads_verified_and_keeps_well_sampled_pixels(pair):
     distorted, stretch = pair
     meta = restore_onnx.verify_checksum(restore_onnx.SHIPPED_MODEL)
-    assert meta and meta["contract"] == restore_onnx.LEARNED_CONTRACT
+    assert meta and meta["contract"] == restore_onnx.load_model().contract
     assert restore.resolve_backend("auto") in ("learned", "diffusion")
     out = restore.get_restorer("learned").restore(distorted, stretch, RestoreSettings())
     untouched = restore_onnx.composite_weight(stretch) == 0
