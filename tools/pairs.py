@@ -6,16 +6,24 @@ sees the texture at the working size; the truth at the new viewpoint is the
 warp of the full-resolution texture, area-averaged down to the working size
 (supersampled); the input is the warp of the working-size view. Real
 panoramas and demo-world renders serve as textures.
+
+The demo world also gives depth-warp pairs with holes (`depth_pair`): the render at
+the old viewpoint, depth-warped with its exact depth and prepared as `spawn_scene`
+prepares it (holes inpainted with TELEA, stretch 1/16 in them), against the render at
+the new viewpoint.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from editor import warp
+from editor import synth, warp
+from editor.depth_warp import depth_warp
+from editor.spawn import HOLE_STRETCH
 
 
 @dataclass(frozen=True)
@@ -23,6 +31,7 @@ class Pair:
     distorted: np.ndarray   # the warp of what the old viewpoint saw (input)
     stretch: np.ndarray     # its stretch map
     truth: np.ndarray       # the true view from the new viewpoint
+    holes: np.ndarray | None = None   # pixels no source surface reached (depth pairs)
 
 
 def downscale(image: np.ndarray, width: int) -> np.ndarray:
@@ -39,6 +48,19 @@ def sphere_pair(texture: np.ndarray, yaw: float, step: float, width: int) -> Pai
     distorted = warp.warp_panorama(seen, yaw, step)
     truth = downscale(warp.warp_panorama(texture, yaw, step), width)
     return Pair(distorted, warp.stretch_map(seen.shape, yaw, step), truth)
+
+
+def depth_pair(seed: int, yaw: float, step: float, width: int) -> Pair:
+    """A depth-warp pair in the demo world `seed`: from the origin, `step` towards `yaw`."""
+    src = synth.render_demo(0, 0, width, seed=seed, supersample=2)
+    a = math.radians(yaw)
+    truth = synth.render_demo(step * math.cos(a), step * math.sin(a), width, seed=seed,
+                              supersample=2).image
+    dw = depth_warp(src.image, src.depth, yaw, step)
+    distorted = cv2.inpaint(dw.image, dw.holes.astype(np.uint8), 3, cv2.INPAINT_TELEA) \
+        if dw.holes.any() else dw.image
+    stretch = np.where(dw.holes, HOLE_STRETCH, dw.stretch).astype(np.float32)
+    return Pair(distorted, stretch, truth, dw.holes)
 
 
 def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -1,15 +1,19 @@
 """Train the learned restorer shipped in resources/ and export it to ONNX.
 
     pip install -e '.[train]'          # PyTorch CPU: torch==2.13.0 (the wheel on this machine)
-    python tools/train_restorer.py --data ../shared/data/panoramas --minutes 12
+    python tools/train_restorer.py --data ../shared/data/panoramas --minutes 20
 
-Pairs come from `tools/pairs.py` (`sphere_pair`): real panoramas (all but the
-held-out ones) and procedural demo-world renders used as sphere textures; the
-input is the warp of what the old viewpoint saw plus the stretch map, the
-target is the supersampled true view. The network is a small U-Net working at
+Pairs come from `tools/pairs.py`: sphere pairs (`sphere_pair`) from real panoramas
+(all but the held-out ones) and procedural demo-world renders used as sphere
+textures — the input is the warp of what the old viewpoint saw plus the stretch
+map, the target is the supersampled true view, no holes — and, for the v2
+contract, depth-warp pairs (`depth_pair`) in demo worlds of several seeds, whose
+disocclusion holes come inpainted as the editor's depth spawn leaves them, with
+the hole mask as a fifth input channel. The network is a small U-Net working at
 half resolution (pixel-unshuffle in, pixel-shuffle out) that predicts a
 residual; the editor composites it only where the stretch map says detail was
-lost. Writes resources/restorer.onnx and resources/restorer.onnx.json (SHA-256,
+lost and in the holes. `--init` starts from an exported model's weights (a v1
+file too: the mask's weights start at zero). Writes resources/restorer.onnx and resources/restorer.onnx.json (SHA-256,
 contract, training settings).
 """
 
@@ -30,14 +34,16 @@ sys.path.insert(0, str(ROOT))
 
 from editor import images, synth  # noqa: E402
 import pairs  # noqa: E402  (tools/pairs.py, beside this script)
-from editor.restore_onnx import (LEARNED_CONTRACT, encode_input,  # noqa: E402
-                                 composite_weight)
+from editor.restore_onnx import (LEARNED_CONTRACT, LEARNED_CONTRACT_V1,  # noqa: E402
+                                 composite_weight, encode_input)
 
 HELD_OUT = ("crystals2_cell_49.jpg", "crystals2_cell_55.jpg")  # never trained on
 HELD_OUT_DEMO_SEED = 7
+DEPTH_SEEDS = (0, 1, 2, 3, 4, 5, 6, 8)  # demo worlds for the depth-warp pairs (not 7)
+CONTRACTS = {"v1": (LEARNED_CONTRACT_V1, 4), "v2": (LEARNED_CONTRACT, 5)}
 
 
-def build_model(channels=(16, 32, 48)):
+def build_model(channels=(16, 32, 48), inputs=5):
     import torch
     from torch import nn
 
@@ -51,7 +57,7 @@ def build_model(channels=(16, 32, 48)):
         def __init__(self):
             super().__init__()
             self.down = nn.PixelUnshuffle(2)
-            self.enc0 = block(16, c0)
+            self.enc0 = block(4 * inputs, c0)
             self.enc1 = block(c0, c1, 2)
             self.enc2 = block(c1, c2, 2)
             self.up2 = nn.Sequential(nn.Upsample(scale_factor=2, mode="bilinear",
@@ -100,18 +106,44 @@ def make_pairs(texs, width, moves, rng):
     return result
 
 
-def sample_batch(data, batch, size, rng):
+def make_depth_pairs(seeds, width, moves, rng):
+    return [pairs.depth_pair(seed, float(rng.uniform(0, 360)), float(rng.uniform(0.3, 0.6)),
+                             width) for seed in seeds for _ in range(moves)]
+
+
+def init_from(model, path: Path):
+    """Copy an exported model's weights in (zero-padding the first conv's new inputs)."""
+    import onnx
+    import torch
+    from onnx import numpy_helper
+    state = model.state_dict()
+    for t in onnx.load(str(path)).graph.initializer:
+        if t.name in state:
+            w = torch.from_numpy(numpy_helper.to_array(t).copy())
+            pad = state[t.name].shape[1] - w.shape[1] if w.ndim == 4 else 0
+            state[t.name] = torch.cat([w, w.new_zeros(w.shape[0], pad, *w.shape[2:])], 1) \
+                if pad > 0 else w
+    model.load_state_dict(state)
+
+
+def sample_batch(data, batch, size, rng, channels=5):
     xs, ys, ws = [], [], []
     while len(xs) < batch:
         p = data[rng.integers(len(data))]
         h, w = p.stretch.shape
-        y, x = rng.integers(0, h - size), rng.integers(0, w - size)
+        if p.holes is not None and p.holes.any() and rng.random() < 0.6:  # on a hole
+            hy, hx = np.argwhere(p.holes)[rng.integers(p.holes.sum())]
+            y = int(np.clip(hy - rng.integers(size), 0, h - size))
+            x = int(np.clip(hx - rng.integers(size), 0, w - size))
+        else:
+            y, x = rng.integers(0, h - size), rng.integers(0, w - size)
         s = p.stretch[y:y + size, x:x + size]
+        m = None if p.holes is None else p.holes[y:y + size, x:x + size]
         if (s < 0.9).mean() < 0.3 and rng.random() < 0.8:
             continue  # mostly where something was lost
-        xs.append(encode_input(p.distorted[y:y + size, x:x + size], s))
+        xs.append(encode_input(p.distorted[y:y + size, x:x + size], s, m, channels))
         ys.append(p.truth[y:y + size, x:x + size].astype(np.float32).transpose(2, 0, 1) / 255)
-        ws.append(composite_weight(s)[None])
+        ws.append(composite_weight(s, m if channels == 5 else None)[None])
     return np.stack(xs), np.stack(ys), np.stack(ws)
 
 
@@ -126,6 +158,12 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--channels", type=int, nargs=3, default=[24, 48, 96],
                     help="U-Net widths at 1/2, 1/4 and 1/8 resolution")
+    ap.add_argument("--contract", choices=sorted(CONTRACTS), default="v2",
+                    help="v2: the hole mask as a fifth input, trained on depth-warp pairs too")
+    ap.add_argument("--depth-seeds", type=int, nargs="*", default=list(DEPTH_SEEDS),
+                    help="demo-world seeds for the depth-warp pairs (v2)")
+    ap.add_argument("--init", type=Path, help="start from this exported model's weights")
+    ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--out", type=Path, default=ROOT / "resources" / "restorer.onnx")
     args = ap.parse_args()
 
@@ -137,14 +175,21 @@ def main():
     train_tex = textures(data_dir, held_out=False)
     print(f"{len(train_tex)} training textures; making pairs…", flush=True)
     data = make_pairs(train_tex, args.width, args.moves, rng)
-    model = build_model(tuple(args.channels))
-    lr = 1e-3
+    contract, inputs = CONTRACTS[args.contract]
+    seeds = [s for s in args.depth_seeds if s != HELD_OUT_DEMO_SEED] if inputs == 5 else []
+    data += make_depth_pairs(seeds, args.width, args.moves, rng)
+    print(f"{len(data)} pairs ({len(seeds) * args.moves} depth-warp)", flush=True)
+    model = build_model(tuple(args.channels), inputs)
+    if args.init:
+        init_from(model, args.init)
+    lr = args.lr
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     deadline = time.monotonic() + args.minutes * 60
     it, losses, baseline = 0, [], []
     t0 = time.monotonic()
     while time.monotonic() < deadline:
-        x, y, w = (torch.from_numpy(a) for a in sample_batch(data, args.batch, args.patch, rng))
+        x, y, w = (torch.from_numpy(a) for a in sample_batch(data, args.batch, args.patch, rng,
+                                                                  inputs))
         pred = model(x)
         out = x[:, :3] + w * (pred - x[:, :3])   # the editor's composite
         loss = ((out - y) ** 2).mean()   # MSE: what PSNR measures (L1 barely moved)
@@ -162,20 +207,24 @@ def main():
                   f"(no restoration {np.mean(baseline[-100:]):.6f})", flush=True)
     model.eval()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    dummy = torch.zeros(1, 4, 64, 128)
+    dummy = torch.zeros(1, inputs, 64, 128)
     torch.onnx.export(model, (dummy,), str(args.out), input_names=["image"],
                       output_names=["restored"], opset_version=17, dynamo=False,
                       dynamic_axes={"image": {2: "height", 3: "width"},
                                     "restored": {2: "height", 3: "width"}})
     digest = hashlib.sha256(args.out.read_bytes()).hexdigest()
-    meta = {"contract": LEARNED_CONTRACT, "sha256": digest,
-            "inputs": {"image": "[1,4,H,W] float32: B,G,R in 0..1, clip(log2 stretch,-4,4)/4"},
+    meta = {"contract": contract, "sha256": digest,
+            "inputs": {"image": f"[1,{inputs},H,W] float32: B,G,R in 0..1, clip(log2 stretch,"
+                                "-4,4)/4" + (", hole mask (1 in holes)" if inputs == 5 else "")},
             "outputs": {"restored": "[1,3,H,W] float32 B,G,R in 0..1"},
             "multiple": 8,
             "training": {"iterations": it, "minutes": args.minutes, "width": args.width,
                          "moves_per_texture": args.moves, "batch": args.batch,
                          "patch": args.patch, "seed": args.seed, "channels": args.channels,
                          "textures": [n for n, _ in train_tex],
+                         "depth_pairs": {"demo_seeds": seeds, "steps": [0.3, 0.6],
+                                         "holes": "TELEA-inpainted, stretch 1/16"},
+                         "init": args.init.name if args.init else None, "lr": lr,
                          "held_out": list(HELD_OUT) + [f"demo seed {HELD_OUT_DEMO_SEED}"],
                          "final_loss": float(np.mean(losses[-100:])) if losses else None,
                          "torch": torch.__version__}}
