@@ -183,7 +183,7 @@ def main():
     if args.init:
         init_from(model, args.init)
     lr = args.lr
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    opt = torch.optim.Adam(model.parameters(), lr=lr / 300)
     deadline = time.monotonic() + args.minutes * 60
     it, losses, baseline = 0, [], []
     t0 = time.monotonic()
@@ -199,10 +199,10 @@ def main():
         losses.append(loss.item())
         baseline.append(((x[:, :3] - y) ** 2).mean().item())
         it += 1
+        frac = (time.monotonic() - t0) / (args.minutes * 60)
+        for g in opt.param_groups:   # warm up over 300 iterations, cosine decay over the time
+            g["lr"] = lr * min(1.0, it / 300) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
         if it % 100 == 0:
-            frac = (time.monotonic() - t0) / (args.minutes * 60)
-            for g in opt.param_groups:   # cosine decay over the time budget
-                g["lr"] = lr * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
             print(f"iter {it}  mse {np.mean(losses[-100:]):.6f}  "
                   f"(no restoration {np.mean(baseline[-100:]):.6f})", flush=True)
     model.eval()
