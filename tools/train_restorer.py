@@ -164,6 +164,7 @@ def main():
                     help="demo-world seeds for the depth-warp pairs (v2)")
     ap.add_argument("--init", type=Path, help="start from this exported model's weights")
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--loss", choices=("mse", "log"), default="mse")
     ap.add_argument("--out", type=Path, default=ROOT / "resources" / "restorer.onnx")
     args = ap.parse_args()
 
@@ -192,11 +193,14 @@ def main():
                                                                   inputs))
         pred = model(x)
         out = x[:, :3] + w * (pred - x[:, :3])   # the editor's composite
-        loss = ((out - y) ** 2).mean()   # MSE: what PSNR measures (L1 barely moved)
+        err = ((out - y) ** 2).mean((1, 2, 3))   # MSE: what PSNR measures (L1 barely moved)
+        # --loss log: the mean log of each patch's MSE, i.e. every patch's dB count the same
+        # (plain MSE lets the holes' large errors drown the stretched regions).
+        loss = (err + 1e-6).log().mean() if args.loss == "log" else err.mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(loss.item())
+        losses.append(err.mean().item())
         baseline.append(((x[:, :3] - y) ** 2).mean().item())
         it += 1
         frac = (time.monotonic() - t0) / (args.minutes * 60)
@@ -225,9 +229,13 @@ def main():
                          "depth_pairs": {"demo_seeds": seeds, "steps": [0.3, 0.6],
                                          "holes": "TELEA-inpainted, stretch 1/16"},
                          "init": args.init.name if args.init else None, "lr": lr,
+                         "loss": args.loss,
                          "held_out": list(HELD_OUT) + [f"demo seed {HELD_OUT_DEMO_SEED}"],
                          "final_loss": float(np.mean(losses[-100:])) if losses else None,
                          "torch": torch.__version__}}
+    init_meta = Path(str(args.init) + ".json") if args.init else None
+    if init_meta and init_meta.is_file():   # the provenance of the starting point
+        meta["training"]["init_training"] = json.loads(init_meta.read_text()).get("training")
     Path(str(args.out) + ".json").write_text(json.dumps(meta, indent=2))
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB), sha256 {digest}")
 
