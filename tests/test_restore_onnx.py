@@ -194,3 +194,9 @@ def test_shipped_model_loads_verified_and_keeps_well_sampled_pixels(pair):
     out = restore.get_restorer("learned").restore(distorted, stretch, RestoreSettings())
     untouched = restore_onnx.composite_weight(stretch) == 0
     assert np.array_equal(out[untouched], distorted[untouched])
+    holes = np.zeros(stretch.shape, bool)
+    holes[100:110, 20:60] = True
+    filled = restore.get_restorer("learned").restore(distorted, stretch, RestoreSettings(),
+                                                     holes=holes)
+    kept = untouched & ~holes
+    assert np.array_equal(filled[kept], distorted[kept])
