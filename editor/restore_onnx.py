@@ -45,6 +45,10 @@ LEARNED_CONTRACT_V1 = "unroll-restorer-v1"
 _CHANNELS = {4: LEARNED_CONTRACT_V1, 5: LEARNED_CONTRACT}
 LAMA_CONTRACT = "lama-inpainting"
 SHIPPED_MODEL = resource("restorer.onnx")
+# The same network fine-tuned with the hole mask (contract v2): far better inside the holes
+# a depth move leaves (+5.8 dB), a little worse without holes (-0.4 dB), so the shipped
+# backend uses it only when there are holes.
+SHIPPED_HOLES_MODEL = resource("restorer-holes.onnx")
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider",
                        "CoreMLExecutionProvider")
 TILE_ROWS = 256
@@ -319,7 +323,9 @@ class LearnedRestorer:
 
     def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
         check_cancel(cancel)
-        model = load_model(settings.model)
+        with_holes = holes is not None and bool(holes.any())
+        model = load_model(SHIPPED_HOLES_MODEL if with_holes and not settings.model
+                           and SHIPPED_HOLES_MODEL.is_file() else settings.model)
         if model.contract == LAMA_CONTRACT:
             return restore_lama(model, image, stretch, progress, cancel, holes)
         return restore_learned(model, image, stretch, progress, cancel, holes)

@@ -200,3 +200,21 @@ def test_shipped_model_loads_verified_and_keeps_well_sampled_pixels(pair):
                                                      holes=holes)
     kept = untouched & ~holes
     assert np.array_equal(filled[kept], distorted[kept])
+
+
+def test_the_shipped_backend_uses_the_hole_model_only_with_holes(monkeypatch):
+    from editor import restore_onnx
+    used = []
+    real = restore_onnx.load_model
+    monkeypatch.setattr(restore_onnx, "load_model", lambda p=None: used.append(p) or real(p))
+    assert real(restore_onnx.SHIPPED_HOLES_MODEL).contract == "unroll-restorer-v2"
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (64, 128, 3), dtype=np.uint8)
+    stretch = np.full((64, 128), 0.5, np.float32)
+    holes = np.zeros((64, 128), bool)
+    holes[20:30, 40:60] = True
+    backend = restore.get_restorer("learned")
+    backend.restore(image, stretch, RestoreSettings())
+    backend.restore(image, np.where(holes, np.float32(1 / 16), stretch), RestoreSettings(),
+                    holes=holes)
+    assert used == [None, restore_onnx.SHIPPED_HOLES_MODEL]
