@@ -64,6 +64,27 @@ def main():
     print(f"  mesh warp (this)       {t_mesh * 1000:7.0f} ms   {t_mesh / t_splat:.2f}×   holes "
           f"{mesh.holes.mean() * 100:5.2f} %   PSNR outside holes "
           f"{psnr(mesh.image, truth.image, ~mesh.holes):.1f} dB")
+    estimation(args.width)
+
+
+def estimation(width):
+    """Depth from a model: the tiling, alignment and merge around a trivial 518² model (the
+    test suite's oracle), so the figure is the pipeline's own cost; a real model adds its
+    own inference time × 12 views."""
+    import tempfile
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from test_depth_model import oracle_model
+
+    from editor.depth_model import estimate_depth, load_depth_model
+    render = synth.render_demo(0.0, 0.0, width)
+    code = np.clip(np.rint(255 * np.clip(0.3 / render.depth, 0, 1)), 0, 255).astype(np.uint8)
+    encoded = np.repeat(code[:, :, None], 3, axis=2)
+    with tempfile.TemporaryDirectory() as tmp:
+        model = load_depth_model(oracle_model(Path(tmp) / "m.onnx"))
+        t = timeit(lambda: estimate_depth(model, encoded, 0.3), repeat=3)[0]
+    print(f"  depth estimation, 12 views of 512² + alignment + merge at {width}×{width // 2}, "
+          f"a trivial model: {t:.2f} s (plus 12 × the model's own inference)")
 
 
 if __name__ == "__main__":
