@@ -603,11 +603,7 @@ def cmd_grow(args) -> int:
         raise CliError("--rings must be ≥ 0")
     world, doc = _open_to_change(args)
     try:
-        step, proxy, height = (spawn.check_spawn(args.step, args.proxy, args.camera_height,
-                                                 world) if args.proxy != "auto"
-                               else (spawn.check_spawn(args.step)[0], "auto",
-                                     args.camera_height if args.camera_height is not None
-                                     else world.camera_height))
+        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
         centre = args.source or world.start
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")

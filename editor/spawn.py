@@ -106,10 +106,13 @@ def check_spawn(step: float, proxy: str = "sphere", camera_height: float | None 
                 parent: Scene | None = None) -> tuple[float, str, float | None]:
     """(step, proxy, camera height) checked for a spawn; WarpParameterError names what is
     wrong. The floor's height defaults to the world's; `auto` is the depth proxy when the
-    parent has depth, else the floor."""
+    parent has depth, else the floor — or, with no parent yet (a grow decides per parent),
+    stays `auto` with the floor's height."""
     step = warp.check_step(step)
     if proxy == "auto":
-        proxy = "depth" if parent is not None and parent.depth is not None else "floor"
+        if parent is None:
+            return step, "auto", check_spawn(step, "floor", camera_height, world)[2]
+        proxy = "depth" if parent.depth is not None else "floor"
     if proxy == "depth":
         if parent is not None and parent.depth is None:
             raise warp.WarpParameterError(f"scene {parent.id!r} has no depth; use the sphere "

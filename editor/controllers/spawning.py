@@ -122,13 +122,10 @@ class SpawnController(QObject):
             self.message.emit("Nothing to grow: those cells are filled")
             return None
         values = self.values()
-        if values.proxy == "auto":  # decided per parent as the grow goes
-            step, proxy = spawn.check_spawn(values.step)[0], "auto"
-            height = values.camera_height or self.world.camera_height
-        else:
-            step, proxy, height = spawn.check_spawn(values.step, values.proxy,
-                                                    values.camera_height, self.world,
-                                                    self.world.scene(sid))
+        # `auto` is decided per parent as the grow goes (check_spawn keeps it without one).
+        step, proxy, height = spawn.check_spawn(
+            values.step, values.proxy, values.camera_height, self.world,
+            None if values.proxy == "auto" else self.world.scene(sid))
         snapshot, settings = self.world.copy_structure(), self._settings(values)
 
         def run(progress, cancel):
