@@ -14,6 +14,7 @@ from a newer Unroll raises WorldFileError naming the file and the problem.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -81,6 +82,17 @@ def _take_lock(path: Path, program: str | None, timeout: float | None) -> WorldL
                                + (f"; waited {wait:g} s" if wait else "")) from None
     except LockFileError as exc:
         raise WorldFileError(path, exc.strerror or str(exc)) from None
+
+
+@contextlib.contextmanager
+def _released_on_failure(lock: WorldLock | None):
+    """Keep `lock` if the block succeeds (the document holds it), release it if it fails."""
+    try:
+        yield
+    except BaseException:
+        if lock:
+            lock.release()
+        raise
 
 
 @dataclass(frozen=True)
@@ -225,12 +237,8 @@ class Document:
                 held = _take_lock(path, program, timeout)
             except OSError:
                 read_only = True  # no lock file here (a read-only folder): nobody can save
-        try:
+        with _released_on_failure(held):
             world, doc = cls._open(path, read_only)
-        except BaseException:
-            if held:
-                held.release()
-            raise
         doc.lock, doc.locking, doc.program = held, lock, program
         return world, doc
 
@@ -289,7 +297,7 @@ class Document:
             scene = Scene(rec.id, rec.title, rec.position, rec.cell, rec.prompt, rec.lineage,
                           depth_origin=rec.depth_origin)
             for kind, fmt, w, h in self._image_index(rec.id):
-                shape = (h, w) if kind in ("stretch", "depth", "holes") else (h, w, 3)
+                shape = (h, w) if kind in MAP_DECODERS else (h, w, 3)
                 setattr(scene, kind, self._lazy_ref(rec.id, kind, shape))
             world.scenes[rec.id] = scene
         for source, target, yaw, distance in links:
@@ -560,12 +568,8 @@ class Document:
         """
         with self._lock:
             new_lock = _take_lock(Path(path), self.program, 0) if self.locking else None
-            try:
+            with _released_on_failure(new_lock):
                 copy = self._backup_to(world, Path(path))
-            except BaseException:
-                if new_lock:
-                    new_lock.release()
-                raise
             self._conn.close()
             self._conn, self.path = copy._conn, copy.path
             self._saved_rows, self._saved_tokens = copy._saved_rows, copy._saved_tokens
@@ -586,12 +590,8 @@ class Document:
         """
         path = Path(path)
         held = _take_lock(path, program, timeout) if lock else None
-        try:
+        with _released_on_failure(held):
             doc = cls._create(world, path, progress, back_refs)
-        except BaseException:
-            if held:
-                held.release()
-            raise
         doc.lock, doc.locking, doc.program = held, lock, program
         return doc
 
@@ -639,16 +639,13 @@ def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.nda
         raise damaged  # TEXT or a number where the encoded image belongs
     if not data.startswith((b"\x89PNG\r\n\x1a\n", b"\xff\xd8")) and data[8:12] != b"WEBP":
         raise damaged  # only our own formats ever reach a decoder
-    decoders = {"stretch": images.decode_stretch, "depth": depth.decode, "holes": _mask}
     try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
-        array = decoders.get(kind, images.decode)(data)
+        array = MAP_DECODERS.get(kind, images.decode)(data)
     except cv2.error:
         raise damaged from None
-    floating = kind in decoders
-    if array is None or array.dtype != {"holes": np.bool_}.get(
-            kind, np.float32 if floating else np.uint8):
+    if array is None or array.dtype != MAP_DTYPES.get(kind, np.uint8):
         raise damaged
-    if not floating:
+    if kind not in MAP_DECODERS:  # a colour image
         if array.ndim == 2:
             array = cv2.cvtColor(array, cv2.COLOR_GRAY2BGR)
         elif array.ndim != 3 or array.shape[2] not in (3, 4):
@@ -664,6 +661,11 @@ def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.nda
 def _mask(data: bytes) -> np.ndarray | None:
     grey = images.decode(data)
     return grey > 127 if grey is not None and grey.ndim == 2 else None
+
+
+# The single-channel maps of a scene: how each is decoded and the type it decodes to.
+MAP_DECODERS = {"stretch": images.decode_stretch, "depth": depth.decode, "holes": _mask}
+MAP_DTYPES = {"stretch": np.float32, "depth": np.float32, "holes": np.bool_}
 
 
 def _temp_path(path: Path) -> Path:
