@@ -41,3 +41,14 @@ def small_world(small_demo_pano):
 def noisy_pano(h=64, seed=0):
     rng = np.random.default_rng(seed)
     return rng.integers(0, 256, (h, 2 * h, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's chromium driven by Playwright, one per test module (the browser tests)."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    from tests.test_browser import ARGS, CHROMIUM
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()

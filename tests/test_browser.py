@@ -35,14 +35,6 @@ def bundle(tmp_path_factory):
     return world, out
 
 
-@pytest.fixture(scope="module")
-def browser():
-    with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
-
-
 class Page:
     def __init__(self, browser, url):
         self.page = browser.new_page(viewport={"width": 800, "height": 500})

@@ -7,7 +7,7 @@ import threading
 import pytest
 
 from editor import spawn, tours
-from tests.test_browser import ARGS, CHROMIUM, Page
+from tests.test_browser import CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium")
@@ -27,14 +27,6 @@ def hostile_world():
         world.add_scene(scene)
         world.connect("s1", sid)
     return world
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 def test_web_tour_walks_to_scenes_with_hostile_ids(browser, hostile_world, tmp_path):

@@ -761,21 +761,28 @@ def test_grow_in_one_job_and_one_undo_step(qtbot, window):
     assert window.spawner.grow("s1", 0) is None
 
 
+def edit_then_crash(qtbot, folder, path, title):
+    """A window that opened `path`, renamed s3 to `title`, autosaved and then crashed (the
+    kernel drops a dead process's lock): the recovery file is left in `folder`."""
+    crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
+    qtbot.addWidget(crashed)
+    assert crashed.session.open(path)
+    crashed.rename("s3", title)
+    crashed.session.autosave()
+    crashed.session.wait_for_autosave()
+    qtbot.waitUntil(lambda: not crashed.session.autosaver.busy, timeout=5000)
+    crashed.document.lock.release()
+    return crashed
+
+
 def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, small_world):
     from editor import document
     path = tmp_path / "opened.world"
     document.save_world(small_world, path).close()
     folder = tmp_path / "recovery"
-    crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
-    qtbot.addWidget(crashed)
-    assert crashed.session.open(path)
     original = path.read_bytes()
-    crashed.rename("s3", "Renamed before the crash")
-    crashed.session.autosave()
-    crashed.session.wait_for_autosave()
-    qtbot.waitUntil(lambda: not crashed.session.autosaver.busy, timeout=5000)
+    crashed = edit_then_crash(qtbot, folder, path, "Renamed before the crash")
     assert path.read_bytes() == original  # autosave never touches the user's file
-    crashed.document.lock.release()  # the crash: the kernel drops a dead process's lock
     fresh = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
     qtbot.addWidget(fresh)
     assert fresh.session.offer_recovery()
@@ -831,14 +838,7 @@ def test_recovered_work_never_silently_replaces_a_file_changed_since(qtbot, tmp_
     path = tmp_path / "shared.world"
     document.save_world(small_world, path).close()
     folder = tmp_path / "recovery"
-    crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
-    qtbot.addWidget(crashed)
-    assert crashed.session.open(path)
-    crashed.rename("s3", "Mine")
-    crashed.session.autosave()
-    crashed.session.wait_for_autosave()
-    qtbot.waitUntil(lambda: not crashed.session.autosaver.busy, timeout=5000)
-    crashed.document.lock.release()  # the crash
+    crashed = edit_then_crash(qtbot, folder, path, "Mine")
     world, doc = document.open_world(path, lock=True)  # meanwhile another program changes it
     world.update_scene("s2", title="Theirs")
     doc.save(world)
