@@ -267,3 +267,29 @@ def test_damaged_image_blobs_are_an_error_naming_the_scene(tmp_path, small_world
                 world.scenes["s2"].panorama.get()
     finally:
         doc.close()
+
+
+@pytest.mark.parametrize("as_zip", [False, True])
+def test_a_full_disk_fails_an_export_in_one_line_and_leaves_nothing(tmp_path, hostile_world,
+                                                                     monkeypatch, as_zip):
+    writes = {"n": 0}
+    real_write = bundle.ZipWriter.write if as_zip else bundle.FolderWriter.write
+
+    def full(self, name, data):
+        writes["n"] += 1
+        if writes["n"] > 3:
+            raise OSError(28, "No space left on device")
+        return real_write(self, name, data)
+    monkeypatch.setattr(bundle.ZipWriter if as_zip else bundle.FolderWriter, "write", full)
+    if as_zip:  # and the central directory cannot be written either, the first time
+        real_close, failed = bundle.zipfile.ZipFile.close, []
+
+        def close(self):
+            if not failed:
+                failed.append(True)
+                raise OSError(28, "No space left on device")
+            return real_close(self)
+        monkeypatch.setattr(bundle.zipfile.ZipFile, "close", close)
+    with pytest.raises(tours.ExportError, match=r"tour.*No space left on device"):
+        tours.export_world(hostile_world, tmp_path / "tour", "web", as_zip=as_zip)
+    assert os.listdir(tmp_path) == []

@@ -216,8 +216,12 @@ class ZipWriter:
         os.replace(self.tmp, self.target)
 
     def abort(self) -> None:
-        self.zip.close()
-        self.tmp.unlink(missing_ok=True)
+        try:
+            self.zip.close()  # writes the central directory: fails on a full disk
+        except OSError:
+            pass
+        finally:
+            self.tmp.unlink(missing_ok=True)
 
 
 def scenes_in_order(world: World, max_width, progress, cancel):
