@@ -37,6 +37,7 @@ from .jobs import JobManager
 from .jobs_panel import JobsPanel
 from .model import World, hotspots
 from .paths import resource
+from . import walk
 from .pano_view import PanoView
 from .warp import Proxy
 
@@ -278,11 +279,19 @@ class MainWindow(QMainWindow):
             return
         try:
             target_pano = scene.panorama.get()
+            surfaces = [self._walk_surface(sid) for sid in (current, target)]
         except (WorldFileError, OSError) as exc:
             self.dialogs.error("Cannot walk there", str(exc))
             return
-        proxy = Proxy.make("floor", self.world.camera_height)
-        self.pano.walk_to(target, target_pano, link.yaw, link.distance, proxy, proxy)
+        self.pano.walk_to(target, target_pano, link.yaw, link.distance, *surfaces)
+
+    def _walk_surface(self, sid: str) -> walk.Surface:
+        """What a walk moves through: the scene's depth mesh when it has one (parallax of
+        what is really there), else the floor proxy."""
+        depth = self.world.scene(sid).depth
+        if depth is not None:
+            return walk.DepthSurface.of(depth.get())
+        return Proxy.make("floor", self.world.camera_height)
 
     # -- small edits (one undo command each) -------------------------------------------------
     def move_scene(self, sid: str, cell) -> None:

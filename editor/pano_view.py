@@ -24,7 +24,6 @@ from .equirect import directions
 from .model import Hotspot
 from .perspective import perspective_coords, view_directions
 from .restore import missing_detail
-from .warp import Proxy
 
 MAX_RENDER_WIDTH = 1600
 WALK_RENDER_WIDTH = 800
@@ -460,8 +459,10 @@ class PanoView(QWidget):
         return self._walk is not None
 
     def walk_to(self, target_id: str, target_pano: np.ndarray, yaw: float, distance: float,
-                source_proxy: Proxy, target_proxy: Proxy, seconds: float = WALK_SECONDS) -> None:
-        """Play the walking transition towards a neighbour, then emit walkFinished."""
+                source_proxy: walk.Surface, target_proxy: walk.Surface,
+                seconds: float = WALK_SECONDS) -> None:
+        """Play the walking transition towards a neighbour through each scene's surface
+        (depth or proxy), then emit walkFinished."""
         if not self._levels or self.flat:
             self.walkFinished.emit(target_id)
             return

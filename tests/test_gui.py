@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("PySide6")
 from PySide6.QtCore import QPoint, QPointF, Qt  # noqa: E402
 
-from editor import restore, spawn  # noqa: E402
+from editor import restore, spawn, walk  # noqa: E402
 from editor.app import MainWindow  # noqa: E402
 from editor.document import Document  # noqa: E402
 from editor.jobs import JobManager, JobState  # noqa: E402
@@ -443,6 +443,22 @@ def test_walking_between_linked_scenes(qtbot, window):
         window.walk_to("s2")
     assert window.grid.current() == "s2"
     assert window.pano.last_walk_frames >= 5
+
+
+def test_walking_between_scenes_with_depth_goes_through_their_depth(qtbot, window,
+                                                                   monkeypatch):
+    window.session.set_world(spawn.demo_world(256, supersample=1), modified=True)
+    window.spawner.spawn("s1", 0.0, 0.3)
+    wait_jobs(qtbot, window)
+    assert window.world.scene("s2").depth_origin == "carried"
+    window.grid.select("s1")
+    planned = []
+    real_plan = walk.plan_walk
+    monkeypatch.setattr(walk, "plan_walk", lambda *a: planned.append(a) or real_plan(*a))
+    with qtbot.waitSignal(window.pano.walkFinished, timeout=5000):
+        window.walk_to("s2")
+    assert window.grid.current() == "s2"
+    assert all(isinstance(s, walk.DepthSurface) for s in planned[0][-2:])
 
 
 def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
