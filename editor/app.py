@@ -39,7 +39,6 @@ from .model import World, hotspots
 from .paths import resource
 from . import walk
 from .pano_view import PanoView
-from .warp import Proxy
 
 log = logging.getLogger(__name__)
 PREVIEW_BANNER = "Preview: the warp before restoration, not a scene"
@@ -279,19 +278,11 @@ class MainWindow(QMainWindow):
             return
         try:
             target_pano = scene.panorama.get()
-            surfaces = [self._walk_surface(sid) for sid in (current, target)]
+            surfaces = [walk.surface_of(self.world, sid) for sid in (current, target)]
         except (WorldFileError, OSError) as exc:
             self.dialogs.error("Cannot walk there", str(exc))
             return
         self.pano.walk_to(target, target_pano, link.yaw, link.distance, *surfaces)
-
-    def _walk_surface(self, sid: str) -> walk.Surface:
-        """What a walk moves through: the scene's depth mesh when it has one (parallax of
-        what is really there), else the floor proxy."""
-        depth = self.world.scene(sid).depth
-        if depth is not None:
-            return walk.DepthSurface.of(depth.get())
-        return Proxy.make("floor", self.world.camera_height)
 
     # -- small edits (one undo command each) -------------------------------------------------
     def move_scene(self, sid: str, cell) -> None:

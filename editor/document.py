@@ -151,7 +151,31 @@ def _lineage(text, sid) -> Lineage:
             data[key] = _finite(value, f"lineage {key} of {sid}")
         elif isinstance(value, bool) or not isinstance(value, kind):
             raise ValueError(f"lineage {key} of {sid} is not a {kind.__name__}")
+    data["sources"] = _lineage_sources(data.get("sources"), sid)
     return Lineage.from_dict(data)
+
+
+MAX_SOURCES = 64
+
+
+def _lineage_sources(value, sid) -> list:
+    """A fused spawn's sources: a short list of {"id": text, "geometry": text, "share":
+    0..1}, nothing else."""
+    if value is None:
+        return []
+    what = f"lineage sources of {sid}"
+    if not isinstance(value, list) or len(value) > MAX_SOURCES:
+        raise ValueError(f"{what} is not a list of at most {MAX_SOURCES} entries")
+    out = []
+    for entry in value:
+        if not isinstance(entry, dict) or set(entry) != {"id", "geometry", "share"}:
+            raise ValueError(f"{what}: each entry has exactly id, geometry and share")
+        share = _finite(entry["share"], what)
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"{what}: share {share} is not in 0..1")
+        out.append({"id": _text(entry["id"], what), "geometry": _text(entry["geometry"], what),
+                    "share": share})
+    return out
 
 
 def _text(value, what) -> str:

@@ -30,6 +30,7 @@ class SpawnValues:
     camera_height: float | None
     settings: RestoreSettings
     preview: bool
+    sources: str = "near"   # fusion.SOURCE_MODES
 
 
 def _labeled_slider(lo, hi, value, decimals=2):
@@ -89,6 +90,11 @@ class SpawnPanel(QGroupBox):
         prow.addWidget(QLabel("camera height"))
         prow.addWidget(self.height)
         form.addRow("Proxy", prow)
+        self.sources = QComboBox()
+        self.sources.addItems(["near", "parent"])
+        self.sources.setToolTip("near: the new scene is fused from every scene within two "
+                                "steps that saw the place; parent: from this scene alone")
+        form.addRow("Sources", self.sources)
         self.backend = QComboBox()
         self.backend.addItems(backend_names())
         self.backend.setToolTip("auto: diffusion if a model folder is configured, else the "
@@ -221,7 +227,7 @@ class SpawnPanel(QGroupBox):
     def values(self) -> SpawnValues:
         proxy, height = self.proxy_params()
         return SpawnValues(self.yaw, self.step.value(), proxy, height, self.settings(),
-                           self.preview.isChecked())
+                           self.preview.isChecked(), self.sources.currentText())
 
     def proxy_params(self) -> tuple[str, float | None]:
         kind = self.proxy.currentText()

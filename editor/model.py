@@ -113,17 +113,24 @@ class Lineage:
     seed: int | None = None
     seconds: float | None = None
     source: str | None = None   # e.g. "demo", "import:<file name>", "prompt"
+    # The scenes a fused spawn was made from: {"id", "geometry", "share"} each, the parent
+    # first; empty for a spawn from its parent alone.
+    sources: tuple = ()
 
     def to_dict(self) -> dict:
-        return {"parent": self.parent, "yaw": self.yaw, "step": self.step, "proxy": self.proxy,
-                "camera_height": self.camera_height, "backend": self.backend,
-                "settings": dict(self.settings), "seed": self.seed, "seconds": self.seconds,
-                "source": self.source}
+        d = {"parent": self.parent, "yaw": self.yaw, "step": self.step, "proxy": self.proxy,
+             "camera_height": self.camera_height, "backend": self.backend,
+             "settings": dict(self.settings), "seed": self.seed, "seconds": self.seconds,
+             "source": self.source}
+        if self.sources:
+            d["sources"] = [dict(s) for s in self.sources]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "Lineage":
-        known = {k: d.get(k) for k in cls.__dataclass_fields__ if k != "settings"}
-        return cls(settings=dict(d.get("settings") or {}), **known)
+        known = {k: d.get(k) for k in cls.__dataclass_fields__ if k not in ("settings", "sources")}
+        return cls(settings=dict(d.get("settings") or {}),
+                   sources=tuple(dict(s) for s in d.get("sources") or ()), **known)
 
 
 @dataclass

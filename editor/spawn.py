@@ -1,10 +1,14 @@
 """The operations both the CLI and the editor use to grow a world (no Qt here).
 
 - `check_spawn` validates what a user asked for (step, proxy, camera height);
-- `spawn_scene` is the worker half: a frozen request and the parent's pixels in, a
-  finished `SpawnResult` out; it touches no world;
+- `prepare_spawn` turns a request into a `SpawnJob` against the world: the target place
+  checked (a place that holds a scene is refused unless the request replaces it), the
+  sources gathered (with `sources="near"`, every scene within two steps: `editor.fusion`);
+- `spawn_scene` (`SpawnJob.run`) is the worker half: a frozen request and the pixels in,
+  a finished `SpawnResult` out; it touches no world;
 - `place_spawn` is the owner's half: the new scene and the links it gets, built but not
   added (the CLI adds them with `apply_spawn`, the editor through an undo command);
+  `replacement` the same for a new version of an existing scene;
 - `grow_scenes` yields the results of a breadth-first grow one by one, from a snapshot
   (the CLI saves after each, the editor collects them into one undo step);
 - `root_scene`, `world_from_panorama`, `world_from_prompt`, `demo_world` start worlds.
@@ -20,11 +24,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import images, synth, warp
+from . import fusion, images, synth, warp
 from .depth import complete_holes
 from .depth_warp import depth_warp
-from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, cell_towards,
-                    free_cell, offset)
+from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, bearing,
+                    cell_towards, free_cell, offset)
 from .restore import (RestoreSettings, check_cancel, get_restorer, resolve_backend,
                       settings_used)
 
@@ -41,6 +45,8 @@ class SpawnRequest:
     settings: RestoreSettings = field(default_factory=RestoreSettings)
     cell: tuple[int, int] | None = None      # None: the cardinal neighbour cell, if free
     title: str | None = None
+    sources: str = "parent"   # "near": fused from every scene within reach (fusion)
+    replace: bool = False     # a place that holds a scene gets a new version of it
 
 
 @dataclass(frozen=True)
@@ -53,21 +59,34 @@ class SpawnResult:
     seconds: float
     depth: np.ndarray | None = None   # carried from the parent (holes completed), if any
     holes: np.ndarray | None = None   # pixels no surface of the parent reached
+    sources: tuple = ()               # fused: (id, geometry, share of the pixels) each
+    replaces: str | None = None       # the scene this is a new version of
 
 
 HOLE_STRETCH = np.float32(1 / 16)  # holes count as magnified 16×: every backend fills them
 
 
 def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=None,
-                cancel=None, parent_depth: np.ndarray | None = None) -> SpawnResult:
+                cancel=None, parent_depth: np.ndarray | None = None,
+                others: tuple[fusion.SourceView, ...] = (),
+                origin: tuple[float, float] = (0.0, 0.0)) -> SpawnResult:
     """Warp the parent's panorama to the new viewpoint and restore it. With the depth
     proxy, the parent's depth gives the geometry: disoccluded holes are filled (OpenCV
     inpainting first, then the backend restores them as badly magnified) and the new
-    scene carries the warped depth, its holes completed from their far side."""
+    scene carries the warped depth, its holes completed from their far side. With
+    `others` (sources standing elsewhere; the parent stands at `origin`), every source is
+    reprojected and they are fused (`editor.fusion`) before restoration."""
     t0 = time.perf_counter()
     check_cancel(cancel)
     carried = holes = None
-    if request.proxy == "depth":
+    shares: tuple = ()
+    if others:
+        fused = _fused(parent_panorama, parent_depth, request, others, origin, cancel)
+        distorted, stretch, holes, carried = fused.image, fused.stretch, fused.holes, fused.depth
+        shares = fused.shares
+        if not holes.any() and carried is None:
+            holes = None
+    elif request.proxy == "depth":
         if parent_depth is None:
             raise WorldError(f"scene {request.parent!r} has no depth for the depth proxy")
         dw = depth_warp(parent_panorama, parent_depth, request.yaw, request.step)
@@ -95,7 +114,88 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
     restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel,
                                 holes=holes)
     return SpawnResult(request, restored, distorted, stretch, backend,
-                       time.perf_counter() - t0, carried, holes)
+                       time.perf_counter() - t0, carried, holes, shares)
+
+
+def _fused(parent_panorama, parent_depth, request: SpawnRequest, others, origin, cancel):
+    target = offset(origin, request.yaw, request.step)
+    depth = ImageRef(parent_depth) if request.proxy == "depth" else None
+    parent = fusion.SourceView(request.parent, origin, ImageRef(parent_panorama), depth)
+    views = []
+    for source in (parent, *others):
+        check_cancel(cancel)
+        views.append(fusion.reproject(source, target, parent_panorama.shape, request.proxy,
+                                      request.camera_height))
+    return fusion.fuse(views, HOLE_STRETCH)
+
+
+@dataclass(frozen=True)
+class SpawnJob:
+    """A spawn ready for a worker: the request, the parent's pixels and every other
+    source (as refs, decoded in the worker), and the scene it makes a new version of."""
+
+    request: SpawnRequest
+    origin: tuple[float, float]
+    panorama: ImageRef
+    depth: ImageRef | None = None
+    others: tuple[fusion.SourceView, ...] = ()
+    replaces: str | None = None
+
+    def run(self, progress=None, cancel=None) -> SpawnResult:
+        result = spawn_scene(self.panorama.get(), self.request, progress, cancel,
+                             self.depth.get() if self.depth is not None else None,
+                             self.others, self.origin)
+        return replace(result, replaces=self.replaces)
+
+
+class PlaceTaken(WorldError):
+    """A spawn towards a place that already holds a scene."""
+
+
+def occupant(world: World, position, cell, step: float,
+             exclude: tuple[str, ...] = ()) -> Scene | None:
+    """The scene already at a spawn's target: in its grid cell, or standing within a
+    tenth of a step of its position (off-grid)."""
+    if cell is not None:
+        there = world.scene_at(cell)
+        if there is not None and there.id not in exclude:
+            return there
+    near = max(0.1 * step, 0.01)
+    found = [(bearing(s.position, position)[1], s.id) for s in world.scenes.values()
+             if s.id not in exclude]
+    found = [f for f in found if f[0] < near]
+    return world.scene(min(found)[1]) if found else None
+
+
+def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
+    """The job for `request` in `world` as it is: PlaceTaken (naming the scene) when the
+    target holds a scene and the request does not replace it; a replacement spawns at
+    that scene's own position, and is never one of its own sources."""
+    parent = world.scene(request.parent)
+    if parent.panorama is None:
+        raise WorldError(f"scene {parent.id!r} has no panorama to spawn from")
+    target = offset(parent.position, request.yaw, request.step)
+    cell = request.cell if request.cell is not None else cell_towards(parent.cell, request.yaw)
+    there = occupant(world, target, cell, request.step)
+    if there is not None:
+        if there.id == parent.id:
+            raise PlaceTaken(f"a step of {request.step:g} stays at scene {parent.id!r} itself")
+        if not request.replace:
+            where = f"cell {there.cell}" if there.cell is not None else "that place"
+            raise PlaceTaken(f"{where} already holds scene {there.id!r} ({there.title}); "
+                             "replace it to make a new version of it")
+        yaw, step = bearing(parent.position, there.position)
+        request = replace(request, yaw=round(yaw % 360.0, 3), step=round(step, 4),
+                          cell=there.cell)
+        target = there.position
+    others: tuple = ()
+    if request.sources == "near":
+        exclude = (there.id,) if there is not None else ()
+        others = tuple(fusion.sources_near(world, target, parent.id,
+                                           fusion.reach_for(request.step), exclude))
+    depth = parent.depth if request.proxy == "depth" else None
+    return SpawnJob(request, parent.position, parent.panorama, depth, others,
+                    there.id if there is not None else None)
 
 
 PROXIES = ("auto", "sphere", "floor", "depth")
@@ -117,7 +217,8 @@ def check_spawn(step: float, proxy: str = "sphere", camera_height: float | None 
         if parent is not None and parent.depth is None:
             raise warp.WarpParameterError(f"scene {parent.id!r} has no depth; use the sphere "
                                           "or floor proxy")
-        return step, "depth", None
+        # The floor's height still serves fused sources that have no depth.
+        return step, "depth", check_spawn(step, "floor", camera_height, world)[2]
     if proxy == "floor" and camera_height is None and world is not None:
         camera_height = world.camera_height
     made = warp.Proxy.make(proxy, camera_height)
@@ -130,8 +231,10 @@ def target_cell(world: World, parent: Scene, request: SpawnRequest):
         cell = (request.cell[0], request.cell[1])
     else:
         cell = cell_towards(parent.cell, request.yaw)
-    if cell is not None and world.scene_at(cell) is not None:
-        return None
+    if cell is not None:
+        there = world.scene_at(cell)
+        if there is not None:
+            raise PlaceTaken(f"cell {cell} already holds scene {there.id!r} ({there.title})")
     return cell
 
 
@@ -145,11 +248,14 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
                       camera_height=req.camera_height if req.proxy == "floor" else None,
                       backend=result.backend, settings=req.settings.used_by(result.backend),
                       seed=req.settings.seed if "seed" in settings_used(result.backend) else None,
-                      seconds=round(result.seconds, 3), source="spawn")
+                      seconds=round(result.seconds, 3), source="spawn",
+                      sources=tuple({"id": i, "geometry": g, "share": sh}
+                                    for i, g, sh in result.sources))
     return Scene(
         id=sid, title=req.title or f"{parent.title} → {_compass(req.yaw)}",
         position=offset(parent.position, req.yaw, req.step),
-        cell=target_cell(world, parent, req), prompt=req.settings.prompt or parent.prompt,
+        cell=None if result.replaces else target_cell(world, parent, req),
+        prompt=req.settings.prompt or parent.prompt,
         lineage=lineage, panorama=ImageRef(result.panorama),
         thumbnail=ImageRef(images.thumbnail(result.panorama)),
         distorted=ImageRef(result.distorted), stretch=ImageRef(result.stretch),
@@ -171,12 +277,32 @@ def links_for(world: World, scene: Scene, parent: str, grid_neighbours: bool = F
 
 def place_spawn(world: World, result: SpawnResult, grid_neighbours: bool = True):
     """The scene a finished spawn makes and the (a, b) links it gets, not yet added; None
-    when its parent was deleted while it ran (a cell filled meanwhile puts it off-grid)."""
+    when its parent was deleted while it ran; PlaceTaken when its cell was filled."""
     req = result.request
     if req.parent not in world.scenes:
         return None
     scene = make_spawned_scene(world, result)
     return scene, links_for(world, scene, req.parent, grid_neighbours)
+
+
+NEW_VERSION_FIELDS = ("panorama", "thumbnail", "distorted", "stretch", "depth",
+                      "depth_origin", "holes", "lineage")
+
+
+def replacement(world: World, result: SpawnResult):
+    """(scene id, changed fields, links to add) for a spawn that makes a new version of
+    `result.replaces`: its images and lineage change; its id, title, place and links stay,
+    and it gets linked with the parent. None when either scene was deleted meanwhile."""
+    sid, req = result.replaces, result.request
+    if sid is None or sid not in world.scenes or req.parent not in world.scenes:
+        return None
+    old = world.scene(sid)
+    made = make_spawned_scene(world, result, sid)
+    changes = {k: getattr(made, k) for k in NEW_VERSION_FIELDS}
+    if old.depth is not None and made.depth is None:  # a user's depth is not dropped
+        changes.pop("depth"), changes.pop("depth_origin")
+    pairs = [p for p in [(req.parent, sid), (sid, req.parent)] if p not in world.links]
+    return sid, changes, pairs
 
 
 def add_placed(world: World, scene: Scene, pairs) -> Scene:
@@ -187,7 +313,17 @@ def add_placed(world: World, scene: Scene, pairs) -> Scene:
 
 
 def apply_spawn(world: World, result: SpawnResult, grid_neighbours: bool = False) -> Scene:
-    """Add the spawned scene and its links to the world."""
+    """Add the spawned scene and its links to the world (or its new version)."""
+    if result.replaces is not None:
+        replaced = replacement(world, result)
+        if replaced is None:
+            raise WorldError(f"cannot make a new version of {result.replaces!r}: the world "
+                             "changed while it ran")
+        sid, changes, pairs = replaced
+        world.update_scene(sid, **changes)
+        for a, b in pairs:
+            world.add_link(a, b)
+        return world.scene(sid)
     placed = place_spawn(world, result, grid_neighbours)
     if placed is None:
         raise WorldError(f"cannot place the spawn from {result.request.parent!r}: the world "
@@ -237,47 +373,65 @@ def plan_grow(world: World, start: str, rings: int) -> list[GrowStep]:
     return steps
 
 
+def cell_label(cell) -> str:
+    return f"@{cell[0]},{cell[1]}"
+
+
 @dataclass(frozen=True)
 class Grown:
     step: GrowStep
     result: SpawnResult
 
     def placed(self, world: World):
-        """Into `world` as it is now: the parent found by its cell; None if gone or taken."""
+        """Into `world` as it is now: the parent found by its cell, sources made by the
+        same grow named by theirs; None if the parent is gone or the cell taken."""
         parent = world.scene_at(self.step.parent_cell)
         if parent is None or world.scene_at(self.step.cell) is not None:
             return None
+        ids = {cell_label(s.cell): s.id for s in world.scenes.values() if s.cell is not None}
+        sources = tuple((ids.get(i, i), g, sh) for i, g, sh in self.result.sources)
+        sources = ((parent.id, *sources[0][1:]), *sources[1:]) if sources else ()
         request = replace(self.result.request, parent=parent.id)
-        return place_spawn(world, replace(self.result, request=request), grid_neighbours=True)
+        return place_spawn(world, replace(self.result, request=request, sources=sources),
+                           grid_neighbours=True)
 
 
 def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str = "sphere",
                 camera_height: float | None = None, settings: RestoreSettings | None = None,
-                progress=None, cancel=None, spawn_progress=None):
+                progress=None, cancel=None, spawn_progress=None, sources: str = "parent"):
     """Yield a `Grown` per missing cell within `rings` of `centre`, breadth first.
 
-    Reads only the world's panoramas (by cell, as planned at the start), so it runs on a
-    snapshot in a worker; the scenes it made so far feed the next steps.
+    Reads only the world's panoramas (as planned at the start), so it runs on a snapshot
+    in a worker; the scenes it made so far feed the next steps, as parents and, with
+    `sources="near"`, as sources fused with every scene within reach.
     """
     plan = plan_grow(world, centre, rings)
-    sources = {s.cell: (s.panorama, s.depth) for s in world.scenes.values()
-               if s.cell is not None and s.panorama is not None}
-    made: dict[tuple[int, int], tuple] = {}
+    views = {s.cell: fusion.source_view(s) for s in world.scenes.values()
+             if s.cell is not None and s.panorama is not None}
+    off_grid = [fusion.source_view(s) for s in world.scenes.values()
+                if s.cell is None and s.panorama is not None]
     settings = settings or RestoreSettings()
     for k, g in enumerate(plan):
         check_cancel(cancel)
         parent = world.scene_at(g.parent_cell)
-        if g.parent_cell in made:
-            pano, depth = made[g.parent_cell]
-        else:
-            ref, dref = sources[g.parent_cell]
-            pano, depth = ref.get(), dref.get() if dref is not None else None
+        source = views[g.parent_cell]
+        depth = source.depth.get() if source.depth is not None else None
         kind = proxy if proxy != "auto" else ("depth" if depth is not None else "floor")
         request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, kind,
-                               camera_height if kind == "floor" else None, settings,
+                               None if kind == "sphere" else camera_height, settings,
                                cell=g.cell)
-        result = spawn_scene(pano, request, spawn_progress, cancel, depth)
-        made[g.cell] = (result.panorama, result.depth)
+        target = offset(source.position, g.yaw, step)
+        others = ()
+        if sources == "near":
+            reach = fusion.reach_for(step)
+            near = [(bearing(v.position, target)[1], i, v) for i, v in enumerate(
+                [v for c, v in views.items() if c != g.parent_cell] + off_grid)]
+            others = tuple(v for d, _, v in sorted(near) if d <= reach)[:fusion.MAX_SOURCES - 1]
+        result = spawn_scene(source.panorama.get(), request, spawn_progress, cancel, depth,
+                             others, source.position)
+        views[g.cell] = fusion.SourceView(  # named by its cell until it is placed
+            cell_label(g.cell), target, ImageRef(result.panorama),
+            ImageRef(result.depth) if result.depth is not None else None)
         if progress:
             progress(k + 1, len(plan))
         yield Grown(g, result)

@@ -54,6 +54,15 @@ class DepthSurface:
 Surface = Union[Proxy, DepthSurface]
 
 
+def surface_of(world, scene_id: str) -> Surface:
+    """What a walk moves through: the scene's depth when it has one (the parallax of
+    what is really there), else the world's floor proxy."""
+    depth = world.scene(scene_id).depth
+    if depth is not None:
+        return DepthSurface.of(depth.get())
+    return Proxy.make("floor", world.camera_height)
+
+
 @dataclass(frozen=True)
 class WalkPlan:
     """What a walk needs, computed once: the padded panoramas and the view rays."""

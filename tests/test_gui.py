@@ -234,8 +234,9 @@ def world_of_spawns(pano, result, spawns):
 
 LAYOUT_WORLDS = {
     "the issue": [("s1", 90.0, 0.35), ("s1", 80.0, 0.35)],
-    "stacked on cells": [("s1", 90.0, 0.35), ("s1", 90.0, 0.35), ("s1", 90.0, 0.35),
-                         ("s2", 270.0, 0.35), ("s1", 0.0, 0.35), ("s1", 1.0, 0.35)],
+    # Next to taken cells (a spawn into one is refused now: PlaceTaken).
+    "stacked on cells": [("s1", 90.0, 0.35), ("s1", 88.0, 0.35), ("s1", 92.0, 0.35),
+                         ("s2", 268.0, 0.35), ("s1", 0.0, 0.35), ("s1", 2.0, 0.35)],
     "a fan": [("s1", 90.0, 0.35)] + [("s1", y, 0.35) for y in (60, 70, 80, 100, 110, 120)],
     "random": [(f"s{k}", float(y), float(st)) for k, (y, st) in enumerate(zip(
         np.random.default_rng(3).uniform(0, 360, 14),
@@ -264,7 +265,7 @@ def test_off_grid_cards_never_cover_other_cards(qtbot, small_demo_pano, one_spaw
 def test_cards_stay_apart_while_spawning_and_after_undo(qtbot, window):
     window.spawner.spawn("s1", 90.0, 0.3)
     wait_jobs(qtbot, window)
-    for yaw in (80.0, 90.0, 100.0):  # off-grid: the cell east is taken
+    for yaw in (80.0, 100.0, 110.0):  # off-grid, beside the scene east
         window.spawner.spawn("s1", yaw, 0.3)
     assert len(window.grid.placeholders) == 3
     assert_cards_apart(window.grid)  # the placeholders too

@@ -16,7 +16,7 @@ import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
 from .. import images, spawn
-from ..commands import AddSceneCommand, UpdateSceneCommand
+from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
 from ..grid_view import Pending
 from ..jobs import JobManager
 from ..model import ImageRef
@@ -83,24 +83,51 @@ class SpawnController(QObject):
             return None
         request = spawn.SpawnRequest(parent_id, round(yaw % 360.0, 3), round(step, 4), proxy,
                                      height, self._settings(values),
-                                     cell=tuple(cell) if cell is not None else None)
-        source = parent.panorama  # decoded in the worker if it is not in memory yet
-        depth = parent.depth if proxy == "depth" else None
+                                     cell=tuple(cell) if cell is not None else None,
+                                     sources=values.sources)
+        job = self._prepared(request)
+        if job is None:
+            return None
+        # Pixels are decoded in the worker where they are not in memory yet.
+        pending = None if job.replaces else Pending(
+            parent_id, request.yaw, step / max(values.step, 1e-6), request.cell)
+        what = f"new version of {job.replaces}" if job.replaces else \
+            f"yaw {request.yaw:.0f}°, step {request.step:.2f}"
+        fused = f", fused from {1 + len(job.others)} scenes" if job.others else ""
+        return self.jobs.submit(f"Spawn from {parent.title} → {what}{fused}", job.run,
+                                kind="spawn", on_done=self._spawned, pending=pending)
 
-        def run(progress, cancel):
-            return spawn.spawn_scene(source.get(), request, progress, cancel,
-                                     depth.get() if depth is not None else None)
-
-        pending = Pending(parent_id, request.yaw, step / max(values.step, 1e-6), request.cell)
-        return self.jobs.submit(f"Spawn from {parent.title} → yaw {request.yaw:.0f}°, "
-                                f"step {request.step:.2f}", run, kind="spawn",
-                                on_done=self._spawned, pending=pending)
+    def _prepared(self, request: spawn.SpawnRequest):
+        """The job for a request; a place that holds a scene asks before a new version."""
+        try:
+            return spawn.prepare_spawn(self.world, request)
+        except spawn.PlaceTaken as exc:
+            if not self.dialogs.confirm("Spawn", f"{str(exc)[:1].upper()}{str(exc)[1:]}.\n\n"
+                                        "Make a new version of that scene?"):
+                return None
+            return spawn.prepare_spawn(self.world, replace(request, replace=True))
 
     def _spawned(self, result: spawn.SpawnResult) -> None:
+        if result.replaces is not None:
+            replaced = spawn.replacement(self.world, result)
+            if replaced is not None:
+                self._push_version(*replaced, "New version of")
+            return
         placed = spawn.place_spawn(self.world, result)
         if placed is not None:  # else the parent was deleted meanwhile
             scene, pairs = placed
             self.session.push(AddSceneCommand(self.world, scene, pairs, f"Spawn {scene.title}"))
+
+    def _push_version(self, sid: str, changes: dict, pairs, text: str) -> None:
+        """A scene's new version (and links to its sources) as one undo step."""
+        stack = self.session.undo_stack
+        stack.beginMacro(f"{text} {self.world.scene(sid).title}")
+        try:
+            self.session.push(UpdateSceneCommand(self.world, sid, text, **changes))
+            for a, b in {tuple(sorted(p)) for p in pairs}:
+                self.session.push(ConnectCommand(self.world, a, b))
+        finally:
+            stack.endMacro()
 
     # -- growing -----------------------------------------------------------------------------
     def grow_dialog(self, sid: str | None) -> None:
@@ -130,7 +157,7 @@ class SpawnController(QObject):
 
         def run(progress, cancel):
             return list(spawn.grow_scenes(snapshot, sid, rings, step, proxy, height, settings,
-                                          progress, cancel))
+                                          progress, cancel, sources=values.sources))
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
                                 f"({planned} scenes)", run, kind="grow", on_done=self._grown)
