@@ -48,6 +48,10 @@ def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
         p.add_argument("--proxy", choices=("auto", "sphere", "floor", "depth"), default="auto",
                        help="scene model: auto (default) is the parent's depth when it has "
                             "one, else the floor; or the unit sphere (the paper's)")
+        p.add_argument("--sources", choices=("near", "parent"), default="near",
+                       help="near (default): fuse every scene within two steps that saw the "
+                            "place (each through its depth, else the proxy); parent: the "
+                            "parent alone")
     else:
         p.add_argument("--proxy", choices=("sphere", "floor", "depth") if depth else
                        ("sphere", "floor"), default="sphere",
@@ -142,6 +146,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_warp_options(p, spawning=True)
     _add_restore_options(p)
     p.add_argument("--title", default=None)
+    p.add_argument("--replace", action="store_true",
+                   help="when the target place already holds a scene, make a new version "
+                        "of it (otherwise that is refused)")
+
+    p = sub.add_parser("add", help="place a known panorama (a photo, a render) at a world "
+                                   "position; prints its id")
+    p.add_argument("world")
+    p.add_argument("image", help="equirectangular panorama (2:1)")
+    p.add_argument("--at", nargs=2, type=float, required=True, metavar=("X", "Y"),
+                   help="world position (north, east in sphere radii); on a grid cell's "
+                        "place it takes the cell and links with its grid neighbours")
+    p.add_argument("--depth", metavar="D.npy|D.exr", default=None,
+                   help="its depth (exact, e.g. the render's)")
+    p.add_argument("--title", default=None)
+
+    p = sub.add_parser("reheal", help="rebuild a scene from every scene around it (fusion), "
+                                      "as a new version")
+    p.add_argument("world")
+    p.add_argument("id", help="the scene's id")
+    p.add_argument("--out", metavar="PANO.png", default=None,
+                   help="write the new version here and leave the world as it is")
+    p.add_argument("--proxy", choices=("auto", "sphere", "floor", "depth"), default="auto")
+    p.add_argument("--camera-height", type=float, default=None)
+    _add_restore_options(p)
 
     p = sub.add_parser("grow", help="grow the grid breadth-first around a scene (resumable)")
     p.add_argument("world")
@@ -270,8 +298,9 @@ RANGES = {"yaw": (None, None), "x": (-1e6, 1e6), "y": (-1e6, 1e6),
 def check_arguments(args) -> None:
     import math
     for name, value in vars(args).items():
-        if isinstance(value, float) and not math.isfinite(value):
-            raise CliError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
+        for v in value if isinstance(value, list) else [value]:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise CliError(f"--{name.replace('_', '-')} must be a finite number, got {v}")
     for name, (lo, hi) in RANGES.items():
         value = getattr(args, name, None)
         if value is None:
@@ -282,7 +311,7 @@ def check_arguments(args) -> None:
     width = getattr(args, "width", None)
     if width is not None and (not 64 <= width <= 16384 or width % 2):
         raise CliError(f"--width must be even and between 64 and 16384, got {width}")
-    if args.command in ("warp", "demo", "restore"):
+    if args.command in ("warp", "demo", "restore", "reheal"):
         from .images import check_writable_suffix
         for path in (args.out, getattr(args, "stretch", None) if args.command == "warp"
                      else None):
@@ -584,14 +613,61 @@ def cmd_spawn(args) -> int:
         step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world,
                                                 parent)
         request = spawn.SpawnRequest(args.source, args.yaw, step, proxy, height,
-                                     _spawn_settings(args, world), title=args.title)
-        result = spawn.spawn_scene(parent.panorama.get(), request, None, None,
-                                   parent.depth.get() if parent.depth is not None else None)
-        scene = spawn.apply_spawn(world, result)
+                                     _spawn_settings(args, world), title=args.title,
+                                     sources=args.sources, replace=args.replace)
+        try:
+            job = spawn.prepare_spawn(world, request)
+        except spawn.PlaceTaken as exc:
+            raise CliError(f"{args.world}: {exc} (--replace)") from None
+        scene = spawn.apply_spawn(world, job.run())
         _saved(document.save_world, world, doc.path, doc)
     finally:
         doc.close()
     print(scene.id)
+    return 0
+
+
+def cmd_add(args) -> int:
+    from . import depth, document, images, placing, spawn
+    pano = images.load_panorama(args.image)
+    try:
+        known_depth = depth.load_depth(args.depth, pano.shape) if args.depth else None
+    except depth.DepthFileError as exc:
+        raise CliError(str(exc)) from None
+    world, doc = _open_to_change(args)
+    try:
+        try:
+            scene, pairs = placing.place_known(
+                world, pano, args.at, args.title or Path(args.image).stem,
+                f"import:{Path(args.image).name}", known_depth,
+                encoded=images.source_bytes(Path(args.image), pano))
+        except spawn.PlaceTaken as exc:
+            raise CliError(f"{args.world}: {exc}") from None
+        spawn.add_placed(world, scene, pairs)
+        _saved(document.save_world, world, doc.path, doc)
+    finally:
+        doc.close()
+    print(scene.id)
+    return 0
+
+
+def cmd_reheal(args) -> int:
+    from . import document, images, spawn
+    world, doc = _open_to_change(args) if not args.out else document.open_world(args.world)
+    try:
+        request = spawn.reheal_request(world, args.id, _spawn_settings(args, world),
+                                       args.proxy, args.camera_height)
+        result = spawn.prepare_spawn(world, request).run()
+        shares = ", ".join(f"{sid} {100 * share:.0f} %" for sid, _, share in result.sources)
+        if args.out:
+            images.save_image(args.out, result.panorama)
+        else:
+            spawn.apply_spawn(world, result)
+            _saved(document.save_world, world, doc.path, doc)
+    finally:
+        doc.close()
+    print(printable(f"{args.id}: new version from {shares or request.parent}"
+                    + (f" written to {args.out}" if args.out else "")))
     return 0
 
 
@@ -616,7 +692,8 @@ def cmd_grow(args) -> int:
 
         for grown in spawn.grow_scenes(world, centre, args.rings, step, proxy, height, settings,
                                        spawn_progress=step_progress
-                                       if settings.backend == "diffusion" else None):
+                                       if settings.backend == "diffusion" else None,
+                                       sources=args.sources):
             scene = spawn.add_placed(world, *grown.placed(world))
             # Save after every scene: an interrupted grow resumes where it stopped.
             _saved(document.save_world, world, doc.path, doc)
@@ -679,6 +756,7 @@ def world_info(world) -> dict:
             "settings": lin.settings, "seed": lin.seed, "seconds": lin.seconds,
             "source": lin.source, "has_distorted": s.distorted is not None,
             "depth": (s.depth_origin or "exact") if s.depth is not None else None,
+            "sources": [dict(src) for src in lin.sources],
         })
     links = [{"from": l.source, "to": l.target, "yaw": l.yaw, "distance": l.distance}
              for l in world.links.values()]
@@ -703,6 +781,9 @@ def cmd_info(args) -> int:
         made = "root" if s["parent"] is None else (
             f"from {s['parent']} yaw {s['yaw']:.1f} step {s['step']:.2f} {s['proxy']}"
             f" / {s['backend']}")
+        if s["sources"]:
+            made += " fused " + "+".join(f"{src['id']}:{100 * src['share']:.0f}%"
+                                         for src in s["sources"])
         print(printable(f"  {s['id']:>5}  {s['title'][:32]:32}  {cell:14} "
                         f"({s['position'][0]:+.2f}, {s['position'][1]:+.2f})  "
                         f"{s['width']}×{s['height']}  {made}"))

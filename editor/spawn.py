@@ -167,6 +167,26 @@ def occupant(world: World, position, cell, step: float,
     return world.scene(min(found)[1]) if found else None
 
 
+def reheal_request(world: World, scene_id: str, settings: RestoreSettings,
+                   proxy: str = "auto", camera_height: float | None = None) -> SpawnRequest:
+    """A request that rebuilds `scene_id` from every scene within reach, as a new version
+    of it: from its parent when that is still there and near, else from its nearest
+    scene. WorldError when no scene stands near enough to heal from."""
+    scene = world.scene(scene_id)
+    near = sorted((bearing(s.position, scene.position)[1], s.id) for s in world.scenes.values()
+                  if s.id != scene_id and s.panorama is not None)
+    near = [(d, sid) for d, sid in near if 0 < d <= fusion.MAX_DISTANCE]
+    if not near:
+        raise WorldError(f"no scene stands within {fusion.MAX_DISTANCE} of {scene_id!r} to "
+                         "re-heal it from")
+    ids = [sid for _, sid in near]
+    parent = world.scene(scene.lineage.parent if scene.lineage.parent in ids else ids[0])
+    yaw, step = bearing(parent.position, scene.position)
+    step, proxy, height = check_spawn(step, proxy, camera_height, world, parent)
+    return SpawnRequest(parent.id, round(yaw % 360.0, 3), step, proxy, height, settings,
+                        cell=scene.cell, title=scene.title, sources="near", replace=True)
+
+
 def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
     """The job for `request` in `world` as it is: PlaceTaken (naming the scene) when the
     target holds a scene and the request does not replace it; a replacement spawns at
@@ -299,8 +319,9 @@ def replacement(world: World, result: SpawnResult):
     old = world.scene(sid)
     made = make_spawned_scene(world, result, sid)
     changes = {k: getattr(made, k) for k in NEW_VERSION_FIELDS}
-    if old.depth is not None and made.depth is None:  # a user's depth is not dropped
-        changes.pop("depth"), changes.pop("depth_origin")
+    if old.depth is not None and (made.depth is None or old.depth_origin in ("exact",
+                                                                             "estimated")):
+        changes.pop("depth"), changes.pop("depth_origin")  # a given depth is worth more
     pairs = [p for p in [(req.parent, sid), (sid, req.parent)] if p not in world.links]
     return sid, changes, pairs
 

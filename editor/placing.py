@@ -1,0 +1,71 @@
+"""Known scenes at positions: a panorama someone already has (a photo taken there, a
+render) placed into a world where it stands (pure Python, no Qt).
+
+A position falls on a grid cell when it lies within a tenth of a grid step of where that
+cell's scene would stand (the grid's spacing and origin taken from the on-grid scenes); a
+scene placed there gets the cell and links with its grid neighbours. Elsewhere it stays
+off-grid and links with the nearest scene within two grid steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .model import CARDINALS, ImageRef, Scene, World, WorldError, bearing, grid_step
+from .spawn import PlaceTaken, occupant, root_scene
+
+SNAP = 0.1  # of a grid step: how near a position must be to a cell's place
+
+
+def cell_at(world: World, position) -> tuple[int, int] | None:
+    """The grid cell whose place `position` is, or None (off the grid's places)."""
+    anchors = [s for s in world.scenes.values() if s.cell is not None]
+    if not anchors:
+        return (0, 0)
+    step = grid_step(world)
+    anchor = min(anchors, key=lambda s: bearing(s.position, position)[1])
+    north, east = position[0] - anchor.position[0], position[1] - anchor.position[1]
+    dcol, drow = east / step, -north / step
+    if abs(dcol - round(dcol)) > SNAP or abs(drow - round(drow)) > SNAP:
+        return None
+    return (anchor.cell[0] + round(dcol), anchor.cell[1] + round(drow))
+
+
+def place_known(world: World, panorama: np.ndarray, position, title: str, source: str,
+                depth: np.ndarray | None = None, encoded=None,
+                depth_origin: str = "exact") -> tuple[Scene, list[tuple[str, str]]]:
+    """The scene and its (a, b) links for a known panorama at `position`, not yet added.
+    PlaceTaken (naming the scene) when a scene already stands there."""
+    position = (float(position[0]), float(position[1]))
+    if not all(math.isfinite(v) for v in position):
+        raise WorldError(f"position {position} is not finite")
+    cell = cell_at(world, position)
+    if cell is not None and world.scene_at(cell) is not None:
+        there = world.scene_at(cell)
+        if bearing(there.position, position)[1] > SNAP * grid_step(world):
+            cell = None  # the cell's scene was moved there: this one stays off-grid
+    step = grid_step(world)
+    there = occupant(world, position, cell, step)
+    if there is not None:
+        raise PlaceTaken(f"scene {there.id!r} ({there.title}) already stands at "
+                         f"({there.position[0]:+.3f}, {there.position[1]:+.3f})")
+    scene = root_scene(world, panorama, title, source, cell=None, encoded=encoded)
+    scene.position, scene.cell = position, cell
+    if depth is not None:
+        scene.depth, scene.depth_origin = ImageRef(depth), depth_origin
+    return scene, _links(world, scene, step)
+
+
+def _links(world: World, scene: Scene, step: float) -> list[tuple[str, str]]:
+    if scene.cell is not None:
+        others = [world.scene_at((scene.cell[0] + dc, scene.cell[1] + dr))
+                  for dc, dr in CARDINALS.values()]
+        near = [o.id for o in others if o is not None]
+    else:
+        found = sorted((bearing(s.position, scene.position)[1], s.id)
+                       for s in world.scenes.values())
+        near = [sid for d, sid in found[:1] if d <= 2 * step]
+    return [p for sid in near for p in ((scene.id, sid), (sid, scene.id))]
+

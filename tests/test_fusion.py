@@ -1,0 +1,199 @@
+"""Fusion against exact renders of the demo world: a new scene made from every scene that
+saw the place, occupied places, loops."""
+
+import math
+
+import numpy as np
+import pytest
+
+from editor import fusion, spawn, synth
+from editor.model import ImageRef, Lineage, Scene, World, WorldError
+from editor.restore import RestoreSettings
+
+WIDTH = 512
+CLASSICAL = RestoreSettings(backend="classical")
+
+
+def render(x, y):
+    return synth.render_demo(x, y, WIDTH)
+
+
+def psnr(a, b, mask=None):
+    d = (a.astype(float) - b.astype(float)) ** 2
+    return 10 * math.log10(255 ** 2 / (d[mask] if mask is not None else d).mean())
+
+
+def source(sid, position, with_depth=True):
+    r = render(*position)
+    return fusion.SourceView(sid, position, ImageRef(r.image),
+                             ImageRef(r.depth) if with_depth else None)
+
+
+def scene_world(*placed) -> World:
+    """A world of exact renders: (id, position, cell) each, with their depth."""
+    world = World("Fusion", "")
+    for sid, position, cell in placed:
+        r = render(*position)
+        world.add_scene(Scene(sid, sid, position, cell, "", Lineage(source="test"),
+                              ImageRef(r.image), depth=ImageRef(r.depth),
+                              depth_origin="exact"))
+    return world
+
+
+@pytest.fixture(scope="module")
+def north():
+    """From (0, 0), 0.4 north; the truth there; the spawn from the parent alone."""
+    parent = render(0, 0)
+    request = spawn.SpawnRequest("A", 0.0, 0.4, "depth", 0.3, CLASSICAL)
+    alone = spawn.spawn_scene(parent.image, request, parent_depth=parent.depth)
+    return parent, request, alone, render(0.4, 0.0)
+
+
+def test_what_the_parent_could_not_see_comes_from_the_scene_that_saw_it(north):
+    parent, request, alone, truth = north
+    fused = spawn.spawn_scene(parent.image, request, parent_depth=parent.depth,
+                              others=(source("C", (0.4, 0.4)),))
+    assert alone.holes.mean() > 0.01
+    assert fused.holes.mean() < alone.holes.mean() / 3
+    seen_by_other = alone.holes & ~fused.holes
+    gained = psnr(fused.distorted, truth.image, seen_by_other) - \
+        psnr(alone.distorted, truth.image, seen_by_other)
+    assert gained > 5.0  # measured 7.9 dB at 1024 px (28.0 against 20.1)
+    assert psnr(fused.distorted, truth.image) > psnr(alone.distorted, truth.image) + 0.5
+    # The carried depth stays exact where anyone saw.
+    finite = np.isfinite(truth.depth) & ~fused.holes
+    assert np.median(np.abs(fused.depth[finite] / truth.depth[finite] - 1)) < 0.01
+    ids = [s[0] for s in fused.sources]
+    assert ids == ["A", "C"] and sum(s[2] for s in fused.sources) == pytest.approx(1, abs=0.02)
+
+
+@pytest.mark.parametrize("with_depth", [True, False])
+def test_fusing_is_never_worse_than_the_parent_alone(north, with_depth):
+    parent, request, alone, truth = north
+    if not with_depth:  # a world without depth: floor proxies everywhere
+        request = spawn.SpawnRequest("A", 0.0, 0.4, "floor", 0.3, CLASSICAL)
+        alone = spawn.spawn_scene(parent.image, request)
+    for position in [(0.4, 0.4), (0.8, 0.0), (0.0, 0.4)]:
+        fused = spawn.spawn_scene(parent.image, request,
+                                  parent_depth=parent.depth if with_depth else None,
+                                  others=(source("C", position, with_depth),))
+        assert psnr(fused.distorted, truth.image) >= psnr(alone.distorted, truth.image) - 0.1
+
+
+def test_a_depth_source_outweighs_a_proxy_parent(north):
+    parent, _, _, truth = north
+    request = spawn.SpawnRequest("A", 0.0, 0.4, "floor", 0.3, CLASSICAL)
+    alone = spawn.spawn_scene(parent.image, request)
+    fused = spawn.spawn_scene(parent.image, request, others=(source("C", (0.4, 0.4)),))
+    assert dict((s[0], s[2]) for s in fused.sources)["C"] > 0.8
+    assert psnr(fused.distorted, truth.image) > psnr(alone.distorted, truth.image) + 5
+
+
+def test_the_nearest_surface_wins():
+    """A source that sees past something another shows is there does not count there."""
+    shape = (8, 16)
+    near = fusion.Reprojection("near", "depth", 0.5, np.zeros(shape + (3,), np.uint8),
+                               np.ones(shape, np.float32), np.zeros(shape, bool),
+                               np.full(shape, 2.0, np.float32))
+    far = fusion.Reprojection("far", "depth", 0.1, np.full(shape + (3,), 200, np.uint8),
+                              np.ones(shape, np.float32), np.zeros(shape, bool),
+                              np.full(shape, 5.0, np.float32))
+    fused = fusion.fuse([near, far], 1 / 16)
+    assert (fused.image == 0).all() and np.allclose(fused.depth, 2.0)
+    assert [s[2] for s in fused.shares] == [1.0, 0.0]
+
+
+def test_a_spawn_into_a_place_that_holds_a_scene_is_refused_unless_it_replaces():
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.4), (1, 0)))
+    request = spawn.SpawnRequest("s1", 90.0, 0.4, "depth", 0.3, CLASSICAL, sources="near")
+    with pytest.raises(spawn.PlaceTaken, match=r"cell \(1, 0\) already holds scene 's2'"):
+        spawn.prepare_spawn(world, request)
+    off_grid = spawn.SpawnRequest("s1", 91.0, 0.4, "depth", 0.3, CLASSICAL)
+    with pytest.raises(spawn.PlaceTaken, match="'s2'"):  # 7 mm away is the same place
+        spawn.prepare_spawn(world, off_grid)
+    with pytest.raises(spawn.PlaceTaken, match="stays at scene 's1'"):
+        spawn.prepare_spawn(world, spawn.SpawnRequest("s1", 0.0, 0.0, replace=True))
+    job = spawn.prepare_spawn(world, spawn.SpawnRequest("s1", 91.0, 0.4, "depth", 0.3,
+                                                        CLASSICAL, sources="near",
+                                                        replace=True))
+    assert job.replaces == "s2" and job.request.yaw == 90.0  # at s2's own place
+    assert [o.id for o in job.others] == []  # never a source of its own new version
+    old = world.scene("s2").panorama
+    scene = spawn.apply_spawn(world, job.run())
+    assert scene.id == "s2" and scene.cell == (1, 0) and len(world.scenes) == 2
+    assert scene.panorama is not old and scene.lineage.parent == "s1"
+    assert ("s1", "s2") in world.links and ("s2", "s1") in world.links
+    assert scene.depth_origin == "carried"
+
+
+def test_prepare_gathers_the_scenes_within_two_steps_nearest_first():
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.4), (1, 0)),
+                        ("s3", (0.8, 0.4), (1, -2)), ("s4", (0.4, 1.2), (3, -1)))
+    job = spawn.prepare_spawn(world, spawn.SpawnRequest("s1", 0.0, 0.4, "depth", 0.3,
+                                                        CLASSICAL, sources="near"))
+    # Target (0.4, 0): s2 and s3 are 0.57 away, s4 1.2 (beyond two steps of 0.4).
+    assert [o.id for o in job.others] == ["s2", "s3"]
+    alone = spawn.prepare_spawn(world, spawn.SpawnRequest("s1", 0.0, 0.4, "depth", 0.3,
+                                                          CLASSICAL, sources="parent"))
+    assert alone.others == ()
+    result = job.run()
+    placed = spawn.apply_spawn(world, result)
+    assert [s["id"] for s in placed.lineage.sources] == ["s1", "s2", "s3"]
+    assert placed.lineage.to_dict()["sources"][0]["geometry"] == "depth"
+
+
+def test_a_loop_of_four_spawns_ends_consistent_with_its_start():
+    """Around a square: s1 → N → E → S, and the last scene, next to s1 again, agrees with
+    it as well as the true render there does (fused with s1) — parent-only drifts."""
+    step = 0.4
+
+    def loop(sources):
+        world = scene_world(("s1", (0.0, 0.0), (0, 0)))
+        parent = "s1"
+        for yaw in (0.0, 90.0, 180.0):
+            job = spawn.prepare_spawn(world, spawn.SpawnRequest(
+                parent, yaw, step, "depth", 0.3, CLASSICAL, sources=sources))
+            parent = spawn.apply_spawn(world, job.run(), grid_neighbours=True).id
+        return world.scene(parent)
+
+    truth = render(0.0, step)
+    fused, alone = loop("near"), loop("parent")
+    assert fused.position == pytest.approx((0.0, step), abs=1e-6)
+    assert "s1" in [s["id"] for s in fused.lineage.sources]
+    assert psnr(fused.panorama.get(), truth.image) > psnr(alone.panorama.get(),
+                                                          truth.image) + 1.0
+    assert fused.holes.get().mean() < alone.holes.get().mean()
+
+
+def test_grow_fuses_each_new_scene_with_the_scenes_around_it():
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.4), (1, 0)))
+    grown = list(spawn.grow_scenes(world, "s1", 1, 0.4, "auto", 0.3, CLASSICAL,
+                                   sources="near"))
+    assert len(grown) == 3  # N, S, W of s1 (E is s2)
+    for g in grown:
+        scene, pairs = g.placed(world)
+        spawn.add_placed(world, scene, pairs)
+        ids = [s["id"] for s in scene.lineage.sources]
+        assert ids[0] == "s1" and "s2" in ids and len(set(ids)) == len(ids)
+    # The west scene (0, -0.4) had the north one, made by this grow, within reach.
+    west = world.scene_at((-1, 0))
+    assert world.scene_at((0, -1)).id in [s["id"] for s in west.lineage.sources]
+
+
+def test_lineage_sources_are_checked_when_read(tmp_path):
+    from editor import document
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)))
+    lineage = Lineage(parent=None, source="test",
+                      sources=({"id": "s9", "geometry": "depth", "share": 0.5},))
+    world.update_scene("s1", lineage=lineage)
+    path = tmp_path / "w.world"
+    document.save_world(world, path)
+    again, doc = document.open_world(path)
+    doc.close()
+    assert again.scene("s1").lineage.sources == lineage.sources
+    with pytest.raises(ValueError, match="share"):
+        document._lineage_sources([{"id": "x", "geometry": "depth", "share": 7}], "s1")
+    with pytest.raises(ValueError, match="exactly id, geometry and share"):
+        document._lineage_sources([{"id": "x"}], "s1")
+    with pytest.raises(WorldError):
+        world.scene("nope")
