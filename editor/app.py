@@ -29,7 +29,7 @@ from .controllers.actions import editor_actions, install
 from .controllers.depth import DepthController
 from .controllers.session import WorldSession, recent_files
 from .controllers.spawning import HOLE_COLOUR, SpawnController
-from .dialogs import IMAGE_SUFFIXES, Dialogs
+from .dialogs import IMAGE_FILTER, IMAGE_SUFFIXES, Dialogs
 from .document import WorldFileError
 from .grid_view import GridView
 from .inspector import SceneInspector, SpawnPanel, WorldPanel
@@ -143,6 +143,8 @@ class MainWindow(QMainWindow):
         g.renameRequested.connect(self.rename_dialog)
         g.startRequested.connect(self.set_start)
         g.importRequested.connect(self._import_files)
+        g.addHereRequested.connect(lambda cell: self._import_files(
+            self.dialogs.open_paths("Add a panorama here", IMAGE_FILTER)[:1], cell))
         self.pano.viewChanged.connect(self._view_changed)
         self.pano.hotspotActivated.connect(self.walk_to)
         self.pano.walkFinished.connect(lambda target: self.grid.select(target, center=True))
@@ -155,6 +157,7 @@ class MainWindow(QMainWindow):
                                                       prompt=text)))
         self.inspector.compareRequested.connect(self.compare)
         self.inspector.rerunRequested.connect(sp.rerun_restoration)
+        self.inspector.rehealRequested.connect(sp.reheal)
         self.inspector.keepVersionRequested.connect(sp.keep_version)
         self.world_panel.changeRequested.connect(
             lambda values: push(SetWorldCommand(self.world, **values)))
@@ -308,7 +311,7 @@ class MainWindow(QMainWindow):
             self.session.push(RemoveSceneCommand(self.world, sid))
 
     def _import_files(self, paths: list, cell) -> None:
-        added = self.session.import_files(paths, cell)
+        added = self.session.import_files(paths, cell) if paths else []
         if added:
             self.grid.select(added[-1], center=True)
 

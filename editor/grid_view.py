@@ -394,6 +394,7 @@ class GridView(QGraphicsView):
     renameRequested = Signal(str)
     startRequested = Signal(str)
     importRequested = Signal(list, object)     # file paths, cell
+    addHereRequested = Signal(object)          # an empty cell: add a known panorama there
 
     def __init__(self, bridge: WorldBridge, parent=None):
         super().__init__(parent)
@@ -755,6 +756,12 @@ class GridView(QGraphicsView):
     def contextMenuEvent(self, event):
         item = self.itemAt(event.pos())
         if not isinstance(item, SceneNode) or not item.scene_id:
+            cell = pos_to_cell(self.mapToScene(event.pos()))
+            if item is None and self.world.scene_at(cell) is None:
+                menu = QMenu(self)
+                menu.addAction("Add panorama here…", lambda: self.addHereRequested.emit(cell))
+                menu.exec(event.globalPos())
+                return None
             return super().contextMenuEvent(event)
         sid = item.scene_id
         self.select(sid)

@@ -285,6 +285,7 @@ class SceneInspector(QGroupBox):
     promptRequested = Signal(str, str)
     compareRequested = Signal(str)
     rerunRequested = Signal(str)
+    rehealRequested = Signal(str)
     keepVersionRequested = Signal(str, bool)   # scene, keep the new version?
 
     def __init__(self, parent=None):
@@ -305,13 +306,17 @@ class SceneInspector(QGroupBox):
         self.compare = QPushButton("Compare…")
         self.compare.setToolTip("Distorted vs restored, side by side")
         self.rerun = QPushButton("Re-run restoration")
+        self.reheal = QPushButton("Re-heal from neighbours")
+        self.reheal.setToolTip("Rebuild this scene from every scene around it that saw the "
+                               "place, as a new version you can keep or drop")
         buttons.addWidget(self.compare)
         buttons.addWidget(self.rerun)
         form.addRow(buttons)
+        form.addRow(self.reheal)
         self.version_row = QWidget()
         vr = QHBoxLayout(self.version_row)
         vr.setContentsMargins(0, 0, 0, 0)
-        self.version_label = QLabel("A new restoration is ready:")
+        self.version_label = QLabel("A new version is ready:")
         self.keep_new = QPushButton("Keep new")
         self.keep_old = QPushButton("Keep old")
         vr.addWidget(self.version_label)
@@ -323,6 +328,8 @@ class SceneInspector(QGroupBox):
         self.prompt.editingFinished.connect(self._prompt_done)
         self.compare.clicked.connect(lambda: self.scene_id and self.compareRequested.emit(self.scene_id))
         self.rerun.clicked.connect(lambda: self.scene_id and self.rerunRequested.emit(self.scene_id))
+        self.reheal.clicked.connect(
+            lambda: self.scene_id and self.rehealRequested.emit(self.scene_id))
         self.keep_new.clicked.connect(lambda: self.keepVersionRequested.emit(self.scene_id, True))
         self.keep_old.clicked.connect(lambda: self.keepVersionRequested.emit(self.scene_id, False))
         self.show_scene(None, None)
@@ -339,7 +346,7 @@ class SceneInspector(QGroupBox):
 
     def show_scene(self, world: World | None, scene: Scene | None, has_candidate=False) -> None:
         self.scene_id = scene.id if scene else None
-        for w in (self.title, self.prompt, self.compare, self.rerun):
+        for w in (self.title, self.prompt, self.compare, self.rerun, self.reheal):
             w.setEnabled(scene is not None)
         if scene is None:
             self.title.setText("")
@@ -370,6 +377,9 @@ class SceneInspector(QGroupBox):
                     f"{' (' + settings + ')' if settings else ''}"
                     f"{f', seed {lin.seed}' if lin.seed is not None else ''}"
                     f"{f', {lin.seconds:.2f} s' if lin.seconds is not None else ''}")
+            if lin.sources:
+                text += "<br>fused from " + html.escape(", ".join(
+                    f"{src['id']} {100 * src['share']:.0f} %" for src in lin.sources))
         self.lineage.setText(text)
         has_pair = scene.distorted is not None
         self.compare.setEnabled(has_pair)

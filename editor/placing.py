@@ -33,6 +33,19 @@ def cell_at(world: World, position) -> tuple[int, int] | None:
     return (anchor.cell[0] + round(dcol), anchor.cell[1] + round(drow))
 
 
+def cell_position(world: World, cell) -> tuple[float, float] | None:
+    """Where the scene of `cell` would stand, from the on-grid scene nearest to it in the
+    grid (north is row − 1, east col + 1); None in a world with no grid yet."""
+    anchors = [s for s in world.scenes.values() if s.cell is not None]
+    if not anchors:
+        return None
+    anchor = min(anchors, key=lambda s: (abs(s.cell[0] - cell[0]) + abs(s.cell[1] - cell[1]),
+                                         s.id))
+    step = grid_step(world)
+    return (anchor.position[0] - (cell[1] - anchor.cell[1]) * step,
+            anchor.position[1] + (cell[0] - anchor.cell[0]) * step)
+
+
 def place_known(world: World, panorama: np.ndarray, position, title: str, source: str,
                 depth: np.ndarray | None = None, encoded=None,
                 depth_origin: str = "exact") -> tuple[Scene, list[tuple[str, str]]]:

@@ -123,7 +123,7 @@ def test_a_spawn_into_a_place_that_holds_a_scene_is_refused_unless_it_replaces()
     assert scene.id == "s2" and scene.cell == (1, 0) and len(world.scenes) == 2
     assert scene.panorama is not old and scene.lineage.parent == "s1"
     assert ("s1", "s2") in world.links and ("s2", "s1") in world.links
-    assert scene.depth_origin == "carried"
+    assert scene.depth_origin == "exact"  # a given depth outranks a carried one: kept
 
 
 def test_prepare_gathers_the_scenes_within_two_steps_nearest_first():

@@ -874,3 +874,82 @@ def test_recovered_work_never_silently_replaces_a_file_changed_since(qtbot, tmp_
     assert fresh.path == tmp_path / "mine.world"
     crashed.jobs.shutdown(), crashed.previews.shutdown(), crashed.session.autosaver.jobs.shutdown()
     crashed._closed = True
+
+
+def _classical(window):
+    window.spawn_panel.backend.setCurrentText("classical")
+
+
+def test_a_spawn_into_a_taken_cell_asks_and_makes_a_new_version(qtbot, window):
+    _classical(window)
+    window.spawner.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, window)
+    old = window.world.scene("s2").panorama
+    window.dialogs_script.confirm_answer = False
+    assert window.spawner.spawn("s1", 90.0, 0.3) is None
+    assert window.dialogs_script.confirms[-1] == "Spawn"
+    assert len(window.world.scenes) == 2 and not window.jobs.active()
+    window.dialogs_script.confirm_answer = True
+    assert window.spawner.spawn("s1", 90.0, 0.3) is not None
+    assert not window.grid.placeholders  # the card is there already
+    wait_jobs(qtbot, window)
+    assert len(window.world.scenes) == 2
+    assert window.world.scene("s2").panorama is not old
+    window.undo_stack.undo()
+    assert window.world.scene("s2").panorama is old
+
+
+def test_spawns_are_fused_from_near_scenes_unless_the_panel_says_parent(qtbot, window):
+    _classical(window)
+    window.spawner.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, window)
+    window.spawner.spawn("s1", 0.0, 0.3)  # 0.42 from s2: within two steps
+    wait_jobs(qtbot, window)
+    assert [s["id"] for s in window.world.scene("s3").lineage.sources] == ["s1", "s2"]
+    window.grid.select("s3")
+    assert "fused from s1" in window.inspector.lineage.text()
+    window.spawn_panel.sources.setCurrentText("parent")
+    window.spawner.spawn("s1", 180.0, 0.3)
+    wait_jobs(qtbot, window)
+    assert window.world.scene("s4").lineage.sources == ()
+
+
+def test_reheal_from_neighbours_is_a_version_to_keep_or_drop(qtbot, window):
+    _classical(window)
+    for yaw in (90.0, 0.0):
+        window.spawner.spawn("s1", yaw, 0.3)
+        wait_jobs(qtbot, window)
+    window.grid.select("s2")
+    old = window.world.scene("s2").panorama
+    window.inspector.reheal.click()
+    wait_jobs(qtbot, window)
+    assert window.spawner.candidate("s2") is not None
+    assert window.inspector.version_row.isVisibleTo(window.inspector)
+    window.inspector.keep_old.click()
+    assert window.world.scene("s2").panorama is old
+    window.inspector.reheal.click()
+    wait_jobs(qtbot, window)
+    window.inspector.keep_new.click()
+    scene = window.world.scene("s2")
+    assert scene.panorama is not old and "s3" in [s["id"] for s in scene.lineage.sources]
+    assert len(window.world.scenes) == 3
+    window.undo_stack.undo()
+    assert window.world.scene("s2").panorama is old
+
+
+def test_a_panorama_dropped_on_an_empty_cell_stands_at_its_place(qtbot, window, tmp_path,
+                                                                 small_demo_pano):
+    from PIL import Image
+    _classical(window)
+    window.spawner.spawn("s1", 90.0, 0.3)
+    wait_jobs(qtbot, window)
+    photo = tmp_path / "photo.png"
+    Image.fromarray(small_demo_pano[..., ::-1]).save(photo)
+    window._import_files([str(photo)], (1, -1))  # north of s2
+    scene = window.world.scene("s3")
+    assert scene.cell == (1, -1) and scene.position == pytest.approx((0.3, 0.3))
+    assert ("s3", "s2") in window.world.links and ("s2", "s3") in window.world.links
+    window.dialogs_script.paths = [str(photo)]
+    window.grid.addHereRequested.emit((0, -1))  # "Add panorama here…" on an empty cell
+    assert window.world.scene("s4").position == pytest.approx((0.3, 0.0))
+    assert {("s4", "s1"), ("s4", "s3")} <= set(window.world.links)

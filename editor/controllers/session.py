@@ -19,7 +19,7 @@ from pathlib import Path
 from PySide6.QtCore import QObject, QSettings, QTimer, Signal
 from PySide6.QtGui import QUndoStack
 
-from .. import images, spawn
+from .. import images, placing, spawn
 from ..autosave import Autosaver
 from ..commands import AddSceneCommand
 from ..dialogs import IMAGE_FILTER, WORLD_FILTER
@@ -297,13 +297,26 @@ class WorldSession(QObject):
             except images.ImageLoadError as exc:
                 self.dialogs.error("Cannot import", str(exc))
                 continue
-            scene = spawn.root_scene(self.world, pano, Path(path).stem,
-                                     f"import:{Path(path).name}",
-                                     tuple(cell) if cell is not None else None,
-                                     encoded=images.source_bytes(path, pano))
-            if self.push(AddSceneCommand(self.world, scene, [], f"Import {scene.title}")):
+            scene, pairs = self._imported(path, pano, cell, placed=len(paths) == 1)
+            if self.push(AddSceneCommand(self.world, scene, pairs, f"Import {scene.title}")):
                 added.append(scene.id)
         return added
+
+    def _imported(self, path, pano, cell, placed: bool):
+        """One panorama dropped on (or added at) an empty grid cell stands at that cell's
+        place, linked with its grid neighbours; otherwise it arrives unlinked."""
+        title, source = Path(path).stem, f"import:{Path(path).name}"
+        encoded = images.source_bytes(path, pano)
+        at = placing.cell_position(self.world, cell) if cell is not None and placed else None
+        if at is not None and self.world.scene_at(tuple(cell)) is None:
+            try:
+                return placing.place_known(self.world, pano, at, title, source,
+                                           encoded=encoded)
+            except spawn.PlaceTaken:
+                pass  # someone stands there off-grid: arrive unlinked below the grid
+        return spawn.root_scene(self.world, pano, title, source,
+                                tuple(cell) if cell is not None else None,
+                                encoded=encoded), []
 
     # -- autosave and recovery ---------------------------------------------------------------
     def autosave(self) -> None:

@@ -1,4 +1,4 @@
-"""The spawn controller: spawn, grow, re-run restoration, the live warp preview.
+"""The spawn controller: spawn, grow, re-run restoration, re-heal, the live warp preview.
 
 Reads one `SpawnValues` from the spawn panel per request, runs the work as jobs
 (snapshot in, result out) and applies what comes back through the session's undo
@@ -19,7 +19,7 @@ from .. import images, spawn
 from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
 from ..grid_view import Pending
 from ..jobs import JobManager
-from ..model import ImageRef
+from ..model import ImageRef, WorldError
 from ..restore import get_restorer, resolve_backend
 from ..depth_warp import depth_warp
 from ..warp import WarpParameterError, warp_panorama
@@ -40,7 +40,7 @@ class SpawnController(QObject):
         super().__init__(parent)
         self.session, self.jobs, self.previews = session, jobs, previews
         self.values, self.dialogs = values, dialogs
-        self.candidates: dict[str, tuple] = {}   # scene id → (image, backend, settings)
+        self.candidates: dict[str, tuple] = {}   # scene id → (image, keep it: a callable)
         self.current: str | None = None          # the scene the preview warps
         self._preview_job: int | None = None
         self._preview_timer = QTimer(self)
@@ -188,13 +188,43 @@ class SpawnController(QObject):
             return get_restorer(backend).restore(distorted.get(), stretch.get(), settings,
                                                  progress, cancel)
 
-        return self.jobs.submit(f"Restore {scene.title} again ({backend})", run, kind="restore",
-                                on_done=lambda image: self._candidate(sid, image, backend,
-                                                                      settings))
+        def keep(image):
+            scene = self.world.scene(sid)
+            lineage = replace(scene.lineage, backend=backend, settings=settings.used_by(backend),
+                              seed=settings.seed)
+            self.session.push(UpdateSceneCommand(self.world, sid, "Keep new restoration",
+                                                 panorama=ImageRef(image),
+                                                 thumbnail=ImageRef(images.thumbnail(image)),
+                                                 lineage=lineage))
 
-    def _candidate(self, sid, image, backend, settings) -> None:
+        return self.jobs.submit(f"Restore {scene.title} again ({backend})", run, kind="restore",
+                                on_done=lambda image: self._candidate(sid, image,
+                                                                      lambda: keep(image)))
+
+    def reheal(self, sid: str):
+        """Rebuild a scene from every scene around it (fusion) as a candidate version."""
+        values = self.values()
+        try:
+            request = spawn.reheal_request(self.world, sid, self._settings(values),
+                                           values.proxy, values.camera_height)
+            job = spawn.prepare_spawn(self.world, request)
+        except (WorldError, WarpParameterError) as exc:
+            self.dialogs.error("Re-heal from neighbours", f"{exc}.")
+            return None
+
+        def keep(result):
+            replaced = spawn.replacement(self.world, result)
+            if replaced is not None:
+                self._push_version(*replaced, "Re-heal")
+
+        return self.jobs.submit(
+            f"Re-heal {self.world.scene(sid).title} from {1 + len(job.others)} scene(s)",
+            job.run, kind="restore",
+            on_done=lambda result: self._candidate(sid, result.panorama, lambda: keep(result)))
+
+    def _candidate(self, sid, image, keep) -> None:
         if sid in self.world.scenes:
-            self.candidates[sid] = (image, backend, settings)
+            self.candidates[sid] = (image, keep)
             self.candidateChanged.emit(sid)
 
     def candidate(self, sid: str) -> np.ndarray | None:
@@ -205,14 +235,7 @@ class SpawnController(QObject):
         if candidate is None or sid not in self.world.scenes:
             return
         if keep_new:
-            image, backend, settings = candidate
-            scene = self.world.scene(sid)
-            lineage = replace(scene.lineage, backend=backend, settings=settings.used_by(backend),
-                              seed=settings.seed)
-            self.session.push(UpdateSceneCommand(self.world, sid, "Keep new restoration",
-                                                 panorama=ImageRef(image),
-                                                 thumbnail=ImageRef(images.thumbnail(image)),
-                                                 lineage=lineage))
+            candidate[1]()
         self.candidateChanged.emit(sid)
 
     # -- live preview of the warp ------------------------------------------------------------
