@@ -13,7 +13,10 @@ Schedulers: DDIM (default) and Euler / Euler ancestral, with the betas and
 offset from the model's config; a config naming PNDM (as SD 1.5 exports do) runs
 DDIM with its betas. Classifier-free guidance with a negative prompt, seeded.
 img2img follows the torch pipeline's strength rule (init = int(N·strength),
-start at timesteps[N − init]). Seamless 360°: the latents are rolled
+start at timesteps[N − init]). An SD inpainting export (its UNet's `sample` has 9
+channels: the 4 latents, the repaint mask at latent size and the VAE-encoded masked image, in
+diffusers' order) is used natively: those 5 channels join the latents at every UNet call.
+Seamless 360°: the latents are rolled
 horizontally by a seeded random amount after every step (the total undone at
 the end) so no column is ever an edge for long, and decoding pads the latents
 with their own wrapped columns and crops.
@@ -30,7 +33,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .restore import RestoreError, RestoreSettings, check_cancel, register_backend
+from .restore import (RestoreError, RestoreSettings, check_cancel, missing_detail,
+                      register_backend)
 from .restore_onnx import _run, make_session, LoadedModel
 
 VAE_SCALE = 0.18215
@@ -39,6 +43,10 @@ START, END = 49406, 49407
 SCHEDULERS = ("ddim", "euler", "euler_a")
 PARTS = {"text_encoder": True, "unet": True, "vae_decoder": True, "vae_encoder": False}
 DECODE_PAD = 4  # wrapped latent columns on each side when decoding
+PLAIN, INPAINTING = 4, 9  # the UNet's `sample` channels: latents (+ mask + masked image)
+# Stretch joins the inpainting UNet's repaint mask from a 2× magnification on: there the
+# warp lost the detail, and outside the mask that UNet learnt to copy the masked image.
+REPAINT_DETAIL = 0.5
 
 
 class ModelFolderError(RestoreError):
@@ -207,10 +215,18 @@ class Pipeline:
     vae_encoder: LoadedModel | None
     schedule: NoiseSchedule
     configured_scheduler: str
+    unet_channels: int = PLAIN
+
+    @property
+    def inpainting(self) -> bool:
+        return self.unet_channels == INPAINTING
 
     def describe(self) -> str:
-        img2img = "txt2img + img2img" if self.vae_encoder else "txt2img only (no vae_encoder)"
-        return (f"{self.folder}: Stable Diffusion ({img2img}), scheduler config "
+        if self.inpainting:
+            kind = "inpainting, 9-channel UNet: txt2img + masked img2img"
+        else:
+            kind = "txt2img + img2img" if self.vae_encoder else "txt2img only (no vae_encoder)"
+        return (f"{self.folder}: Stable Diffusion ({kind}), scheduler config "
                 f"{self.configured_scheduler}, on {self.unet.provider}")
 
 
@@ -218,6 +234,35 @@ def _part(session, path: Path) -> LoadedModel:
     ins, outs = session.get_inputs(), session.get_outputs()
     return LoadedModel(path, session, "sd-part", tuple(i.name for i in ins), outs[0].name,
                        tuple(i.type for i in ins), session.get_providers()[0])
+
+
+def _channel_problems(channels, has_encoder: bool) -> list[str]:
+    """What is wrong with a UNet whose `sample` input has `channels` (None: not known)."""
+    if channels is None or channels == PLAIN:
+        return []
+    if channels != INPAINTING:
+        return [f"unet/model.onnx: its sample input has {channels} channels; expected "
+                f"{PLAIN} (Stable Diffusion) or {INPAINTING} (an inpainting export)"]
+    if not has_encoder:
+        return ["an inpainting UNet needs vae_encoder/model.onnx (to encode the masked image)"]
+    return []
+
+
+@lru_cache(maxsize=8)
+def _declared_channels(model_path: str, stamp: float) -> int | None:
+    """The channels of the `sample` input as the ONNX graph declares them (weights not read);
+    None when unknown: no onnx package, a symbolic size, or a file the session load judges."""
+    try:
+        import onnx
+        graph = onnx.load(model_path, load_external_data=False).graph
+    except Exception:  # noqa: BLE001 — ImportError, or unreadable: make_session explains it
+        return None
+    for arg in graph.input:
+        if arg.name == "sample":
+            dims = arg.type.tensor_type.shape.dim
+            if len(dims) > 1 and dims[1].HasField("dim_value"):
+                return int(dims[1].dim_value)
+    return None
 
 
 def validate_folder(folder: Path) -> list[str]:
@@ -234,6 +279,10 @@ def validate_folder(folder: Path) -> list[str]:
     if not (tok / "tokenizer.json").is_file() and not (
             (tok / "vocab.json").is_file() and (tok / "merges.txt").is_file()):
         problems.append("tokenizer/ needs vocab.json and merges.txt (or tokenizer.json)")
+    unet = folder / "unet" / "model.onnx"
+    if unet.is_file():
+        channels = _declared_channels(str(unet), unet.stat().st_mtime)
+        problems += _channel_problems(channels, (folder / "vae_encoder" / "model.onnx").is_file())
     for libs in folder.rglob("*"):
         if libs.suffix in (".so", ".dll", ".dylib"):
             problems.append(f"{libs.relative_to(folder)}: custom-op libraries are never "
@@ -287,8 +336,14 @@ def _load(folder: str, stamp: float) -> Pipeline:
         if name not in unet.input_names:
             raise ModelFolderError(f"{unet.path}: expected inputs sample, timestep, "
                                    f"encoder_hidden_states; found {', '.join(unet.input_names)}")
+    channels = _input(unet, "sample").shape[1]
+    channels = channels if isinstance(channels, int) else PLAIN  # symbolic: as before, plain
+    problems = _channel_problems(channels, "vae_encoder" in parts)
+    if problems:
+        raise ModelFolderError(f"{root}: {'; '.join(problems)}")
     return Pipeline(root, clip_tokenizer(root / "tokenizer"), te, unet, parts["vae_decoder"],
-                    parts.get("vae_encoder"), NoiseSchedule.from_config(cfg_path), configured)
+                    parts.get("vae_encoder"), NoiseSchedule.from_config(cfg_path), configured,
+                    channels)
 
 
 def load_pipeline(folder) -> Pipeline:
@@ -335,8 +390,12 @@ def _timestep_feed(unet: LoadedModel, t: int) -> np.ndarray:
     return np.array([t], dtype=dtype)
 
 
-def _unet(pipe: Pipeline, x, t, context, guidance, cancel):
+def _unet(pipe: Pipeline, x, t, context, guidance, cancel, extra=None):
+    """One UNet call; `extra` (an inpainting UNet's mask and masked-image latents) joins the
+    scaled latents of both guidance halves."""
     unet = pipe.unet
+    if extra is not None:
+        x = np.concatenate([x, extra], axis=1)
     batch = np.concatenate([x, x]) if guidance > 1.0 else x
     ctx = context if guidance > 1.0 else context[1:]
     feeds = {"sample": _cast(unet, "sample", batch), "timestep": _timestep_feed(unet, int(t)),
@@ -348,10 +407,20 @@ def _unet(pipe: Pipeline, x, t, context, guidance, cancel):
     return out
 
 
+def _normalised(bgr: np.ndarray) -> np.ndarray:
+    """BGR uint8 → the VAE's RGB in [-1, 1], H×W×3."""
+    return bgr[:, :, ::-1].astype(np.float32) / 127.5 - 1.0
+
+
 def encode_image(pipe: Pipeline, bgr: np.ndarray, rng, cancel=None) -> np.ndarray:
+    return _encode(pipe, _normalised(bgr), rng, cancel)
+
+
+def _encode(pipe: Pipeline, rgb: np.ndarray, rng, cancel=None) -> np.ndarray:
+    """Latents of an RGB image in [-1, 1] (sampled from the posterior when the encoder gives
+    its mean and log-variance)."""
     if pipe.vae_encoder is None:
         raise ModelFolderError(f"{pipe.folder}: img2img needs vae_encoder/model.onnx")
-    rgb = bgr[:, :, ::-1].astype(np.float32) / 127.5 - 1.0
     x = rgb.transpose(2, 0, 1)[None]
     enc = pipe.vae_encoder
     out = _run(enc, {enc.input_names[0]: _cast(enc, enc.input_names[0], x)}, cancel)
@@ -383,12 +452,45 @@ def img2img_steps(steps: int, strength: float) -> int:
     return min(int(steps * float(strength)), steps)
 
 
+def shrink_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """`mask` at a smaller size (h, w): any masked pixel makes its cell masked (at latent
+    size, its 8×8 cell)."""
+    return cv2.resize(mask.astype(np.float32), (size[1], size[0]),
+                      interpolation=cv2.INTER_AREA) > 0
+
+
+def repaint_mask(shape, holes: np.ndarray | None = None,
+                 stretch: np.ndarray | None = None) -> np.ndarray:
+    """What an inpainting UNet may repaint (1 in its mask channel): the holes, and where the
+    warp magnified 2× or more."""
+    repaint = np.zeros(shape, bool)
+    if holes is not None:
+        repaint |= holes.astype(bool)
+    if stretch is not None:
+        repaint |= missing_detail(stretch) >= REPAINT_DETAIL
+    return repaint
+
+
+def inpaint_conditioning(pipe: Pipeline, bgr: np.ndarray, repaint: np.ndarray, rng,
+                         cancel=None) -> np.ndarray:
+    """The 5 channels an inpainting UNet takes after the latents: the repaint mask at latent
+    size, then the latents of the image with the repainted pixels zeroed (diffusers'
+    masked_image = image * (mask < 0.5), in [-1, 1])."""
+    masked = _normalised(bgr) * (~repaint)[:, :, None]
+    masked_latents = _encode(pipe, masked, rng, cancel)
+    mask = shrink_mask(repaint, masked_latents.shape[2:]).astype(np.float32)
+    return np.concatenate([mask[None, None], masked_latents], axis=1)
+
+
 def denoise(pipe: Pipeline, settings: RestoreSettings, shape, init_latents=None,
-            progress=None, cancel=None, holes: np.ndarray | None = None) -> np.ndarray:
+            progress=None, cancel=None, holes: np.ndarray | None = None,
+            conditioning: np.ndarray | None = None) -> np.ndarray:
     """Run the sampler; with `init_latents` it is img2img at `settings.strength`. With
     `holes` (bool, latent size) too, the holes are denoised from pure noise (full strength)
     while every other latent is held at the input noised to the current step until the
-    user's strength is reached (RePaint's / differential diffusion's masking)."""
+    user's strength is reached (RePaint's / differential diffusion's masking).
+    `conditioning` (an inpainting UNet's mask and masked-image latents) is rolled with the
+    latents and joins them at every UNet call."""
     rng = np.random.default_rng(settings.seed)
     sched = make_scheduler(settings.scheduler, pipe.schedule, max(1, int(settings.steps)))
     first = start = 0
@@ -411,8 +513,9 @@ def denoise(pipe: Pipeline, settings: RestoreSettings, shape, init_latents=None,
     todo = sched.steps - start
     for k, i in enumerate(range(start, sched.steps)):
         check_cancel(cancel)
+        extra = None if conditioning is None else np.roll(conditioning, total_shift, axis=3)
         out = _unet(pipe, sched.scale_input(x, i), sched.timesteps[i], context,
-                    settings.guidance, cancel)
+                    settings.guidance, cancel, extra)
         x = sched.step(out, i, x, rng).astype(np.float32)
         if keep is not None and i + 1 <= first:  # outside the holes: not started yet
             # Held at the input noised to the next step; from `first` on they run as plain
@@ -440,14 +543,22 @@ def working_size(width: int, height: int, max_width: int = 1024) -> tuple[int, i
 def txt2img(pipe: Pipeline, settings: RestoreSettings, width: int = 1024, progress=None,
             cancel=None) -> np.ndarray:
     w, h = working_size(width, width // 2, width)
-    latents = denoise(pipe, settings, (1, 4, h // 8, w // 8), None, progress, cancel)
+    conditioning = None
+    if pipe.inpainting:  # everything repainted, nothing kept: txt2img for that UNet
+        conditioning = inpaint_conditioning(pipe, np.zeros((h, w, 3), np.uint8),
+                                            np.ones((h, w), bool),
+                                            np.random.default_rng(settings.seed + 1), cancel)
+    latents = denoise(pipe, settings, (1, 4, h // 8, w // 8), None, progress, cancel,
+                      conditioning=conditioning)
     return decode_latents(pipe, latents, cancel)
 
 
 def img2img(pipe: Pipeline, image: np.ndarray, settings: RestoreSettings, max_width=1024,
-            progress=None, cancel=None, holes: np.ndarray | None = None) -> np.ndarray:
+            progress=None, cancel=None, holes: np.ndarray | None = None,
+            stretch: np.ndarray | None = None) -> np.ndarray:
     """Masked when `holes` are given: full strength inside them, `settings.strength`
-    elsewhere."""
+    elsewhere. An inpainting UNet is also told what it may repaint: the holes and, from
+    `stretch`, where the warp magnified 2× or more."""
     h0, w0 = image.shape[:2]
     w, h = working_size(w0, h0, max_width)
     small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if (w, h) != (w0, h0) \
@@ -455,11 +566,14 @@ def img2img(pipe: Pipeline, image: np.ndarray, settings: RestoreSettings, max_wi
     rng = np.random.default_rng(settings.seed + 1)
     init = encode_image(pipe, small, rng, cancel)
     hole_latents = None
-    if holes is not None and holes.any():  # any hole in an 8×8 cell makes it a hole
-        lh, lw = init.shape[2:]
-        hole_latents = cv2.resize(holes.astype(np.float32), (lw, lh),
-                                  interpolation=cv2.INTER_AREA) > 0
-    latents = denoise(pipe, settings, init.shape, init, progress, cancel, hole_latents)
+    if holes is not None and holes.any():
+        hole_latents = shrink_mask(holes, init.shape[2:])
+    conditioning = None
+    if pipe.inpainting:
+        repaint = shrink_mask(repaint_mask((h0, w0), holes, stretch), (h, w))
+        conditioning = inpaint_conditioning(pipe, small, repaint, rng, cancel)
+    latents = denoise(pipe, settings, init.shape, init, progress, cancel, hole_latents,
+                      conditioning)
     out = decode_latents(pipe, latents, cancel)
     if out.shape[:2] != (h0, w0):
         out = cv2.resize(out, (w0, h0), interpolation=cv2.INTER_CUBIC)
@@ -481,7 +595,16 @@ class DiffusionRestorer:
         pipe = load_pipeline(folder)
         return img2img(pipe, image, settings,
                        int((settings.extra or {}).get("max_width", 1024)), progress, cancel,
-                       holes)
+                       holes, stretch)
+
+    def lineage_notes(self, settings) -> dict:
+        """What a scene's lineage records of the model beyond the settings: its UNet kind."""
+        folder = settings.model or configured_model()
+        try:
+            pipe = load_pipeline(folder) if folder is not None else None
+        except RestoreError:
+            return {}
+        return {"unet": "inpainting (9 channels)"} if pipe and pipe.inpainting else {}
 
 
 register_backend("diffusion", DiffusionRestorer,

@@ -51,6 +51,9 @@ class RestoreSettings:
 
 
 class Restorer(Protocol):
+    """A backend may also have `lineage_notes(settings) -> dict`: what a scene's lineage
+    records of the model the settings pick, beyond the settings (see `lineage_settings`)."""
+
     name: str
     uses: tuple[str, ...]   # the RestoreSettings fields it reads
 
@@ -199,3 +202,13 @@ def settings_used(name: str) -> tuple[str, ...]:
 
 def get_restorer(name: str) -> Restorer:
     return _BACKENDS[resolve_backend(name)]()
+
+
+def lineage_settings(backend: str, settings: RestoreSettings) -> dict:
+    """What a scene's lineage records of a restoration: the settings `backend` reads, and its
+    notes on the model they pick (the diffusion backend's UNet kind, say)."""
+    recorded = settings.used_by(backend)
+    notes = getattr(get_restorer(backend), "lineage_notes", None)
+    if notes is not None:
+        recorded.update(notes(settings))
+    return recorded

@@ -25,8 +25,8 @@ from .depth import complete_holes
 from .depth_warp import depth_warp
 from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, cell_towards,
                     free_cell, offset)
-from .restore import (RestoreSettings, check_cancel, get_restorer, resolve_backend,
-                      settings_used)
+from .restore import (RestoreSettings, check_cancel, get_restorer, lineage_settings,
+                      resolve_backend, settings_used)
 
 DEMO_PROMPT = "a sunlit stone plaza with pillars, boxes and rocks under a clear sky"
 
@@ -53,6 +53,7 @@ class SpawnResult:
     seconds: float
     depth: np.ndarray | None = None   # carried from the parent (holes completed), if any
     holes: np.ndarray | None = None   # pixels no surface of the parent reached
+    recorded: dict = field(default_factory=dict)   # the lineage's settings (lineage_settings)
 
 
 HOLE_STRETCH = np.float32(1 / 16)  # holes count as magnified 16×: every backend fills them
@@ -94,8 +95,10 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
         progress(1, 2)
     restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel,
                                 holes=holes)
+    # Recorded here, in the worker: the backend's notes may need its model loaded.
     return SpawnResult(request, restored, distorted, stretch, backend,
-                       time.perf_counter() - t0, carried, holes)
+                       time.perf_counter() - t0, carried, holes,
+                       lineage_settings(backend, request.settings))
 
 
 PROXIES = ("auto", "sphere", "floor", "depth")
@@ -143,7 +146,7 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
     lineage = Lineage(parent=req.parent, yaw=float(req.yaw) % 360.0, step=float(req.step),
                       proxy=req.proxy,
                       camera_height=req.camera_height if req.proxy == "floor" else None,
-                      backend=result.backend, settings=req.settings.used_by(result.backend),
+                      backend=result.backend, settings=dict(result.recorded),
                       seed=req.settings.seed if "seed" in settings_used(result.backend) else None,
                       seconds=round(result.seconds, 3), source="spawn")
     return Scene(

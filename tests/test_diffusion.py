@@ -188,3 +188,142 @@ def test_masked_img2img_is_full_strength_in_holes_only(pipe):
     assert inside > 3 * outside                     # the holes were regenerated
     assert outside < 2 * np.abs(plain - init).mean() + 1e-6  # the rest kept at strength 0.1
     assert inside > 0.5 * np.abs(full - init).mean()  # about as much as full strength
+
+
+# -- an SD inpainting export (9-channel UNet) ------------------------------------------------
+@pytest.fixture(scope="module", params=["diffusers", "optimum"])
+def inpaint_dir(request, tmp_path_factory):
+    return tiny_sd.build(tmp_path_factory.mktemp(f"inpaint-{request.param}"), request.param,
+                         unet_channels=9)
+
+
+class RecordingSession:
+    """An onnxruntime session that keeps every `sample` the UNet is fed."""
+
+    def __init__(self, session):
+        self.session, self.samples = session, []
+
+    def __getattr__(self, name):
+        return getattr(self.session, name)
+
+    def run(self, outputs, feeds, *args):
+        self.samples.append(feeds["sample"].copy())
+        return self.session.run(outputs, feeds, *args)
+
+
+def recording(pipe):
+    from dataclasses import replace
+    spy = RecordingSession(pipe.unet.session)
+    return replace(pipe, unet=replace(pipe.unet, session=spy)), spy
+
+
+def test_an_inpainting_folder_loads_and_says_so(inpaint_dir):
+    assert diffusion.validate_folder(inpaint_dir) == []
+    pipe = diffusion.load_pipeline(inpaint_dir)
+    assert pipe.inpainting and pipe.unet_channels == 9
+    assert "inpainting, 9-channel UNet" in pipe.describe()
+    assert not diffusion.load_pipeline(tiny_sd.build(inpaint_dir.parent / "plain")).inpainting
+
+
+def test_the_inpainting_unet_gets_the_mask_and_the_masked_image(inpaint_dir):
+    pipe, spy = recording(diffusion.load_pipeline(inpaint_dir))
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (128, 256, 3), dtype=np.uint8)
+    holes = np.zeros((128, 256), bool)
+    holes[40:60, 100:140] = True
+    stretch = np.ones((128, 256), np.float32)
+    stretch[:, :24] = 0.25                       # 4× magnified: repainted too
+    settings = RestoreSettings(prompt="x", strength=0.3, steps=5, seed=1,
+                               extra={"roll": False})
+    out = diffusion.img2img(pipe, image, settings, holes=holes, stretch=stretch)
+    assert out.shape == image.shape and len(spy.samples) == 5
+    repaint = holes | (stretch <= 0.25)
+    mask = diffusion.shrink_mask(repaint, (16, 32))
+    masked = np.where(repaint[:, :, None], 127.5, image.astype(np.float32)).astype(np.float32)
+    want = diffusion._encode(pipe, masked[:, :, ::-1] / 127.5 - 1.0, np.random.default_rng(9))
+    for sample in spy.samples:
+        assert sample.shape == (2, 9, 16, 32)     # both guidance halves, 4 + 1 + 4 channels
+        assert np.array_equal(sample[0, 4:], sample[1, 4:])
+        assert np.array_equal(sample[0, 4] == 1, mask) and set(np.unique(sample[0, 4])) <= {0, 1}
+        # the masked image's latents (the optimum dialect samples its posterior: σ ≈ 0.003)
+        assert np.abs(sample[0, 5:] - want[0]).max() < 0.03
+
+
+def test_the_conditioning_rolls_with_the_latents(inpaint_dir):
+    """Seamless 360°: the latents move by a random shift after every step; the mask and the
+    masked image must move with them."""
+    pipe, spy = recording(diffusion.load_pipeline(inpaint_dir))
+    image = np.full((128, 256, 3), 120, np.uint8)
+    holes = np.zeros((128, 256), bool)
+    holes[40:60, 10:60] = True
+    diffusion.img2img(pipe, image, RestoreSettings(prompt="x", strength=0.5, steps=6, seed=2),
+                      holes=holes)
+    first = spy.samples[0][0, 4]
+    shifts = []
+    for sample in spy.samples:
+        found = [s for s in range(32) if np.array_equal(np.roll(first, s, axis=1), sample[0, 4])]
+        assert found, "the mask channel is not the hole mask rolled"
+        shifts.append(found[0])
+        assert np.allclose(np.roll(spy.samples[0][0, 5:], found[0], axis=2), sample[0, 5:])
+    assert len(set(shifts)) > 1                  # it did roll
+
+
+def test_inpainting_keeps_what_is_far_from_holes_at_strength_zero(inpaint_dir):
+    """As with the plain UNet: at strength 0 every latent outside the holes ends as the
+    input's, so the decoded pixels away from them match the unmasked strength-0 result."""
+    pipe = diffusion.load_pipeline(inpaint_dir)
+    rng = np.random.default_rng(4)
+    image = rng.integers(0, 255, (128, 256, 3), dtype=np.uint8)
+    holes = np.zeros((128, 256), bool)
+    holes[48:72, 96:136] = True
+    settings = RestoreSettings(prompt="x", strength=0.0, steps=6, seed=5)
+    kept = diffusion.img2img(pipe, image, settings)
+    filled = diffusion.img2img(pipe, image, settings, holes=holes,
+                               stretch=np.ones((128, 256), np.float32))
+    import cv2
+    far = cv2.dilate(holes.astype(np.uint8), np.ones((33, 33), np.uint8)) == 0
+    assert np.array_equal(filled[far], kept[far])
+    assert np.abs(filled[holes].astype(float) - kept[holes]).mean() > 5  # the holes changed
+
+
+def test_inpainting_backend_restores_and_records_its_unet(inpaint_dir):
+    from editor.restore import get_restorer, lineage_settings
+    image = np.full((128, 256, 3), 90, np.uint8)
+    holes = np.zeros((128, 256), bool)
+    holes[30:50, 30:80] = True
+    settings = RestoreSettings(backend="diffusion", model=str(inpaint_dir), prompt="p",
+                               steps=3, strength=0.4, seed=2)
+    stretch = np.where(holes, 1 / 16, 1.0).astype(np.float32)
+    out = get_restorer("diffusion").restore(image, stretch, settings, holes=holes)
+    assert out.shape == image.shape
+    assert np.array_equal(out, get_restorer("diffusion").restore(image, stretch, settings,
+                                                                 holes=holes))
+    assert lineage_settings("diffusion", settings)["unet"] == "inpainting (9 channels)"
+    from editor import spawn
+    world = spawn.world_from_panorama(np.full((128, 256, 3), 90, np.uint8))
+    result = spawn.spawn_scene(world.scene("s1").panorama.get(),
+                               spawn.SpawnRequest("s1", 0.0, 0.3, settings=settings))
+    scene = spawn.apply_spawn(world, result)
+    assert scene.lineage.settings["unet"] == "inpainting (9 channels)"
+    assert scene.lineage.settings["strength"] == 0.4
+    plain = RestoreSettings(backend="diffusion", model=str(inpaint_dir.parent / "plain"))
+    assert "unet" not in lineage_settings("diffusion", plain)
+    # txt2img on an inpainting UNet: everything masked
+    assert diffusion.txt2img(diffusion.load_pipeline(inpaint_dir), settings, 128).shape == \
+        (64, 128, 3)
+
+
+def test_a_unet_of_another_channel_count_is_one_clear_line(tmp_path, inpaint_dir):
+    import shutil
+    odd = tiny_sd.build(tmp_path / "odd", unet_channels=7)
+    problems = diffusion.validate_folder(odd)
+    assert problems == ["unet/model.onnx: its sample input has 7 channels; expected 4 "
+                        "(Stable Diffusion) or 9 (an inpainting export)"]
+    with pytest.raises(ModelFolderError) as err:
+        diffusion.load_pipeline(odd)
+    assert "7 channels" in str(err.value) and "\n" not in str(err.value)
+    no_encoder = tmp_path / "no-encoder"
+    shutil.copytree(inpaint_dir, no_encoder)
+    shutil.rmtree(no_encoder / "vae_encoder")
+    assert any("inpainting UNet needs vae_encoder" in p
+               for p in diffusion.validate_folder(no_encoder))

@@ -2,6 +2,7 @@
 
 Dialect "diffusers": int32 input_ids, int64 [1] timestep, vae_encoder → latent_sample.
 Dialect "optimum":   int64 input_ids, float32 rank-0 timestep, vae_encoder → latent_parameters.
+`unet_channels=9` makes an inpainting export (sample = latents, mask, masked-image latents).
 """
 
 import gzip
@@ -49,7 +50,8 @@ def _save(model, path: Path):
     onnx.save(model, str(path))
 
 
-def build(folder: Path, dialect: str = "diffusers", seed: int = 0, dim: int = 8) -> Path:
+def build(folder: Path, dialect: str = "diffusers", seed: int = 0, dim: int = 8,
+          unet_channels: int = 4) -> Path:
     from onnx import TensorProto as T
     from onnx import helper as h
     from onnx import numpy_helper as nh
@@ -73,7 +75,8 @@ def build(folder: Path, dialect: str = "diffusers", seed: int = 0, dim: int = 8)
         [w("emb", rng.standard_normal((97, dim))), nh.from_array(np.array(97, np.int64), "m")])
     _save(h.make_model(te, opset_imports=opset), folder / "text_encoder" / "model.onnx")
 
-    # unet: a conv of the sample plus terms from the prompt and the timestep
+    # unet: a conv of the sample (every channel of it) plus terms from the prompt and the
+    # timestep
     if dialect == "diffusers":
         t_in = h.make_tensor_value_info("timestep", T.INT64, [1])
     else:
@@ -89,10 +92,10 @@ def build(folder: Path, dialect: str = "diffusers", seed: int = 0, dim: int = 8)
          h.make_node("Add", ["c", "e5"], ["ce"]),
          h.make_node("Add", ["ce", "t5"], ["out_sample"])],
         "unet",
-        [h.make_tensor_value_info("sample", T.FLOAT, ["batch", 4, "h", "w"]), t_in,
+        [h.make_tensor_value_info("sample", T.FLOAT, ["batch", unet_channels, "h", "w"]), t_in,
          h.make_tensor_value_info("encoder_hidden_states", T.FLOAT, ["batch", 77, dim])],
         [h.make_tensor_value_info("out_sample", T.FLOAT, ["batch", 4, "h", "w"])],
-        [w("cw", rng.standard_normal((4, 4, 3, 3)) * 0.08), w("cb", np.zeros(4)),
+        [w("cw", rng.standard_normal((4, unet_channels, 3, 3)) * 0.08), w("cb", np.zeros(4)),
          nh.from_array(np.array([-1, 1, 1, 1], np.int64), "shape4"),
          nh.from_array(np.array([1, 1, 1, 1], np.int64), "one4"),
          w("half", 0.5), w("tscale", 1e-4)])
