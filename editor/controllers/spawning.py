@@ -20,7 +20,7 @@ from ..commands import AddSceneCommand, UpdateSceneCommand
 from ..grid_view import Pending
 from ..jobs import JobManager
 from ..model import ImageRef
-from ..restore import get_restorer, resolve_backend
+from ..restore import get_restorer, lineage_settings, resolve_backend
 from ..depth_warp import depth_warp
 from ..warp import WarpParameterError, warp_panorama
 
@@ -40,7 +40,8 @@ class SpawnController(QObject):
         super().__init__(parent)
         self.session, self.jobs, self.previews = session, jobs, previews
         self.values, self.dialogs = values, dialogs
-        self.candidates: dict[str, tuple] = {}   # scene id → (image, backend, settings)
+        # scene id → (image, backend, settings, what the lineage records of them)
+        self.candidates: dict[str, tuple] = {}
         self.current: str | None = None          # the scene the preview warps
         self._preview_job: int | None = None
         self._preview_timer = QTimer(self)
@@ -154,20 +155,22 @@ class SpawnController(QObject):
         if scene is None or scene.distorted is None or scene.stretch is None:
             return None
         settings = self._settings(self.values())
-        distorted, stretch = scene.distorted, scene.stretch
+        distorted, stretch, holes = scene.distorted, scene.stretch, scene.holes
         backend = resolve_backend(settings.backend)
 
         def run(progress, cancel):
-            return get_restorer(backend).restore(distorted.get(), stretch.get(), settings,
-                                                 progress, cancel)
+            image = get_restorer(backend).restore(
+                distorted.get(), stretch.get(), settings, progress, cancel,
+                holes=holes.get() if holes is not None else None)
+            return image, lineage_settings(backend, settings)
 
         return self.jobs.submit(f"Restore {scene.title} again ({backend})", run, kind="restore",
-                                on_done=lambda image: self._candidate(sid, image, backend,
-                                                                      settings))
+                                on_done=lambda done: self._candidate(sid, *done, backend,
+                                                                     settings))
 
-    def _candidate(self, sid, image, backend, settings) -> None:
+    def _candidate(self, sid, image, recorded, backend, settings) -> None:
         if sid in self.world.scenes:
-            self.candidates[sid] = (image, backend, settings)
+            self.candidates[sid] = (image, backend, settings, recorded)
             self.candidateChanged.emit(sid)
 
     def candidate(self, sid: str) -> np.ndarray | None:
@@ -178,9 +181,9 @@ class SpawnController(QObject):
         if candidate is None or sid not in self.world.scenes:
             return
         if keep_new:
-            image, backend, settings = candidate
+            image, backend, settings, recorded = candidate
             scene = self.world.scene(sid)
-            lineage = replace(scene.lineage, backend=backend, settings=settings.used_by(backend),
+            lineage = replace(scene.lineage, backend=backend, settings=recorded,
                               seed=settings.seed)
             self.session.push(UpdateSceneCommand(self.world, sid, "Keep new restoration",
                                                  panorama=ImageRef(image),
