@@ -3,18 +3,28 @@
 Contracts, read from the session's own names and shapes:
 - the Hugging Face export (Depth Anything V2 and others): `pixel_values` [1,3,H,W] →
   `predicted_depth` [1,H,W];
-- the other common one: `image` [1,3,H,W] → `depth` [1,1,H,W] or [1,H,W].
-Input RGB/255 normalised with ImageNet mean/std; a static input size is used as it is, a
-dynamic one gets 518² (a multiple of 14, as these ViT models want). Output: relative
-disparity of planar depth, with an unknown scale and shift per image.
+- the other common one: `image` [1,3,H,W] → `depth` [1,1,H,W] or [1,H,W];
+- MoGe's export (MoGe-2; MoGe-1 alike): `image` [B,3,H,W] RGB in [0,1] (normalised inside)
+  and, when dynamic, `num_tokens` (int, rank 0) → `points` [B,H,W,3], `mask` [B,H,W]
+  (a probability), and for MoGe-2 `metric_scale` [B] (`normal` is not used).
+A static input size is used as it is, a dynamic one gets 518² (a multiple of 14, as these
+ViT models want). The first two give relative disparity of planar depth, RGB/255
+normalised with ImageNet mean/std, with an unknown scale and shift per image. MoGe gives
+the raw forward pass: a camera-space point map (x right, y down, z forward) up to a shift
+along z, which its `infer()` recovers; here the view's focal is known, so the shift is
+solved for alone (`recover_shift`), then planar depth = z + shift, times `metric_scale`.
 
 A panorama is seen as 12 perspective views (the vertices of an icosahedron, 100° wide, so
-neighbours overlap). Each view's disparity becomes inverse ray distance (planar depth over
-the cosine off the view's axis); the views' unknown scales and shifts are fitted to agree
-where they overlap (least squares, the first view fixed), then blended with weights that
-fall to zero at each view's border, so there is no seam at tile borders, at the
-wrap-around or at the poles. Disparity ≈ 0 is sky (inf). The metric scale comes from the
-floor: below 50° down the ground plane is assumed at the camera height.
+neighbours overlap). Each view's output becomes inverse ray distance (planar depth over
+the cosine off the view's axis). For disparity, the views' unknown scales and shifts are
+fitted to agree where they overlap (least squares, the first view fixed); for MoGe only a
+scale per view, robustly (the median log ratio per overlapping pair, then least squares
+with the scales' geometric mean kept at 1, so a metric model keeps its metric scale).
+The views are blended with weights that fall to zero at each view's border, so there is no
+seam at tile borders, at the wrap-around or at the poles. Sky (inf): disparity ≈ 0, or
+where MoGe's mask says invalid in most of the views that see the pixel. The scale of a
+model that is not metric comes from the floor: below 50° down the ground plane is assumed
+at the camera height.
 """
 
 from __future__ import annotations
@@ -30,10 +40,15 @@ from .equirect import column_yaws, directions, row_pitches
 from .perspective import perspective_view
 from .restore import RestoreError, check_cancel
 
-CONTRACTS = {"pixel_values": "predicted_depth", "image": "depth"}
+CONTRACTS = {"pixel_values": "predicted_depth", "image": "depth"}   # disparity models
+MOGE_INPUTS = {"image", "num_tokens"}
+EXPECTED = ("pixel_values [1,3,H,W] → predicted_depth, or image [1,3,H,W] → depth, or MoGe's "
+            "image [1,3,H,W] (+ num_tokens) → points [1,H,W,3] + mask [1,H,W] "
+            "(+ metric_scale)")
 MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 STD = np.array([0.229, 0.224, 0.225], np.float32)
 DEFAULT_SIZE = 518
+TOKENS = (1200, 2500)  # MoGe's suggested range of ViT tokens (14-pixel patches)
 VIEW_FOV = 100.0
 FLOOR_PITCH = -50.0   # below this, the floor (for the metric scale)
 SKY = 1e-3            # inverse distance below this fraction of the median: infinity
@@ -45,12 +60,15 @@ class DepthModelError(RestoreError):
 
 @dataclass
 class DepthModel:
+    """A disparity model (the Hugging Face or the `image` → `depth` contract)."""
+
     path: Path
     session: object
     input_name: str
     output_name: str
     size: tuple[int, int]   # (height, width) fed to the model
     provider: str
+    metric = False          # relative disparity: the floor gives the scale
 
     def describe(self) -> str:
         return (f"{self.path.name}: {self.input_name} [1,3,{self.size[0]},{self.size[1]}] → "
@@ -67,6 +85,84 @@ class DepthModel:
         return cv2.resize(out, (rgb_view.shape[1], rgb_view.shape[0]),
                           interpolation=cv2.INTER_LINEAR)
 
+    def view_inverse(self, bgr_view: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Inverse planar depth for a view, up to the model's unknowns, and where it is valid
+        (None: the model has no mask)."""
+        return self.disparity(bgr_view), None
+
+
+@dataclass
+class PointMapModel(DepthModel):
+    """MoGe's export: a point map up to a z shift, its mask, and maybe a metric scale."""
+
+    tokens: tuple[str, type, int] | None = None   # num_tokens: (name, dtype, rank)
+    metric: bool = False                          # has metric_scale
+
+    def describe(self) -> str:
+        tokens = " + num_tokens" if self.tokens else ""
+        scale = ", metric_scale (metric)" if self.metric else " (relative: scaled by the floor)"
+        return (f"{self.path.name}: MoGe point map, image [1,3,{self.size[0]},{self.size[1]}]"
+                f"{tokens} → points, mask{scale}, on "
+                f"{self.provider.replace('ExecutionProvider', '')}")
+
+    def _feeds(self, bgr_view: np.ndarray) -> dict:
+        h, w = self.size
+        rgb = cv2.resize(bgr_view, (w, h), interpolation=cv2.INTER_AREA)[:, :, ::-1]
+        feeds = {"image": np.ascontiguousarray(
+            (rgb.astype(np.float32) / 255.0).transpose(2, 0, 1)[None])}
+        if self.tokens is not None:
+            name, dtype, rank = self.tokens
+            count = int(np.clip(round(h * w / 14 ** 2), *TOKENS))
+            feeds[name] = np.array(count if rank == 0 else [count], dtype)
+        return feeds
+
+    def view_inverse(self, bgr_view: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        h, w = self.size
+        names = ["points", "mask"] + (["metric_scale"] if self.metric else [])
+        out = self.session.run(names, self._feeds(bgr_view))  # type: ignore[attr-defined]
+        points = np.asarray(out[0], np.float32).reshape(h, w, 3)
+        valid = np.asarray(out[1]).reshape(h, w) > 0.5
+        shift = recover_shift(points, valid, view_plane(h, w))
+        planar = (points[..., 2] + shift) * (float(np.ravel(out[2])[0]) if self.metric else 1.0)
+        valid &= np.isfinite(planar) & (planar > 0)
+        inverse = np.where(valid, 1.0 / np.where(valid, planar, 1.0), 0.0).astype(np.float32)
+        size = (bgr_view.shape[1], bgr_view.shape[0])
+        return (cv2.resize(inverse, size, interpolation=cv2.INTER_LINEAR),
+                cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_LINEAR) > 0.5)
+
+
+def view_plane(h: int, w: int) -> np.ndarray:
+    """(x/z, y/z) of each pixel centre of an h×w view, VIEW_FOV wide both ways (y down)."""
+    t = math.tan(math.radians(VIEW_FOV) / 2)
+    xs = ((np.arange(w) + 0.5) * 2 / w - 1) * t
+    ys = ((np.arange(h) + 0.5) * 2 / h - 1) * t
+    return np.stack(np.meshgrid(xs, ys), axis=-1).astype(np.float64)
+
+
+def recover_shift(points: np.ndarray, valid: np.ndarray, plane: np.ndarray,
+                  samples: int = 64, iterations: int = 8) -> float:
+    """The z shift that puts a point map where its pixels look: argmin over s of
+    Σ |xy / (z + s) − plane|² (MoGe's reprojection error with the focal known), on about
+    samples² pixels; a linear solve, then Gauss–Newton."""
+    step = max(1, min(points.shape[:2]) // samples)
+    keep = valid[::step, ::step]
+    xy = points[::step, ::step, :2][keep].astype(np.float64)
+    z = points[::step, ::step, 2][keep].astype(np.float64)
+    uv = plane[::step, ::step][keep]
+    if len(z) < 16:
+        return 0.0
+    # uv·(z + s) = xy, linear in s (weights far points more; Gauss–Newton corrects that)
+    shift = float(np.sum(uv * (xy - uv * z[:, None])) / max(np.sum(uv * uv), 1e-12))
+    for _ in range(iterations):
+        depth = z + shift
+        ok = depth > 1e-9
+        if not ok.any():
+            break
+        residual = xy[ok] / depth[ok, None] - uv[ok]
+        jacobian = -xy[ok] / depth[ok, None] ** 2
+        shift -= float(np.sum(residual * jacobian) / max(np.sum(jacobian ** 2), 1e-12))
+    return shift
+
 
 def load_depth_model(path) -> DepthModel:
     """An onnxruntime session on a depth model, checked against the contracts."""
@@ -79,20 +175,51 @@ def load_depth_model(path) -> DepthModel:
     ins, outs = session.get_inputs(), session.get_outputs()
     found = (f"inputs {[(i.name, i.shape) for i in ins]}, outputs "
              f"{[(o.name, o.shape) for o in outs]}")
-    expected = "pixel_values [1,3,H,W] → predicted_depth, or image [1,3,H,W] → depth"
+    if "points" in {o.name for o in outs}:
+        return _point_map_model(path, session, ins, outs, found)
     by_name = {i.name: i for i in ins}
     names = [n for n in CONTRACTS if n in by_name]
     if len(ins) != 1 or not names or CONTRACTS[names[0]] not in {o.name for o in outs}:
-        raise DepthModelError(f"{path}: not a depth model Unroll knows: found {found}; "
-                              f"expected {expected}")
-    shape = list(by_name[names[0]].shape)
+        raise _unknown(path, found)
     out_rank = len(next(o for o in outs if o.name == CONTRACTS[names[0]]).shape)
-    if len(shape) != 4 or shape[1] not in (3, "3") and isinstance(shape[1], int) \
-            or out_rank not in (3, 4):
-        raise DepthModelError(f"{path}: found {found}; expected {expected}")
-    size = tuple(d if isinstance(d, int) and d > 0 else DEFAULT_SIZE for d in shape[2:])
-    return DepthModel(path, session, names[0], CONTRACTS[names[0]], (size[0], size[1]),
+    size = _image_size(path, by_name[names[0]], found)
+    if out_rank not in (3, 4):
+        raise _unknown(path, found)
+    return DepthModel(path, session, names[0], CONTRACTS[names[0]], size,
                       session.get_providers()[0])
+
+
+def _unknown(path: Path, found: str) -> DepthModelError:
+    return DepthModelError(f"{path}: not a depth model Unroll knows: found {found}; "
+                           f"expected {EXPECTED}")
+
+
+def _image_size(path: Path, arg, found: str) -> tuple[int, int]:
+    """The (height, width) to feed an image input [1,3,H,W]: its own, or DEFAULT_SIZE."""
+    shape = list(arg.shape)
+    if len(shape) != 4 or isinstance(shape[1], int) and shape[1] != 3:
+        raise _unknown(path, found)
+    h, w = (d if isinstance(d, int) and d > 0 else DEFAULT_SIZE for d in shape[2:])
+    return h, w
+
+
+_INT_TYPES = {"tensor(int64)": np.int64, "tensor(int32)": np.int32}
+
+
+def _point_map_model(path: Path, session, ins, outs, found: str) -> PointMapModel:
+    by_name = {i.name: i for i in ins}
+    out_by_name = {o.name: o for o in outs}
+    tokens = by_name.get("num_tokens")
+    if "image" not in by_name or set(by_name) - MOGE_INPUTS or "mask" not in out_by_name \
+            or tokens is not None and tokens.type not in _INT_TYPES:
+        raise _unknown(path, found)
+    points = list(out_by_name["points"].shape)
+    if len(points) != 4 or isinstance(points[3], int) and points[3] != 3:
+        raise _unknown(path, found)
+    size = _image_size(path, by_name["image"], found)
+    feed = None if tokens is None else ("num_tokens", _INT_TYPES[tokens.type], len(tokens.shape))
+    return PointMapModel(path, session, "image", "points", size, session.get_providers()[0],
+                         feed, "metric_scale" in out_by_name)
 
 
 def icosahedron_views() -> list[tuple[float, float]]:
@@ -134,38 +261,26 @@ def _in_view(dirs: np.ndarray, yaw: float, pitch: float, size: int):
     return x.astype(np.float32), y.astype(np.float32), z, weight
 
 
+@dataclass
+class _View:
+    """One view's output resampled at the panorama's pixels."""
+
+    value: np.ndarray          # inverse planar depth, up to the model's unknowns
+    cos: np.ndarray            # cosine off the view's axis (inverse ray = cos × value)
+    weight: np.ndarray         # blending weight, 0 outside the view
+    valid: np.ndarray | None   # the model's mask; None: the model has none
+
+
 def estimate_depth(model: DepthModel, pano: np.ndarray, camera_height: float = 0.3,
                    progress=None, cancel=None, view_size: int = 512) -> np.ndarray:
-    """Ray distance per panorama pixel (float32, inf sky), metric by the floor."""
-    h, w = pano.shape[:2]
-    views = icosahedron_views()
-    dirs = directions(column_yaws(w)[None, :], row_pitches(h)[:, None])
-    inv = []     # per view: inverse ray distance, up to its scale and shift
-    for k, (yaw, pitch) in enumerate(views):
-        check_cancel(cancel)
-        tile = perspective_view(pano, yaw, pitch, VIEW_FOV, view_size, view_size)
-        disparity = model.disparity(tile)
-        x, y, z, weight = _in_view(dirs, yaw, pitch, view_size)
-        sampled = cv2.remap(disparity, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        inv.append((sampled, np.clip(z, 0, 1), weight))
-        if progress:
-            progress(k + 1, len(views) + 1)
-    scale, shift = _align(inv)
-    num = np.zeros((h, w))
-    den = np.zeros((h, w))
-    for (d, z, wt), s, t in zip(inv, scale, shift):
-        num += wt * z * (s * d + t)   # planar disparity × cos = inverse ray distance
-        den += wt
-    rho = num / np.maximum(den, 1e-12)
-    median = np.median(rho[rho > 0]) if (rho > 0).any() else 1.0
-    sky = rho <= SKY * median
-    pitches = row_pitches(h)[:, None] * np.ones((1, w))
-    floor = (pitches < FLOOR_PITCH) & ~sky
-    if floor.any():  # on the floor, 1/r = sin(-pitch) / camera height
-        metric = float(np.median(np.sin(np.radians(-pitches[floor])) / camera_height
-                                 / rho[floor]))
+    """Ray distance per panorama pixel (float32, inf sky): a metric model's own scale, else
+    metric by the floor."""
+    views = _panorama_views(model, pano, view_size, progress, cancel)
+    if isinstance(model, PointMapModel):
+        rho, sky = _merge_scaled(views)
     else:
-        metric = 1.0
+        rho, sky = _merge_affine(views)
+    metric = 1.0 if model.metric else _floor_scale(rho, sky, camera_height)
     with np.errstate(divide="ignore"):
         depth = np.where(sky, np.inf, 1.0 / (metric * np.maximum(rho, 1e-12)))
     if progress:
@@ -173,27 +288,126 @@ def estimate_depth(model: DepthModel, pano: np.ndarray, camera_height: float = 0
     return depth.astype(np.float32)
 
 
-def _align(inv, samples: int = 4000):
+def _panorama_views(model: DepthModel, pano: np.ndarray, view_size: int, progress,
+                    cancel) -> list[_View]:
+    h, w = pano.shape[:2]
+    views = icosahedron_views()
+    dirs = directions(column_yaws(w)[None, :], row_pitches(h)[:, None])
+    out = []
+    for k, (yaw, pitch) in enumerate(views):
+        check_cancel(cancel)
+        tile = perspective_view(pano, yaw, pitch, VIEW_FOV, view_size, view_size)
+        value, valid = model.view_inverse(tile)
+        x, y, z, weight = _in_view(dirs, yaw, pitch, view_size)
+
+        def sampled(a):
+            return cv2.remap(a, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+        out.append(_View(sampled(value), np.clip(z, 0, 1), weight,
+                         None if valid is None else sampled(valid.astype(np.float32)) > 0.5))
+        if progress:
+            progress(k + 1, len(views) + 1)
+    return out
+
+
+def _merge_affine(views: list[_View]) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse ray distance and sky from disparity views, each with its own scale and
+    shift fitted in the overlaps; sky where the disparity is ≈ 0."""
+    scale, shift = _align(views)
+    num = np.zeros(views[0].value.shape)
+    den = np.zeros(views[0].value.shape)
+    for v, s, t in zip(views, scale, shift):
+        num += v.weight * v.cos * (s * v.value + t)   # planar disparity × cos = 1 / ray
+        den += v.weight
+    rho = num / np.maximum(den, 1e-12)
+    median = np.median(rho[rho > 0]) if (rho > 0).any() else 1.0
+    return rho, rho <= SKY * median
+
+
+def _merge_scaled(views: list[_View]) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse ray distance and sky from point-map views, each with its own scale fitted in
+    the overlaps; sky where most of the views that see a pixel call it invalid."""
+    log_scale = _align_scales(views)
+    num = np.zeros(views[0].value.shape)
+    den = np.zeros(views[0].value.shape)
+    seen = np.zeros(views[0].value.shape)
+    for v, a in zip(views, log_scale):
+        valid = v.weight * v.valid
+        num += valid * v.cos * v.value * math.exp(a)
+        den += valid
+        seen += v.weight
+    return num / np.maximum(den, 1e-12), den <= 0.5 * seen
+
+
+def _floor_scale(rho: np.ndarray, sky: np.ndarray, camera_height: float) -> float:
+    """The factor making inverse distances metric: on the floor (below FLOOR_PITCH), 1/r =
+    sin(-pitch) / camera height."""
+    h, w = rho.shape
+    pitches = row_pitches(h)[:, None] * np.ones((1, w))
+    floor = (pitches < FLOOR_PITCH) & ~sky
+    if not floor.any():
+        return 1.0
+    return float(np.median(np.sin(np.radians(-pitches[floor])) / camera_height / rho[floor]))
+
+
+def _overlap_samples(views: list[_View], samples: int):
+    """The same random panorama pixels for every pair of views: pairs (i, j, where) with at
+    least 8 samples that both views see well (and call valid, for masked models)."""
+    h, w = views[0].value.shape
+    idx = np.random.default_rng(0).integers(0, h * w, samples)
+    seen = []
+    for v in views:
+        good = v.weight.ravel()[idx] > 0.05
+        if v.valid is not None:
+            good &= v.valid.ravel()[idx]
+        seen.append(good)
+    pairs = []
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            both = seen[i] & seen[j]
+            if both.sum() >= 8:
+                pairs.append((i, j, idx[both]))
+    return pairs
+
+
+def _align_scales(views: list[_View], samples: int = 4000) -> np.ndarray:
+    """Per-view log scale making the views agree where they overlap: the median log ratio
+    of each overlapping pair (robust to the odd wrong pixel), then least squares with the
+    scales' mean log fixed at 0 (a metric model keeps its scale)."""
+    n = len(views)
+    rows, rhs, weights = [], [], []
+    for i, j, where in _overlap_samples(views, samples):
+        ri = (views[i].cos * views[i].value).ravel()[where]
+        rj = (views[j].cos * views[j].value).ravel()[where]
+        ok = (ri > 0) & (rj > 0)
+        if ok.sum() < 8:
+            continue
+        row = np.zeros(n)
+        row[i], row[j] = 1.0, -1.0
+        rows.append(row)
+        rhs.append(-np.median(np.log(ri[ok] / rj[ok])))
+        weights.append(math.sqrt(ok.sum()))
+    rows.append(np.ones(n))
+    rhs.append(0.0)
+    weights.append(float(max(weights, default=1.0)) * n)
+    wts = np.array(weights)[:, None]
+    return np.linalg.lstsq(np.array(rows) * wts, np.array(rhs) * wts[:, 0], rcond=None)[0]
+
+
+def _align(views: list[_View], samples: int = 4000):
     """Per-view (scale, shift) making the views agree where they overlap (view 0 fixed)."""
-    n = len(inv)
-    h, w = inv[0][0].shape
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, h * w, samples)
+    n = len(views)
     rows, rhs = [], []
-    for i in range(n):
-        for j in range(i + 1, n):
-            wi, wj = inv[i][2].ravel()[idx], inv[j][2].ravel()[idx]
-            both = (wi > 0.05) & (wj > 0.05)
-            if both.sum() < 8:
-                continue
-            di, zi = inv[i][0].ravel()[idx][both], inv[i][1].ravel()[idx][both]
-            dj, zj = inv[j][0].ravel()[idx][both], inv[j][1].ravel()[idx][both]
-            weight = np.sqrt(np.minimum(wi[both], wj[both]))
-            row = np.zeros((both.sum(), 2 * n))
-            row[:, 2 * i], row[:, 2 * i + 1] = zi * di, zi
-            row[:, 2 * j], row[:, 2 * j + 1] = -zj * dj, -zj
-            rows.append(row * weight[:, None])
-            rhs.append(np.zeros(both.sum()))
+    for i, j, where in _overlap_samples(views, samples):
+        vi, vj = views[i], views[j]
+        weight = np.sqrt(np.minimum(vi.weight.ravel()[where], vj.weight.ravel()[where]))
+        row = np.zeros((len(where), 2 * n))
+        row[:, 2 * i] = vi.cos.ravel()[where] * vi.value.ravel()[where]
+        row[:, 2 * i + 1] = vi.cos.ravel()[where]
+        row[:, 2 * j] = -vj.cos.ravel()[where] * vj.value.ravel()[where]
+        row[:, 2 * j + 1] = -vj.cos.ravel()[where]
+        rows.append(row * weight[:, None])
+        rhs.append(np.zeros(len(where)))
     a = np.concatenate(rows)
     b = np.concatenate(rhs)
     # View 0's scale is fixed at 1 (the floor sets the real one). Its shift is not: the
