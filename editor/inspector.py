@@ -357,7 +357,7 @@ class SceneInspector(QGroupBox):
             name = html.escape(f"{parent.title} ({lin.parent})" if parent else str(lin.parent))
             height = f", camera height {lin.camera_height}" if lin.camera_height else ""
             settings = html.escape(", ".join(f"{k} {v}" for k, v in lin.settings.items()
-                                             if k in ("strength", "steps", "model")
+                                             if k in ("strength", "steps", "model", "unet")
                                              and v is not None))
             text = (f"from {name}<br>yaw {lin.yaw:.1f}°, step {lin.step:.2f}, {html.escape(str(lin.proxy))} proxy"
                     f"{height}<br>restored by <b>{html.escape(str(lin.backend))}</b>"
