@@ -134,15 +134,15 @@ def _resized(r: Reprojection, shape) -> Reprojection:
 def confidence(views: list[Reprojection]) -> np.ndarray:
     """K×H×W weights (not normalised; 0 where a source does not count); views[0] is
     the parent."""
-    weights = []
+    layers = []
     for k, r in enumerate(views):
         detail = np.clip(r.stretch, 1e-3, 1.0)
         w = (detail * (1.0 / (0.05 + r.distance)) * (PARENT_BONUS if k == 0 else 1.0)) \
             ** SHARPNESS
         if r.geometry != "depth":
             w = w * PROXY_WEIGHT
-        weights.append(np.where(r.holes, 0.0, w).astype(np.float32))
-    weights = np.stack(weights)
+        layers.append(np.where(r.holes, 0.0, w).astype(np.float32))
+    weights = np.stack(layers)
     nearest = _nearest_surface(views)
     if nearest is not None:
         for k, r in enumerate(views):

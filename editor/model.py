@@ -118,10 +118,11 @@ class Lineage:
     sources: tuple = ()
 
     def to_dict(self) -> dict:
-        d = {"parent": self.parent, "yaw": self.yaw, "step": self.step, "proxy": self.proxy,
-             "camera_height": self.camera_height, "backend": self.backend,
-             "settings": dict(self.settings), "seed": self.seed, "seconds": self.seconds,
-             "source": self.source}
+        d: dict = {"parent": self.parent, "yaw": self.yaw, "step": self.step,
+                   "proxy": self.proxy, "camera_height": self.camera_height,
+                   "backend": self.backend,
+                   "settings": dict(self.settings), "seed": self.seed,
+                   "seconds": self.seconds, "source": self.source}
         if self.sources:
             d["sources"] = [dict(s) for s in self.sources]
         return d

@@ -21,29 +21,33 @@ SNAP = 0.1  # of a grid step: how near a position must be to a cell's place
 
 def cell_at(world: World, position) -> tuple[int, int] | None:
     """The grid cell whose place `position` is, or None (off the grid's places)."""
-    anchors = [s for s in world.scenes.values() if s.cell is not None]
+    anchors = _on_grid(world)
     if not anchors:
         return (0, 0)
     step = grid_step(world)
-    anchor = min(anchors, key=lambda s: bearing(s.position, position)[1])
-    north, east = position[0] - anchor.position[0], position[1] - anchor.position[1]
+    cell, place = min(anchors, key=lambda a: bearing(a[1], position)[1])
+    north, east = position[0] - place[0], position[1] - place[1]
     dcol, drow = east / step, -north / step
     if abs(dcol - round(dcol)) > SNAP or abs(drow - round(drow)) > SNAP:
         return None
-    return (anchor.cell[0] + round(dcol), anchor.cell[1] + round(drow))
+    return (cell[0] + round(dcol), cell[1] + round(drow))
+
+
+def _on_grid(world: World) -> list[tuple[tuple[int, int], tuple[float, float]]]:
+    """(cell, position) of every on-grid scene."""
+    return [(s.cell, s.position) for s in world.scenes.values() if s.cell is not None]
 
 
 def cell_position(world: World, cell) -> tuple[float, float] | None:
     """Where the scene of `cell` would stand, from the on-grid scene nearest to it in the
     grid (north is row − 1, east col + 1); None in a world with no grid yet."""
-    anchors = [s for s in world.scenes.values() if s.cell is not None]
+    anchors = _on_grid(world)
     if not anchors:
         return None
-    anchor = min(anchors, key=lambda s: (abs(s.cell[0] - cell[0]) + abs(s.cell[1] - cell[1]),
-                                         s.id))
+    (col, row), place = min(anchors, key=lambda a: (abs(a[0][0] - cell[0])
+                                                    + abs(a[0][1] - cell[1]), a[0]))
     step = grid_step(world)
-    return (anchor.position[0] - (cell[1] - anchor.cell[1]) * step,
-            anchor.position[1] + (cell[0] - anchor.cell[0]) * step)
+    return (place[0] - (cell[1] - row) * step, place[1] + (cell[0] - col) * step)
 
 
 def place_known(world: World, panorama: np.ndarray, position, title: str, source: str,
@@ -55,10 +59,9 @@ def place_known(world: World, panorama: np.ndarray, position, title: str, source
     if not all(math.isfinite(v) for v in position):
         raise WorldError(f"position {position} is not finite")
     cell = cell_at(world, position)
-    if cell is not None and world.scene_at(cell) is not None:
-        there = world.scene_at(cell)
-        if bearing(there.position, position)[1] > SNAP * grid_step(world):
-            cell = None  # the cell's scene was moved there: this one stays off-grid
+    holder = world.scene_at(cell) if cell is not None else None
+    if holder is not None and bearing(holder.position, position)[1] > SNAP * grid_step(world):
+        cell = None  # the cell's scene was moved there: this one stays off-grid
     step = grid_step(world)
     there = occupant(world, position, cell, step)
     if there is not None:

@@ -29,8 +29,8 @@ from .depth import complete_holes
 from .depth_warp import depth_warp
 from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, bearing,
                     cell_towards, free_cell, offset)
-from .restore import (RestoreSettings, check_cancel, get_restorer, resolve_backend,
-                      settings_used)
+from .restore import (RestoreSettings, check_cancel, get_restorer, lineage_settings,
+                      resolve_backend, settings_used)
 
 DEMO_PROMPT = "a sunlit stone plaza with pillars, boxes and rocks under a clear sky"
 
@@ -61,6 +61,7 @@ class SpawnResult:
     holes: np.ndarray | None = None   # pixels no surface of the parent reached
     sources: tuple = ()               # fused: (id, geometry, share of the pixels) each
     replaces: str | None = None       # the scene this is a new version of
+    recorded: dict = field(default_factory=dict)   # the lineage's settings (lineage_settings)
 
 
 HOLE_STRETCH = np.float32(1 / 16)  # holes count as magnified 16×: every backend fills them
@@ -113,8 +114,10 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
         progress(1, 2)
     restored = restorer.restore(distorted, stretch, request.settings, restore_progress, cancel,
                                 holes=holes)
+    # Recorded here, in the worker: the backend's notes may need its model loaded.
     return SpawnResult(request, restored, distorted, stretch, backend,
-                       time.perf_counter() - t0, carried, holes, shares)
+                       time.perf_counter() - t0, carried, holes, shares,
+                       recorded=lineage_settings(backend, request.settings))
 
 
 def _fused(parent_panorama, parent_depth, request: SpawnRequest, others, origin, cancel):
@@ -266,7 +269,7 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
     lineage = Lineage(parent=req.parent, yaw=float(req.yaw) % 360.0, step=float(req.step),
                       proxy=req.proxy,
                       camera_height=req.camera_height if req.proxy == "floor" else None,
-                      backend=result.backend, settings=req.settings.used_by(result.backend),
+                      backend=result.backend, settings=dict(result.recorded),
                       seed=req.settings.seed if "seed" in settings_used(result.backend) else None,
                       seconds=round(result.seconds, 3), source="spawn",
                       sources=tuple({"id": i, "geometry": g, "share": sh}
@@ -442,7 +445,7 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
                                None if kind == "sphere" else camera_height, settings,
                                cell=g.cell)
         target = offset(source.position, g.yaw, step)
-        others = ()
+        others: tuple[fusion.SourceView, ...] = ()
         if sources == "near":
             reach = fusion.reach_for(step)
             near = [(bearing(v.position, target)[1], i, v) for i, v in enumerate(

@@ -118,10 +118,11 @@ def trace_depth(dx, dy, dz, cx, cy, surface: DepthSurface):
 
 
 def _look_up(padded, shape, rays, cx, cy, surface: Surface):
+    dx, dy, dz = rays
     if isinstance(surface, DepthSurface):
-        px, py, pz = trace_depth(*rays, cx, cy, surface)
+        px, py, pz = trace_depth(dx, dy, dz, cx, cy, surface)
     else:
-        px, py, pz, _ = trace(*rays, np.float32(cx), np.float32(cy), surface)
+        px, py, pz, _ = trace(dx, dy, dz, np.float32(cx), np.float32(cy), surface)
     u, v = _pixel(px, py, pz, shape)
     return cv2.remap(padded, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 

@@ -20,7 +20,7 @@ from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
 from ..grid_view import Pending
 from ..jobs import JobManager
 from ..model import ImageRef, WorldError
-from ..restore import get_restorer, resolve_backend
+from ..restore import get_restorer, lineage_settings, resolve_backend
 from ..depth_warp import depth_warp
 from ..warp import WarpParameterError, warp_panorama
 
@@ -181,16 +181,18 @@ class SpawnController(QObject):
         if scene is None or scene.distorted is None or scene.stretch is None:
             return None
         settings = self._settings(self.values())
-        distorted, stretch = scene.distorted, scene.stretch
+        distorted, stretch, holes = scene.distorted, scene.stretch, scene.holes
         backend = resolve_backend(settings.backend)
 
         def run(progress, cancel):
-            return get_restorer(backend).restore(distorted.get(), stretch.get(), settings,
-                                                 progress, cancel)
+            image = get_restorer(backend).restore(
+                distorted.get(), stretch.get(), settings, progress, cancel,
+                holes=holes.get() if holes is not None else None)
+            return image, lineage_settings(backend, settings)
 
-        def keep(image):
+        def keep(image, recorded):
             scene = self.world.scene(sid)
-            lineage = replace(scene.lineage, backend=backend, settings=settings.used_by(backend),
+            lineage = replace(scene.lineage, backend=backend, settings=recorded,
                               seed=settings.seed)
             self.session.push(UpdateSceneCommand(self.world, sid, "Keep new restoration",
                                                  panorama=ImageRef(image),
@@ -198,8 +200,8 @@ class SpawnController(QObject):
                                                  lineage=lineage))
 
         return self.jobs.submit(f"Restore {scene.title} again ({backend})", run, kind="restore",
-                                on_done=lambda image: self._candidate(sid, image,
-                                                                      lambda: keep(image)))
+                                on_done=lambda done: self._candidate(sid, done[0],
+                                                                     lambda: keep(*done)))
 
     def reheal(self, sid: str):
         """Rebuild a scene from every scene around it (fusion) as a candidate version."""
