@@ -22,9 +22,10 @@ scale per view, robustly (the median log ratio per overlapping pair, then least 
 with the scales' geometric mean kept at 1, so a metric model keeps its metric scale).
 The views are blended with weights that fall to zero at each view's border, so there is no
 seam at tile borders, at the wrap-around or at the poles. Sky (inf): disparity ≈ 0, or
-where MoGe's mask says invalid in most of the views that see the pixel. The scale of a
-model that is not metric comes from the floor: below 50° down the ground plane is assumed
-at the camera height.
+where MoGe's mask says invalid in most of the views that see the pixel. The scale comes
+from the floor for every model (world units are sphere radii, the eye at the camera height
+above the floor): below 50° down the ground plane is assumed at the camera height. A
+metric model's metres matter only where no floor is seen (an eye at 1.6 m is assumed).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ DEFAULT_SIZE = 518
 TOKENS = (1200, 2500)  # MoGe's suggested range of ViT tokens (14-pixel patches)
 VIEW_FOV = 100.0
 FLOOR_PITCH = -50.0   # below this, the floor (for the metric scale)
+EYE_METRES = 1.6      # a metric model's eye height when no floor is seen
 SKY = 1e-3            # inverse distance below this fraction of the median: infinity
 
 
@@ -273,14 +275,17 @@ class _View:
 
 def estimate_depth(model: DepthModel, pano: np.ndarray, camera_height: float = 0.3,
                    progress=None, cancel=None, view_size: int = 512) -> np.ndarray:
-    """Ray distance per panorama pixel (float32, inf sky): a metric model's own scale, else
-    metric by the floor."""
+    """Ray distance per panorama pixel (float32, inf sky), in world units by the floor."""
     views = _panorama_views(model, pano, view_size, progress, cancel)
     if isinstance(model, PointMapModel):
         rho, sky = _merge_scaled(views)
     else:
         rho, sky = _merge_affine(views)
-    metric = 1.0 if model.metric else _floor_scale(rho, sky, camera_height)
+    # World units are sphere radii with the eye `camera_height` above the floor, so the
+    # floor gives the scale for every model; a metric model's metres only serve where no
+    # floor is seen (then an eye height of EYE_METRES is assumed).
+    metric = _floor_scale(rho, sky, camera_height,
+                          fallback=EYE_METRES / camera_height if model.metric else 1.0)
     with np.errstate(divide="ignore"):
         depth = np.where(sky, np.inf, 1.0 / (metric * np.maximum(rho, 1e-12)))
     if progress:
@@ -339,14 +344,15 @@ def _merge_scaled(views: list[_View]) -> tuple[np.ndarray, np.ndarray]:
     return num / np.maximum(den, 1e-12), den <= 0.5 * seen
 
 
-def _floor_scale(rho: np.ndarray, sky: np.ndarray, camera_height: float) -> float:
-    """The factor making inverse distances metric: on the floor (below FLOOR_PITCH), 1/r =
-    sin(-pitch) / camera height."""
+def _floor_scale(rho: np.ndarray, sky: np.ndarray, camera_height: float,
+                 fallback: float = 1.0) -> float:
+    """The factor making inverse distances world units: on the floor (below FLOOR_PITCH),
+    1/r = sin(-pitch) / camera height; `fallback` when no floor is seen."""
     h, w = rho.shape
     pitches = row_pitches(h)[:, None] * np.ones((1, w))
     floor = (pitches < FLOOR_PITCH) & ~sky
     if not floor.any():
-        return 1.0
+        return fallback
     return float(np.median(np.sin(np.radians(-pitches[floor])) / camera_height / rho[floor]))
 
 

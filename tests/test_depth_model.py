@@ -217,8 +217,8 @@ def test_moge_views_merge_into_the_true_metric_depth(tmp_path, scene, tokens):
     assert model.metric and model.size == (SIZE, SIZE)
     assert "MoGe point map" in model.describe() and "metric" in model.describe()
     steps = []
-    # The camera height is wrong on purpose: a metric model's scale is kept, not the floor's.
-    depth = estimate_depth(model, encoded, 1.0, lambda d, t: steps.append((d, t)))
+    # World units come from the floor (the eye 0.3 above it), for a metric model too.
+    depth = estimate_depth(model, encoded, 0.3, lambda d, t: steps.append((d, t)))
     assert steps[-1] == (13, 13) and depth.shape == truth.shape
     near = np.isfinite(truth) & (truth < 3.0)
     rel = np.abs(depth[near] / truth[near] - 1)
@@ -236,7 +236,7 @@ def test_views_whose_metric_scales_disagree_are_fitted_together(tmp_path, scene)
     truth, encoded = scene
     model = load_depth_model(moge_oracle(tmp_path / "jitter.onnx", jitter=0.5))
     near = np.isfinite(truth) & (truth < 3.0)
-    ratio = estimate_depth(model, encoded, 1.0)[near] / truth[near]
+    ratio = estimate_depth(model, encoded, 0.3)[near] / truth[near]
     lo, mid, hi = np.percentile(ratio, [10, 50, 90])
     assert hi / lo < 1.03 and 0.95 < mid < 1.2
 
@@ -272,3 +272,13 @@ def test_unroll_models_lists_a_moge_model(tmp_path):
     line = next(x for x in r.stdout.splitlines() if x.startswith("depth:"))
     assert line == ("depth: moge.onnx: MoGe point map, image [1,3,64,64] + num_tokens → "
                     "points, mask, metric_scale (metric), on CPU")
+
+
+def test_a_metric_model_seeing_no_floor_assumes_an_eye_at_1_6_metres():
+    from editor.depth_model import EYE_METRES, _floor_scale
+    rho = np.full((32, 64), 0.5)
+    sky = np.zeros((32, 64), bool)
+    sky[20:] = True  # nothing below the horizon but sky
+    assert _floor_scale(rho, sky, 0.3, fallback=EYE_METRES / 0.3) == EYE_METRES / 0.3
+    sky[:] = False
+    assert _floor_scale(rho, sky, 0.3, fallback=99.0) != 99.0
