@@ -83,6 +83,14 @@ def cut_edges(logd: np.ndarray, axis: int, far: float = np.inf) -> np.ndarray:
     return ((fa != fb) & near) | ((g > JUMP) & (g > JUMP_RATIO * median))
 
 
+def kept_quads(logd: np.ndarray, far: float = np.inf) -> np.ndarray:
+    """The quads (y, x)–(y+1, x+1) of an H×W log-depth grid, the right column wrapping
+    round to the first, none of whose four edges `cut_edges` cuts: (H−1)×W, True = kept."""
+    cut_v = cut_edges(logd, 0, far)                                        # (h-1) × w
+    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1, far)  # h × w
+    return ~(cut_v | np.roll(cut_v, -1, axis=1) | cut_h[:-1] | cut_h[1:])
+
+
 def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
                step: float) -> DepthWarp:
     """Warp `image` (with `depth`, the ray distance of each pixel) to the viewpoint `step`
@@ -94,12 +102,9 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
     depth = check_depth(depth, image.shape)
     u, v, key = _project(depth, yaw_deg, step)
 
-    # Quads (y, x)–(y+1, x+1), the right column wrapping round; cut where an edge jumps.
     logd = np.log(depth)  # float32: the cut test needs no more
     far = max(step, 1e-9) * w / math.pi  # parallax of half a pixel
-    cut_v = cut_edges(logd, 0, far)                                        # (h-1) × w
-    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1, far)  # h × w
-    keep = ~(cut_v | np.roll(cut_v, -1, axis=1) | cut_h[:-1] | cut_h[1:])
+    keep = kept_quads(logd, far)
 
     # Corner grids of every quad, as contiguous slices: a = (y, x), b = (y, x+1),
     # c = (y+1, x), d = (y+1, x+1); x+1 wraps, and its source column is x+1 (the padded one).
