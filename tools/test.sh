@@ -4,6 +4,8 @@
 #    they are missing (without them those tests are skipped, everything else still runs);
 #  - the project with its test extra (pytest, pytest-qt, hypothesis, onnx, mypy, playwright —
 #    used only to drive the system chromium; it downloads no browser);
+#  - the Khronos glTF validator (npm: gltf-validator) in ~/.cache/unroll-test, when npm is
+#    there and it is missing (without it the GLB validation test is skipped);
 #  - mypy on the core modules, then the tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,6 +25,12 @@ if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
             && apt-get install -y -qq $want >/dev/null) \
             || echo "tools/test.sh: could not install $want; browser tests may be skipped" >&2
     fi
+fi
+VALIDATOR_DIR="${UNROLL_GLTF_VALIDATOR:-$HOME/.cache/unroll-test/node_modules}"
+if command -v npm >/dev/null 2>&1 && [ ! -d "$VALIDATOR_DIR/gltf-validator" ]; then
+    npm install --silent --no-audit --no-fund --prefix "$(dirname "$VALIDATOR_DIR")" \
+        gltf-validator@2.0.0-dev.3.10 >/dev/null 2>&1 \
+        || echo "tools/test.sh: could not install gltf-validator; its test will be skipped" >&2
 fi
 PYTHON="$(command -v python || command -v python3)"  # Debian has only python3 outside a venv
 "$PYTHON" -m pip install -q -e '.[test]'

@@ -1,8 +1,9 @@
 """Tours in and out: Unroll's web tour, Pannellum and Marzipano, one module per format
-(each writes and reads itself), plus GPano JPEGs in. `bundle` holds what they share.
+(each writes and reads itself), plus GPano JPEGs in. `bundle` holds what they share;
+`mesh_export` writes the 3-D files (GLB meshes, PLY points).
 
-`export_world` writes a bundle (folder or zip) atomically; `import_tour` reads a tour
-file, folder or zip, or a list of panorama JPEGs, into a `World` in memory.
+`export_world` writes a bundle (folder or zip) or a 3-D file atomically; `import_tour`
+reads a tour file, folder or zip, or a list of panorama JPEGs, into a `World` in memory.
 """
 
 from __future__ import annotations
@@ -10,50 +11,48 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 from .. import images
 from ..model import World
 from ..restore import check_cancel
-from . import marzipano, pannellum, unroll_web
+from . import marzipano, mesh_export, pannellum, unroll_web
 from .. import __version__
 from ..paths import file_problem
 from .bundle import (MARKER, Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
                      is_bundle, load_panorama_file, page_info, read_text, remove_stale_temps,
-                     safe_extract)
+                     safe_extract, write_file)
 from .jsobject import parse_js_object
+from .mesh_export import MeshOptions
 
-FORMATS = ("web", "pannellum", "marzipano")
+FORMATS = ("web", "pannellum", "marzipano")   # bundles: a folder or a zip
+MODEL_FORMATS = ("glb", "ply")                # 3-D: one file
 WRITERS = {"web": unroll_web.write, "pannellum": pannellum.write, "marzipano": marzipano.write}
-__all__ = ["FORMATS", "ExportError", "TourImportError", "export_world", "import_tour"]
+# Tours whose pages load their images by URL, which browsers refuse from file://.
+NEEDS_SERVER = ("pannellum", "marzipano")
+__all__ = ["FORMATS", "MODEL_FORMATS", "NEEDS_SERVER", "ExportError", "MeshOptions",
+           "TourImportError", "export_world", "import_tour"]
 
 
 def export_world(world: World, out, fmt: str = "web", as_zip: bool = False,
                  max_width: int | None = None, progress=None, cancel=None,
-                 overwrite: bool = True) -> Path:
-    """Write `world` as a bundle at `out` (a folder, or out.zip with `as_zip`)."""
-    if fmt not in FORMATS:
-        raise ExportError(f"unknown export format {fmt!r} (choose from {', '.join(FORMATS)})")
+                 overwrite: bool = True, mesh_options: MeshOptions | None = None) -> Path:
+    """Write `world` as a bundle at `out` (a folder, or out.zip with `as_zip`), or as one
+    3-D file (`glb`, `ply`: out.glb, out.ply; `max_width` caps the glb's textures)."""
+    if fmt not in FORMATS + MODEL_FORMATS:
+        raise ExportError(f"unknown export format {fmt!r} (choose from "
+                          f"{', '.join(FORMATS + MODEL_FORMATS)})")
     if not world.scenes:
         raise ExportError("the world has no scenes to export")
-    out = Path(out)
-    if not out.name or out.name in (".", ".."):
-        raise ExportError(f"{str(out)!r}: not a name for a bundle")
-    if as_zip and out.suffix.lower() != ".zip":
-        out = out.with_name(out.name + ".zip")
-    if out.is_symlink():
-        raise ExportError(f"{out}: is a symbolic link; export to the folder it points to")
-    if out.exists() and not overwrite:
-        raise ExportError(f"{out}: already exists")
-    if out.exists() and (out.is_dir() != (not as_zip)):
-        raise ExportError(f"{out}: exists and is a {'folder' if out.is_dir() else 'file'}")
-    if out.exists() and not is_bundle(out):
-        # --force replaces an earlier export, never a folder or file of the user's.
-        raise ExportError(f"{out}: exists and is not a bundle Unroll wrote; refusing to "
-                          "replace it (choose a new name)")
+    if fmt in MODEL_FORMATS:
+        if as_zip:
+            raise ExportError(f"a {fmt} export is one file, not a zip")
+        return _export_model(world, Path(out), fmt, max_width, progress, cancel, overwrite,
+                             mesh_options or MeshOptions())
+    out = _target(Path(out), ".zip" if as_zip else None, overwrite, is_bundle,
+                  "a bundle Unroll wrote")
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale_temps(out)
         writer = ZipWriter(out) if as_zip else FolderWriter(out)
     except OSError as exc:
         raise ExportError(f"{out}: cannot write here ({exc.strerror or exc})") from None
@@ -70,6 +69,46 @@ def export_world(world: World, out, fmt: str = "web", as_zip: bool = False,
     except BaseException:
         writer.abort()
         raise
+    return out
+
+
+def _target(out: Path, suffix: str | None, overwrite: bool, replaceable, what: str) -> Path:
+    """The checked path to export to: `suffix` added when missing (None: a folder); an
+    existing one only with `overwrite` and only when `replaceable` (an earlier export,
+    never a folder or file of the user's). Its folder is made, old temporaries removed."""
+    if not out.name or out.name in (".", ".."):
+        raise ExportError(f"{str(out)!r}: not a name to export to")
+    if suffix and out.suffix.lower() != suffix:
+        out = out.with_name(out.name + suffix)
+    if out.is_symlink():
+        raise ExportError(f"{out}: is a symbolic link; export to the folder it points to")
+    if out.exists() and not overwrite:
+        raise ExportError(f"{out}: already exists")
+    if out.exists() and out.is_dir() != (suffix is None):
+        raise ExportError(f"{out}: exists and is a {'folder' if out.is_dir() else 'file'}")
+    if out.exists() and not replaceable(out):
+        raise ExportError(f"{out}: exists and is not {what}; refusing to replace it "
+                          "(choose a new name)")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(out)
+    except OSError as exc:
+        raise ExportError(f"{out}: cannot write here ({exc.strerror or exc})") from None
+    return out
+
+
+def _export_model(world: World, out: Path, fmt: str, max_width: int | None, progress,
+                  cancel, overwrite: bool, options: MeshOptions) -> Path:
+    out = _target(out, "." + fmt, overwrite, lambda p: mesh_export.is_model_file(p, fmt),
+                  f"a {fmt.upper()} file")
+    if max_width:
+        options = replace(options, texture_width=min(max_width, options.texture_width))
+    data = mesh_export.WRITERS[fmt](world, options, progress, cancel)
+    try:
+        write_file(out, data)
+    except OSError as exc:
+        raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
+                          "written") from None
     return out
 
 

@@ -196,6 +196,23 @@ class FolderWriter:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
+def write_file(target: Path, data: bytes) -> None:
+    """`data` as the file `target`, through a temporary file beside it that is fsynced and
+    renamed over it: a failed write leaves the old file, or none."""
+    fd, name = tempfile.mkstemp(prefix=temp_prefix(target), dir=target.parent)
+    tmp = Path(name)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 class ZipWriter:
     def __init__(self, target: Path):
         self.target = target
