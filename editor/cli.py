@@ -164,13 +164,25 @@ def build_parser() -> argparse.ArgumentParser:
                                   "and execution provider")
 
     p = sub.add_parser("export", help="write a world bundle: an offline web tour (default), "
-                                      "a Pannellum or a Marzipano tour")
+                                      "a Pannellum or a Marzipano tour; or the world in 3-D: "
+                                      "textured meshes (glb) or coloured points (ply)")
     p.add_argument("world")
-    p.add_argument("out", help="output folder (or OUT.zip with --zip)")
-    p.add_argument("--format", choices=("web", "pannellum", "marzipano"), default="web")
+    p.add_argument("out", help="output folder (or OUT.zip with --zip), or OUT.glb / OUT.ply")
+    p.add_argument("--format", choices=("web", "pannellum", "marzipano", "glb", "ply"),
+                   default=None, help="default: glb or ply when OUT ends so, else web")
     p.add_argument("--zip", action="store_true", help="one .zip file instead of a folder")
-    p.add_argument("--max-width", type=int, default=None, help="downscale wider panoramas")
-    p.add_argument("--force", action="store_true", help="replace an existing OUT")
+    p.add_argument("--max-width", type=int, default=None,
+                   help="downscale wider panoramas (glb: the textures, default 4096)")
+    p.add_argument("--max-triangles", type=int, default=None,
+                   help="glb: the whole world's triangle budget, shared by its scenes "
+                        "(default 500000)")
+    p.add_argument("--max-points", type=int, default=None,
+                   help="ply: the whole world's point budget (default 2000000)")
+    p.add_argument("--proxies", action="store_true",
+                   help="glb, ply: scenes without depth as their floor proxy (the unit sphere "
+                        "cut by the floor) instead of leaving them out")
+    p.add_argument("--force", action="store_true", help="replace an existing OUT (an earlier "
+                                                        "export, never another file)")
 
     p = sub.add_parser("import", help="make a world from a tour: a Pannellum config or page, "
                                       "an Unroll web bundle (folder or .zip), a Marzipano "
@@ -264,7 +276,8 @@ def _bug_report(argv) -> str:
 # (--step and --camera-height are the geometry's own checks: warp.check_step, Proxy.make.)
 RANGES = {"yaw": (None, None), "x": (-1e6, 1e6), "y": (-1e6, 1e6),
           "strength": (0.0, 1.0), "guidance": (0.0, 100.0),
-          "steps": (1, 1000), "rings": (0, 100), "seed": (0, 2**63 - 1)}
+          "steps": (1, 1000), "rings": (0, 100), "seed": (0, 2**63 - 1),
+          "max_triangles": (1, 10**9), "max_points": (1, 10**9), "port": (0, 65535)}
 
 
 def check_arguments(args) -> None:
@@ -632,22 +645,55 @@ def cmd_grow(args) -> int:
 
 def cmd_export(args) -> int:
     from . import document, tours
+    fmt = args.format or {".glb": "glb", ".ply": "ply"}.get(Path(args.out).suffix.lower(), "web")
+    options = _mesh_options(args, fmt)
     if args.max_width is not None and args.max_width < 64:
         raise CliError("--max-width must be at least 64")
     world, doc = document.open_world(args.world)
     try:
         progress = _TerminalProgress("exporting", "scene")
         try:
-            out = tours.export_world(world, args.out, args.format, args.zip, args.max_width,
-                                      progress, overwrite=args.force)
+            out = tours.export_world(world, args.out, fmt, args.zip, args.max_width,
+                                     progress, overwrite=args.force, mesh_options=options)
         except tours.ExportError as exc:
             raise CliError(str(exc)) from None
         finally:
             progress.close()
     finally:
         doc.close()
+    _export_notes(world, fmt, out, args.proxies)
     print(out)
     return 0
+
+
+def _mesh_options(args, fmt: str):
+    """The 3-D export's options; each only with the format it is for."""
+    from .tours import MeshOptions
+    for flag, formats in (("max_triangles", ("glb",)), ("max_points", ("ply",)),
+                          ("proxies", ("glb", "ply"))):
+        if getattr(args, flag) not in (None, False) and fmt not in formats:
+            raise CliError(f"--{flag.replace('_', '-')} is for --format "
+                           f"{' or '.join(formats)}")
+    if fmt == "ply" and args.max_width is not None:
+        raise CliError("--max-width is for tours and glb textures; ply points keep their "
+                       "pixels' colours")
+    defaults = MeshOptions()
+    return MeshOptions(max_triangles=args.max_triangles or defaults.max_triangles,
+                       max_points=args.max_points or defaults.max_points,
+                       proxies=args.proxies)
+
+
+def _export_notes(world, fmt: str, out, proxies: bool) -> None:
+    """What a user should know about an export just written (stderr)."""
+    from .tours import MODEL_FORMATS, NEEDS_SERVER, mesh_export
+    if fmt in NEEDS_SERVER:
+        print(f"note: {fmt.capitalize()} loads its images by URL, which browsers refuse "
+              f"from file://; look at it with: unroll serve {out}", file=sys.stderr)
+    missing = mesh_export.scenes_without_depth(world)
+    if fmt in MODEL_FORMATS and missing and not proxies:
+        print(printable(f"note: {len(missing)} scene(s) without depth left out "
+                        f"({', '.join(missing[:8])}{', …' if len(missing) > 8 else ''}); "
+                        "--proxies adds their floor proxies"), file=sys.stderr)
 
 
 def cmd_import(args) -> int:

@@ -148,3 +148,34 @@ def test_a_killed_export_leaves_nothing_the_next_one_does_not_clean(tmp_path):
     assert [n for n in os.listdir(out) if n.startswith(".t.tmp-")]  # the kill left a temp
     assert unroll("export", w, out / "t").returncode == 0
     assert os.listdir(out) == ["t"]
+
+
+def test_export_in_3d_and_its_notes(tmp_path):
+    import trimesh
+    w = tmp_path / "d.world"
+    assert unroll("new", w, "--demo", "--width", 256).returncode == 0
+    r = unroll("spawn", w, "--from", "s1", "--yaw", 90, "--step", 0.3, "--proxy", "floor",
+               "--backend", "classical")
+    assert r.returncode == 0, r.stderr
+    r = unroll("export", w, tmp_path / "d.glb")  # the format from the suffix
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(tmp_path / "d.glb")
+    assert "1 scene(s) without depth left out (s2); --proxies" in r.stderr
+    assert list(trimesh.load(tmp_path / "d.glb").graph.nodes_geometry) == ["s1: Plaza"]
+    r = unroll("export", w, tmp_path / "p", "--format", "ply", "--proxies", "--max-points", 5000)
+    assert r.returncode == 0 and "without depth" not in r.stderr, r.stderr
+    assert len(trimesh.load(tmp_path / "p.ply").vertices) <= 5000
+    for args, message in (
+            (("x.glb", "--zip"), "one file, not a zip"),
+            (("x", "--max-triangles", 9000), "--max-triangles is for --format glb"),
+            (("x.ply", "--max-width", 512), "--max-width is for tours and glb"),
+            (("x.glb", "--max-triangles", 0), "--max-triangles must be between"),
+            (("x.glb", "--max-triangles", 100), "100 triangles are too few for 1 scene"),
+            (("d.glb",), "already exists")):
+        r = unroll("export", w, tmp_path / args[0], *args[1:])
+        assert r.returncode == 1 and message in r.stderr and len(r.stderr.splitlines()) == 1, \
+            (args, r.stderr)
+    r = unroll("export", w, tmp_path / "pano", "--format", "pannellum")
+    assert r.returncode == 0 and f"unroll serve {tmp_path / 'pano'}" in r.stderr, r.stderr
+    r = unroll("export", w, tmp_path / "web")
+    assert r.returncode == 0 and "unroll serve" not in r.stderr
