@@ -1,0 +1,156 @@
+"""`unroll serve`: a bundle on 127.0.0.1, and nothing outside it."""
+
+import http.client
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import urllib.request
+
+import pytest
+
+from editor import serve, tours
+
+
+@pytest.fixture(scope="module")
+def bundles(tmp_path_factory, small_demo_pano):
+    from editor import spawn
+    world = spawn.world_from_panorama(small_demo_pano, "Served", "", "test")
+    root = tmp_path_factory.mktemp("serve")
+    (root / "secret.txt").write_text("outside the bundle")
+    folder = tours.export_world(world, root / "tour", "pannellum")
+    archive = tours.export_world(world, root / "tour", "pannellum", as_zip=True)
+    return root, folder, archive
+
+
+def running(bundle):
+    server = serve.make_server(bundle, 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server
+
+
+@pytest.fixture(scope="module", params=["folder", "zip"])
+def server(request, bundles):
+    root, folder, archive = bundles
+    server = running(folder if request.param == "folder" else archive)
+    yield server
+    server.shutdown()
+    server.server_close()
+
+
+def get(server, target, method="GET"):
+    """Status and body of a request sent exactly as written (no client-side clean-up)."""
+    conn = http.client.HTTPConnection(*server.server_address, timeout=10)
+    try:
+        conn.putrequest(method, target, skip_host=True, skip_accept_encoding=True)
+        conn.putheader("Host", "127.0.0.1")
+        conn.endheaders()
+        response = conn.getresponse()
+        return response.status, response.read(), response
+    finally:
+        conn.close()
+
+
+def test_serves_the_page_and_its_images(server):
+    status, body, response = get(server, "/")
+    assert status == 200 and b"pannellum" in body
+    assert response.getheader("Content-Type") == "text/html"
+    assert response.getheader("Cache-Control") == "no-cache"
+    assert get(server, "/index.html")[1] == body
+    status, jpeg, response = get(server, "/images/s1.jpg?v=2")
+    assert status == 200 and jpeg[:2] == b"\xff\xd8"
+    assert response.getheader("Content-Type") == "image/jpeg"
+    assert int(response.getheader("Content-Length")) == len(jpeg)
+    assert get(server, "/pannellum/pannellum.js")[2].getheader("Content-Type") == "text/javascript"
+    status, body, response = get(server, "/images/s1.jpg", "HEAD")
+    assert status == 200 and body == b"" and int(response.getheader("Content-Length")) > 0
+    assert get(server, "/images/s1.jpg", "POST")[0] == 501
+    assert server.url == f"http://127.0.0.1:{server.server_address[1]}/"
+    with urllib.request.urlopen(server.url + "images/s1.jpg", timeout=10) as r:
+        assert r.read() == jpeg
+
+
+@pytest.mark.parametrize("target", [
+    "/../secret.txt", "/%2e%2e/secret.txt", "/images/../../secret.txt", "/..%2fsecret.txt",
+    "/images/%2e%2e%2f%2e%2e%2fsecret.txt", "/..\\secret.txt", "/%5c..%5csecret.txt",
+    "//etc/passwd", "/etc/passwd", "/%2fetc%2fpasswd", "/%00", "/images/s1.jpg%00.txt",
+    "/.unroll", "/%ff", "http://127.0.0.1/../secret.txt", "*", "/images/", "/images//s1.jpg",
+    "/missing.html"])
+def test_nothing_outside_and_no_listings(server, target):
+    status, body, _ = get(server, target)
+    assert status in (400, 404), (target, status)
+    assert b"outside the bundle" not in body and b"root:" not in body
+
+
+def test_symbolic_links_out_of_the_folder_are_refused(bundles, tmp_path):
+    root, folder, _ = bundles
+    link_out = folder / "images" / "out.txt"
+    link_in = folder / "images" / "again.jpg"
+    link_out.symlink_to(root / "secret.txt")
+    link_in.symlink_to(folder / "images" / "s1.jpg")
+    try:
+        s = running(folder)
+        try:
+            assert get(s, "/images/out.txt")[0] == 404
+            assert get(s, "/images/again.jpg")[0] == 200  # inside: fine
+        finally:
+            s.shutdown()
+            s.server_close()
+    finally:
+        link_out.unlink()
+        link_in.unlink()
+
+
+def test_listens_on_loopback_only(bundles):
+    s = running(bundles[1])
+    try:
+        host, port = s.server_address
+        assert host == "127.0.0.1"
+        # Another loopback address of this machine reaches every interface's listeners but
+        # not a socket bound to 127.0.0.1.
+        with pytest.raises(ConnectionRefusedError):
+            socket.create_connection(("127.0.0.2", port), timeout=5).close()
+    finally:
+        s.shutdown()
+        s.server_close()
+
+
+def test_what_cannot_be_served(tmp_path, bundles):
+    with pytest.raises(serve.ServeError, match="no such folder"):
+        serve.make_server(tmp_path / "nothing", 0)
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(serve.ServeError, match="no index.html"):
+        serve.make_server(tmp_path / "plain", 0)
+    (tmp_path / "x.zip").write_bytes(b"not a zip")
+    with pytest.raises(serve.ServeError, match="not a readable zip"):
+        serve.make_server(tmp_path / "x.zip", 0)
+    busy = serve.make_server(bundles[1], 0)
+    try:
+        with pytest.raises(serve.ServeError, match="--port"):
+            serve.make_server(bundles[1], busy.server_address[1])
+    finally:
+        busy.server_close()
+
+
+def test_cli_prints_the_address_and_stops_on_ctrl_c(bundles):
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    with subprocess.Popen([sys.executable, "-m", "editor", "serve", str(bundles[1]),
+                           "--port", "0", "--no-browser"], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True, env=env) as p:
+        try:
+            line = p.stdout.readline()
+            assert "(Ctrl+C stops)" in line
+            url = line.split(" at ")[1].split()[0]
+            with urllib.request.urlopen(url, timeout=10) as r:
+                assert r.status == 200
+            p.send_signal(signal.SIGINT)
+            assert p.wait(timeout=10) == 0
+            assert p.stderr.read().strip() == "stopped"  # and no log line for a 200
+        finally:
+            if p.poll() is None:
+                p.kill()
+    r = subprocess.run([sys.executable, "-m", "editor", "serve", str(bundles[0] / "nope")],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "no such folder" in r.stderr
