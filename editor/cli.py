@@ -12,7 +12,7 @@ from typing import Any
 from . import __version__
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models", "export",
-               "import", "depth", "scene")
+               "import", "depth", "scene", "serve")
 
 
 class CliError(Exception):
@@ -25,10 +25,11 @@ def _known_errors():
     from .images import ImageLoadError
     from .model import WorldError
     from .restore import RestoreError
+    from .serve import ServeError
     from .tours import ExportError, TourImportError
     from .warp import WarpParameterError
     return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError, ExportError,
-            RestoreError, WarpParameterError, TourImportError)
+            RestoreError, WarpParameterError, TourImportError, ServeError)
 
 
 def printable(text: str) -> str:
@@ -183,6 +184,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "cut by the floor) instead of leaving them out")
     p.add_argument("--force", action="store_true", help="replace an existing OUT (an earlier "
                                                         "export, never another file)")
+
+    p = sub.add_parser("serve", help="look at a bundle in the browser through a local web "
+                                     "server (127.0.0.1 only; Pannellum and Marzipano tours "
+                                     "need one)")
+    p.add_argument("bundle", help="an exported bundle: a folder or a .zip")
+    p.add_argument("--port", type=int, default=None,
+                   help="default 8000, or any free port when it is taken; 0: any free port")
+    p.add_argument("--no-browser", action="store_true", help="only print the address")
 
     p = sub.add_parser("import", help="make a world from a tour: a Pannellum config or page, "
                                       "an Unroll web bundle (folder or .zip), a Marzipano "
@@ -694,6 +703,27 @@ def _export_notes(world, fmt: str, out, proxies: bool) -> None:
         print(printable(f"note: {len(missing)} scene(s) without depth left out "
                         f"({', '.join(missing[:8])}{', …' if len(missing) > 8 else ''}); "
                         "--proxies adds their floor proxies"), file=sys.stderr)
+
+
+def cmd_serve(args) -> int:
+    import threading
+    import webbrowser
+
+    from .serve import make_server
+    server = make_server(args.bundle, args.port)
+    try:
+        print(f"serving {printable(str(args.bundle))} at {server.url} (Ctrl+C stops)", flush=True)
+        if not args.no_browser:
+            # On a thread: a browser slow to start (or a text one that keeps the
+            # terminal) must not keep the server from answering it.
+            threading.Thread(target=webbrowser.open, args=(server.url,), daemon=True).start()
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            print("stopped", file=sys.stderr)
+    finally:
+        server.server_close()
+    return 0
 
 
 def cmd_import(args) -> int:

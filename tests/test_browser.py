@@ -251,22 +251,22 @@ def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, bundle):
-    """Pannellum and Marzipano exports behind a loopback web server (they need http)."""
-    import functools
-    import http.server
+    """Pannellum and Marzipano exports (they need http) behind `unroll serve`'s server: the
+    Pannellum tour as a folder, the Marzipano one as a zip."""
     import threading
+
+    from editor.serve import make_server
     world, _ = bundle
     root = tmp_path_factory.mktemp("served")
-    for fmt in ("pannellum", "marzipano"):
-        tours.export_world(world, root / fmt, fmt)
-    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(root))
-    handler.log_message = lambda *a: None
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield world, f"http://127.0.0.1:{server.server_address[1]}"
-    server.shutdown()
-    server.server_close()
+    servers = {"pannellum": make_server(tours.export_world(world, root / "p", "pannellum"), 0),
+               "marzipano": make_server(tours.export_world(world, root / "m", "marzipano",
+                                                           as_zip=True), 0)}
+    for server in servers.values():
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+    yield world, {fmt: server.url for fmt, server in servers.items()}
+    for server in servers.values():
+        server.shutdown()
+        server.server_close()
 
 
 def real_errors(page):
@@ -276,8 +276,8 @@ def real_errors(page):
 def test_marzipano_export_runs_in_marzipano(browser, served):
     """Marzipano itself renders our cube tiles as our own renderer sees the panorama."""
     import math
-    world, base = served
-    page = Page(browser, f"{base}/marzipano/index.html")
+    world, urls = served
+    page = Page(browser, f"{urls['marzipano']}index.html")
     try:
         time.sleep(1.0)
         hotspot = page.page.locator('button.link-hotspot[data-scene="s2"]')
@@ -301,8 +301,8 @@ def test_marzipano_export_runs_in_marzipano(browser, served):
 
 
 def test_pannellum_export_runs_in_pannellum(browser, served):
-    world, base = served
-    page = Page(browser, f"{base}/pannellum/index.html")
+    world, urls = served
+    page = Page(browser, f"{urls['pannellum']}index.html")
     try:
         page.page.wait_for_selector(".pnlm-hotspot-base", timeout=10000)
         time.sleep(0.5)
