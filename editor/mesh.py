@@ -6,7 +6,8 @@ fine as a budget of triangles or points allows), so every node is a point the sc
 shows: its pixel's ray times its depth, never a blend of a silhouette and what lies behind
 it, and its texture coordinate is that pixel's. Neighbours form triangles, wrapping across
 the seam, cut where the depth jumps by the depth warp's own test (`depth_warp.kept_quads`)
-and left out towards the sky (infinite depth). The price of point sampling: details
+(the cut closed at the nearer surface's distance) and left out towards the sky (infinite
+depth). The price of point sampling: details
 thinner than the grid's spacing may fall between nodes.
 
 Axes are glTF's: +X east (our y), +Y up (our z), +Z south (−our x); one unit is one sphere
@@ -69,13 +70,18 @@ class Grid:
         xs = np.minimum((np.arange(2 * rows) + 0.5) * w // (2 * rows), w - 1).astype(np.int64)
         return cls(ys, xs, depth[ys[:, None], xs[None, :]], (h, w))
 
-    def points(self) -> np.ndarray:
-        """Each node's 3-D point (glTF axes, from the viewpoint); zero in the sky."""
+    def rays(self) -> np.ndarray:
+        """Each node's pixel's ray (unit vectors, glTF axes)."""
         h, w = self.shape
         rays = directions(column_yaws(w)[self.xs][None, :], row_pitches(h)[self.ys][:, None])
-        finite = np.isfinite(self.depth)
-        xyz = rays * np.where(finite, self.depth, 0.0)[..., None]
-        return gltf_axes(xyz).astype(np.float32)
+        return gltf_axes(rays)
+
+    def points(self) -> np.ndarray:
+        """Each node's 3-D point (glTF axes, from the viewpoint); zero in the sky."""
+        return (self.rays() * self.finite_depth()[..., None]).astype(np.float32)
+
+    def finite_depth(self) -> np.ndarray:
+        return np.where(np.isfinite(self.depth), self.depth, 0.0)
 
 
 def gltf_axes(xyz: np.ndarray) -> np.ndarray:
@@ -94,29 +100,48 @@ def scene_mesh(depth: np.ndarray, max_triangles: int) -> SceneMesh:
     depth = check_depth(depth, depth.shape)
     grid = Grid.sample(depth, rows_for_triangles(depth.shape[0], max_triangles))
     (h, w), cols = depth.shape, len(grid.xs)
-    # A quad with a corner in the sky is cut by kept_quads (surface next to infinity)
-    # unless all four are in the sky: those are dropped here.
-    keep = kept_quads(np.log(grid.depth)) & np.isfinite(grid.depth[:-1])
+    finite = np.isfinite(grid.depth)
+    cut = ~kept_quads(np.log(grid.depth))
+    # kept_quads cuts every quad between a surface and the sky, so an uncut quad with a
+    # finite corner is all surface. A quad cut between two surfaces is closed at the
+    # nearer one's distance (its far corners pulled forward along their rays): from the
+    # viewpoint nothing shows through a silhouette, and the fill never reaches behind
+    # another surface or below the floor, as pushing near corners back would; seen from
+    # elsewhere it is a fin one grid cell wide.
+    keep = ~cut & finite[:-1]
+    right = np.roll(finite, -1, axis=1)
+    fill = cut & finite[:-1] & finite[1:] & right[:-1] & right[1:]
 
     # The vertex grid has one more column, a copy of the first with u past 1, so the
     # quads across the seam need no texture coordinate that jumps back to 0.
-    points = grid.points()
-    points = np.concatenate([points, points[:, :1]], axis=1).reshape(-1, 3)
+    def wrapped(a):
+        return np.concatenate([a, a[:, :1]], axis=1).reshape(-1, *a.shape[2:])
+    rays, distance = wrapped(grid.rays()), wrapped(grid.finite_depth())
     u = (np.append(grid.xs, grid.xs[0] + w) + 0.5) / w
     v = (grid.ys + 0.5) / h
     uv = np.stack(np.broadcast_arrays(u[None, :], v[:, None]), axis=-1).reshape(-1, 2)
 
-    i, j = np.nonzero(keep)
-    a = (i * (cols + 1) + j).astype(np.int32)  # top left; b top right, c, d below
-    b, c = a + 1, a + (cols + 1)
-    d = c + 1
+    def corners(quads):
+        i, j = np.nonzero(quads)
+        a = (i * (cols + 1) + j).astype(np.int32)  # top left; b top right, c, d below
+        return np.stack([a, a + 1, a + cols + 1, a + cols + 2], axis=1)
+
+    filled = corners(fill)
+    nearest = distance[filled].min(axis=1)
+    points = np.concatenate([rays * distance[:, None],
+                             (rays[filled] * nearest[:, None, None]).reshape(-1, 3)])
+    uv = np.concatenate([uv, uv[filled].reshape(-1, 2)])
+    quads = np.concatenate([corners(keep),
+                            len(rays) + np.arange(4 * len(filled), dtype=np.int32).reshape(-1, 4)])
     # Seen from the viewpoint the panorama is not mirrored (yaw grows to the right, as
     # turning right from north faces east), so a, c, b runs counter-clockwise.
+    a, b, c, d = quads.T
     faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
     used = np.unique(faces)
     index = np.full(len(points), -1, np.int32)
     index[used] = np.arange(len(used), dtype=np.int32)
-    return SceneMesh(points[used], index[faces], uv[used].astype(np.float32))
+    return SceneMesh(points[used].astype(np.float32), index[faces],
+                     uv[used].astype(np.float32))
 
 
 def scene_points(depth: np.ndarray, panorama: np.ndarray,

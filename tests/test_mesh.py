@@ -99,3 +99,20 @@ def test_viewpoint_and_axes():
     assert np.allclose(np.cross(mesh.gltf_axes(east), mesh.gltf_axes(up)),
                        mesh.gltf_axes(-north))
     assert math.isclose(np.linalg.det(np.stack([mesh.gltf_axes(e) for e in np.eye(3)])), -1)
+
+
+def test_cut_quads_between_surfaces_are_closed_at_the_nearer_one(render):
+    """From the viewpoint nothing shows through a silhouette: every quad of four surface
+    corners has its two triangles, and a fill only ever pulls corners nearer."""
+    m = mesh.scene_mesh(render.depth, 200_000)
+    grid = mesh.Grid.sample(render.depth, mesh.rows_for_triangles(256, 200_000))
+    finite = np.isfinite(grid.depth)
+    right = np.roll(finite, -1, axis=1)
+    surface_quads = finite[:-1] & finite[1:] & right[:-1] & right[1:]
+    assert len(m.faces) == 2 * surface_quads.sum()
+    h, w = render.depth.shape
+    x = np.floor(m.uv[:, 0] * w).astype(int) % w
+    y = np.floor(m.uv[:, 1] * h).astype(int)
+    r = np.linalg.norm(m.vertices, axis=1)
+    pulled = r < render.depth[y, x] * (1 - 1e-4)
+    assert pulled.any() and (r <= render.depth[y, x] * (1 + 1e-5)).all()
