@@ -121,7 +121,7 @@ def glb_bytes(world: World, options: MeshOptions = MeshOptions(), progress=None,
 
 def _jpeg(panorama: np.ndarray) -> bytes:
     # trimesh writes an image decoded from a JPEG as a JPEG (at Pillow's default quality,
-    # 75) and anything else as a PNG, five times the size: so it gets a JPEG, nearly
+    # 75) and anything else as a PNG, several times larger: so it gets a JPEG, nearly
     # lossless so that its one real encoding is trimesh's.
     ok, buf = cv2.imencode(".jpg", panorama, [cv2.IMWRITE_JPEG_QUALITY, 97])
     if not ok:
