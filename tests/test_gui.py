@@ -705,6 +705,21 @@ def test_export_in_a_job_and_import_tour(qtbot, window, tmp_path):
     assert "bad.json" in window.dialogs_script.errors[-1][1]
 
 
+def test_file_export_offers_meshes_and_says_when_a_tour_needs_a_server(qtbot, window,
+                                                                        tmp_path):
+    window.session.set_world(spawn.demo_world(256, supersample=1), modified=True)
+    messages = []
+    window.session.message.connect(messages.append)
+    window.dialogs_script.paths = [str(tmp_path / "world.glb")]
+    window.actions["export_glb"].trigger()
+    wait_jobs(qtbot, window)
+    assert (tmp_path / "world.glb").read_bytes()[:4] == b"glTF"
+    window.dialogs_script.paths = [str(tmp_path / "pan")]
+    window.actions["export_pannellum"].trigger()
+    wait_jobs(qtbot, window)
+    assert "unroll serve pan" in messages[-1]
+
+
 def test_world_settings_are_undoable(qtbot, window):
     panel = window.world_panel
     panel.title.setText("Crystal caves")

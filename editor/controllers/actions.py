@@ -14,6 +14,7 @@ from PySide6.QtGui import QAction, QKeySequence
 
 EXPORTS = (("web", "Web tour (opens offline)…"), ("pannellum", "Pannellum tour…"),
            ("marzipano", "Marzipano tour…"))
+MODEL_EXPORTS = (("glb", "3-D meshes (.glb)…"), ("ply", "Coloured points (.ply)…"))
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,12 @@ def editor_actions(w) -> list[Action]:
                           lambda _=False, fmt=fmt: s.export_dialog(fmt)))
         out.append(Action(f"export_{fmt}_zip", "File/&Export", label.replace("…", " as .zip…"),
                           lambda _=False, fmt=fmt: s.export_dialog(fmt, as_zip=True)))
+    for k, (fmt, label) in enumerate(MODEL_EXPORTS):
+        out.append(Action(f"export_{fmt}", "File/&Export", label,
+                          lambda _=False, fmt=fmt: s.export_dialog(fmt),
+                          tip="The scenes with depth as textured meshes in world coordinates"
+                          if fmt == "glb" else "The scenes with depth as coloured 3-D points",
+                          separator_before=k == 0))
     out += [
         Action("quit", "File", "&Quit", w.close, QKeySequence.Quit, separator_before=True),
         Action("undo", "&Edit", "&Undo", make=lambda parent: _shortcut(

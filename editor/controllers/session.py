@@ -238,8 +238,12 @@ class WorldSession(QObject):
 
     # -- import and export -------------------------------------------------------------------
     def export_dialog(self, fmt: str, as_zip: bool = False) -> None:
-        path = self.dialogs.save_path(f"Export {fmt} bundle", "Zip archives (*.zip)" if as_zip
-                                      else "Folders (*)", f"{self.world.title}")
+        if fmt in ("glb", "ply"):
+            kind = "glTF binary (*.glb)" if fmt == "glb" else "PLY points (*.ply)"
+            path = self.dialogs.save_path(f"Export {fmt}", kind, f"{self.world.title}.{fmt}")
+        else:
+            path = self.dialogs.save_path(f"Export {fmt} bundle", "Zip archives (*.zip)"
+                                          if as_zip else "Folders (*)", f"{self.world.title}")
         if path:
             self.export(Path(path), fmt, as_zip)
 
@@ -254,9 +258,12 @@ class WorldSession(QObject):
         def run(progress, cancel):
             return export_world(snapshot, out, fmt, as_zip, None, progress, cancel)
 
+        # Pannellum and Marzipano load their images by XHR, which file:// forbids.
+        served = (f" — open it through a web server, e.g. `unroll serve {Path(out).name}`"
+                  if fmt in ("pannellum", "marzipano") else "")
         return self.jobs.submit(f"Export {fmt}{' .zip' if as_zip else ''} to {Path(out).name}",
                                 run, kind="export",
-                                on_done=lambda path: self.message.emit(f"Exported {path}"))
+                                on_done=lambda path: self.message.emit(f"Exported {path}{served}"))
 
     def import_tour_dialog(self) -> None:
         path = self.dialogs.open_path("Import tour", "Tours (*.json *.html *.htm *.js *.zip);;"
