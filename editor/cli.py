@@ -11,8 +11,8 @@ from typing import Any
 
 from . import __version__
 
-SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "info", "restore", "models", "export",
-               "import", "depth", "scene", "serve")
+SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
+               "models", "export", "import", "depth", "scene", "serve")
 
 
 class CliError(Exception):
@@ -80,6 +80,31 @@ def _add_restore_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", choices=("ddim", "euler", "euler_a"), default="ddim",
                    help="diffusion: sampler (a PNDM config runs with its betas on this)")
     p.add_argument("--seed", type=int, default=0, help="seed of stochastic backends")
+
+
+def _add_fusion_commands(sub) -> None:
+    """`add` and `reheal`: known panoramas at positions, scenes rebuilt from their
+    neighbours."""
+    p = sub.add_parser("add", help="place a known panorama (a photo, a render) at a world "
+                                   "position; prints its id")
+    p.add_argument("world")
+    p.add_argument("image", help="equirectangular panorama (2:1)")
+    p.add_argument("--at", nargs=2, type=float, required=True, metavar=("X", "Y"),
+                   help="world position (north, east in sphere radii); on a grid cell's "
+                        "place it takes the cell and links with its grid neighbours")
+    p.add_argument("--depth", metavar="D.npy|D.exr", default=None,
+                   help="its depth (exact, e.g. the render's)")
+    p.add_argument("--title", default=None)
+
+    p = sub.add_parser("reheal", help="rebuild a scene from every scene around it (fusion), "
+                                      "as a new version")
+    p.add_argument("world")
+    p.add_argument("id", help="the scene's id")
+    p.add_argument("--out", metavar="PANO.png", default=None,
+                   help="write the new version here and leave the world as it is")
+    p.add_argument("--proxy", choices=("auto", "sphere", "floor", "depth"), default="auto")
+    p.add_argument("--camera-height", type=float, default=None)
+    _add_restore_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -151,27 +176,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="when the target place already holds a scene, make a new version "
                         "of it (otherwise that is refused)")
 
-    p = sub.add_parser("add", help="place a known panorama (a photo, a render) at a world "
-                                   "position; prints its id")
-    p.add_argument("world")
-    p.add_argument("image", help="equirectangular panorama (2:1)")
-    p.add_argument("--at", nargs=2, type=float, required=True, metavar=("X", "Y"),
-                   help="world position (north, east in sphere radii); on a grid cell's "
-                        "place it takes the cell and links with its grid neighbours")
-    p.add_argument("--depth", metavar="D.npy|D.exr", default=None,
-                   help="its depth (exact, e.g. the render's)")
-    p.add_argument("--title", default=None)
-
-    p = sub.add_parser("reheal", help="rebuild a scene from every scene around it (fusion), "
-                                      "as a new version")
-    p.add_argument("world")
-    p.add_argument("id", help="the scene's id")
-    p.add_argument("--out", metavar="PANO.png", default=None,
-                   help="write the new version here and leave the world as it is")
-    p.add_argument("--proxy", choices=("auto", "sphere", "floor", "depth"), default="auto")
-    p.add_argument("--camera-height", type=float, default=None)
-    _add_restore_options(p)
-
     p = sub.add_parser("grow", help="grow the grid breadth-first around a scene (resumable)")
     p.add_argument("world")
     p.add_argument("--from", dest="source", default=None, metavar="SCENE",
@@ -180,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, default=0.35)
     _add_warp_options(p, need_step=False, spawning=True)
     _add_restore_options(p)
+
+    _add_fusion_commands(sub)
 
     p = sub.add_parser("restore", help="heal a distorted panorama with a restoration backend")
     p.add_argument("src", help="the distorted panorama")

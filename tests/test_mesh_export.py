@@ -32,7 +32,7 @@ def world():
     second = synth.render_demo(*AT, 256)
     s2 = w.add_scene(spawn.root_scene(w, second.image, HOSTILE_TITLE, "test", cell=(1, 0)))
     w.update_scene(s2.id, position=AT, depth=ImageRef(second.depth), depth_origin="exact")
-    spawn.apply_spawn(w, spawn.spawn_scene(first.image, spawn.SpawnRequest("s1", 90.0, 0.35)))
+    spawn.apply_spawn(w, spawn.spawn_scene(first.image, spawn.SpawnRequest("s1", 180.0, 0.35)))
     assert w.camera_height == HEIGHT and w.scenes["s3"].depth is None
     return w
 
