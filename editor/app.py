@@ -28,7 +28,8 @@ from .compare import CompareDialog
 from .controllers.actions import editor_actions, install
 from .controllers.depth import DepthController
 from .controllers.session import WorldSession, recent_files
-from .controllers.spawning import HOLE_COLOUR, SpawnController
+from .controllers.spawning import SpawnController
+from .preview import HOLE_COLOUR
 from .dialogs import IMAGE_FILTER, IMAGE_SUFFIXES, Dialogs
 from .document import WorldFileError
 from .grid_view import GridView

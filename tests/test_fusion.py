@@ -197,3 +197,22 @@ def test_lineage_sources_are_checked_when_read(tmp_path):
         document._lineage_sources([{"id": "x"}], "s1")
     with pytest.raises(WorldError):
         world.scene("nope")
+
+
+def test_the_live_preview_fuses_like_the_spawn_and_paints_what_nobody_saw():
+    from editor.preview import HOLE_COLOUR, preview_job
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.4, 0.4), (1, -1)))
+    magenta = np.array(HOLE_COLOUR, np.uint8)
+
+    def holes(sources):
+        image = preview_job(world, spawn.SpawnRequest("s1", 0.0, 0.4, "depth", 0.3,
+                                                      sources=sources), 256)()
+        assert image.shape == (128, 256, 3)
+        return (image == magenta).all(axis=2).mean()
+
+    alone, fused = holes("parent"), holes("near")
+    assert alone > 0.01 and fused < alone / 3
+    # A taken place previews too (the spawn itself asks before replacing).
+    taken = preview_job(world, spawn.SpawnRequest("s1", 45.0, 0.4 * math.sqrt(2), "depth",
+                                                  0.3, sources="near"), 256)()
+    assert taken.shape == (128, 256, 3)

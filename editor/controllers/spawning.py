@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import cv2
 import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
@@ -21,11 +20,10 @@ from ..grid_view import Pending
 from ..jobs import JobManager
 from ..model import ImageRef, WorldError
 from ..restore import get_restorer, lineage_settings, resolve_backend
-from ..depth_warp import depth_warp
-from ..warp import WarpParameterError, warp_panorama
+from ..preview import preview_job
+from ..warp import WarpParameterError
 
 PREVIEW_WIDTH = 1024
-HOLE_COLOUR = (255, 0, 255)  # BGR magenta: holes in the depth preview
 
 
 class SpawnController(QObject):
@@ -262,27 +260,13 @@ class SpawnController(QObject):
         scene = self.world.scenes.get(sid) if sid else None
         if scene is None or scene.panorama is None or not values.preview:
             return
-        pano = scene.panorama.get()
-        small = (cv2.resize(pano, (PREVIEW_WIDTH, PREVIEW_WIDTH // 2),
-                            interpolation=cv2.INTER_AREA)
-                 if pano.shape[1] > PREVIEW_WIDTH else pano)
         try:
             step, proxy, height = spawn.check_spawn(values.step, values.proxy,
                                                     values.camera_height, self.world, scene)
-        except WarpParameterError:
+            run = preview_job(self.world, spawn.SpawnRequest(
+                sid, values.yaw, step, proxy, height, sources=values.sources), PREVIEW_WIDTH)
+        except (WarpParameterError, WorldError):
             return
-        depth = scene.depth.get() if proxy == "depth" else None
-
-        def run(progress, cancel):
-            if depth is None:
-                return warp_panorama(small, values.yaw, step, proxy, height)
-            d = cv2.resize(depth, (small.shape[1], small.shape[0]),
-                           interpolation=cv2.INTER_NEAREST)
-            out = depth_warp(small, d, values.yaw, step)
-            image = out.image.copy()
-            image[out.holes] = HOLE_COLOUR  # what the move reveals, for restoration to fill
-            return image
-
         self.previews.cancel_all()
         job = self.previews.submit(
             "preview", run, on_done=lambda image: self._preview_done(job.id, sid, image))
