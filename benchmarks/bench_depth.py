@@ -3,7 +3,9 @@
 The splat projects every source pixel to its nearest output pixel and keeps the nearest
 (np.minimum.at), which is the cheapest forward warp there is and leaves cracks wherever the
 move magnifies; the mesh warp covers those and marks only true disocclusions. Also the
-quality of both against the demo world rendered at the new viewpoint. Run:
+quality of both against the demo world rendered at the new viewpoint: PSNR, and for the mesh
+warp also how well its holes match the truly disoccluded pixels (the tests' oracle) and the
+error of its warped depth. Run:
 
     python benchmarks/bench_depth.py [--width 2048] [--step 0.4] [--yaw 30]
 """
@@ -64,7 +66,32 @@ def main():
     print(f"  mesh warp (this)       {t_mesh * 1000:7.0f} ms   {t_mesh / t_splat:.2f}×   holes "
           f"{mesh.holes.mean() * 100:5.2f} %   PSNR outside holes "
           f"{psnr(mesh.image, truth.image, ~mesh.holes):.1f} dB")
+    precision, recall, median, p95 = mesh_quality(src, truth, mesh, (args.step * math.cos(a),
+                                                                     args.step * math.sin(a)))
+    print(f"  mesh warp holes vs the truly disoccluded (within 2 px): precision {precision:.3f}, "
+          f"recall {recall:.3f}; warped depth error {median * 100:.4f} % median, "
+          f"{p95 * 100:.3f} % 95th percentile")
     estimation(args.width)
+
+
+def mesh_quality(src, truth, mesh, position):
+    """Hole precision and recall against the oracle, as tests/test_depth_warp.py measures
+    them, and the median and 95th percentile of the warped depth's relative error."""
+    import cv2
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from test_depth_warp import truly_hidden
+
+    hidden = truly_hidden(src, truth, position)
+    kernel = np.ones((5, 5), np.uint8)
+    near_hidden = cv2.dilate(hidden.astype(np.uint8), kernel) > 0
+    near_holes = cv2.dilate(mesh.holes.astype(np.uint8), kernel) > 0
+    core = cv2.erode(hidden.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    precision = (mesh.holes & near_hidden).sum() / max(mesh.holes.sum(), 1)
+    recall = (core & near_holes).sum() / max(core.sum(), 1)
+    both = ~mesh.holes & np.isfinite(truth.depth) & np.isfinite(mesh.depth)
+    rel = np.abs(mesh.depth[both] - truth.depth[both]) / truth.depth[both]
+    return precision, recall, float(np.median(rel)), float(np.percentile(rel, 95))
 
 
 def estimation(width):
