@@ -92,85 +92,229 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
         raise WarpParameterError(f"yaw must be a finite number, got {yaw_deg}")
     h, w = image.shape[:2]
     depth = check_depth(depth, image.shape)
-    u, v, key = _project(depth, yaw_deg, step)
-
-    # Quads (y, x)–(y+1, x+1), the right column wrapping round; cut where an edge jumps.
-    logd = np.log(depth)  # float32: the cut test needs no more
-    far = max(step, 1e-9) * w / math.pi  # parallax of half a pixel
-    cut_v = cut_edges(logd, 0, far)                                        # (h-1) × w
-    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1, far)  # h × w
-    keep = ~(cut_v | np.roll(cut_v, -1, axis=1) | cut_h[:-1] | cut_h[1:])
-
-    # Corner grids of every quad, as contiguous slices: a = (y, x), b = (y, x+1),
-    # c = (y+1, x), d = (y+1, x+1); x+1 wraps, and its source column is x+1 (the padded one).
-    def corners(a):
-        right = np.roll(a, -1, axis=1)
-        return {"a": a[:-1][keep], "b": right[:-1][keep], "c": a[1:][keep], "d": right[1:][keep]}
-    cu, cv, ck = corners(u.astype(np.float32)), corners(v.astype(np.float32)), corners(key)
-    ys, xs = np.divmod(np.flatnonzero(keep).astype(np.int32), np.int32(w))
-    ys, xs = ys.astype(np.float32), xs.astype(np.float32)
-    sx = {"a": xs, "b": xs + 1, "c": xs, "d": xs + 1}
-    sy = {"a": ys, "b": ys, "c": ys + 1, "d": ys + 1}
-    cos_quad = np.cos(np.radians(row_pitches(h)) - math.radians(90.0 / h)).astype(
-        np.float32)[ys.astype(np.int64)]  # at row y + ½
-
-    n = len(ys)
-    buf = _ZBuffer(h * w)
-    halves = (("a", "b", "c"), ("b", "d", "c"))
+    mesh = _Mesh.build(depth, yaw_deg, step)
+    buf = _ZBuffer(h, w)
     # In bands of quad rows: every numpy call stays short (the GIL is released often, so
     # the editor's event loop never waits long on a worker) and its arrays stay in cache.
-    bounds = np.searchsorted(ys, np.arange(0, h + BAND_ROWS, BAND_ROWS, dtype=np.float32))
-    for q0, q1 in zip(bounds[:-1], bounds[1:]):
-        if q0 == q1:
-            continue
-        for k, names in enumerate(halves):
-            tri_u = [cu[n_][q0:q1] for n_ in names]
-            # Unwrap across the seam: every corner on the first one's side.
-            tri_u[1:] = [t + np.float32(w) * np.round((tri_u[0] - t) / np.float32(w))
-                         for t in tri_u[1:]]
-            _rasterize(tri_u, [cv[n_][q0:q1] for n_ in names],
-                       [ck[n_][q0:q1] for n_ in names], w, h, buf, k * n + int(q0))
-    # Interpolate source positions and stretch once per covered pixel.
-    src_x = np.zeros(h * w, np.float32)
-    src_y = np.zeros(h * w, np.float32)
-    stretch = np.ones(h * w, np.float32)
-    pixels = np.flatnonzero(buf.tri >= 0)
-    for chunk in np.array_split(pixels, max(1, len(pixels) // (BAND_ROWS * w))):
-        _interpolate(chunk, buf, n, halves, cu, cv, sx, sy, cos_quad, w, h, src_x, src_y,
-                     stretch)
-    zbuf = np.where(buf.tri >= 0, buf.z, np.inf).astype(np.float64)
-    return _compose(image, zbuf.reshape(h, w), src_x.reshape(h, w), src_y.reshape(h, w),
-                    stretch.reshape(h, w))
+    for r0 in range(0, h - 1, BAND_ROWS):
+        r1 = min(r0 + BAND_ROWS, h - 1)
+        boxes = _Boxes.of(mesh, r0, r1)
+        # The others first: where the triangles round a pixel centre tie (a surface that
+        # does not move), the last one drawn wins, and so it is the same one at the seam.
+        _draw_triangles(mesh, r0 * w + np.flatnonzero(boxes.others), buf)
+        _draw_small_quads(mesh, r0, boxes, buf)
+    zbuf = buf.z.astype(np.float64).reshape(h, w)
+    return _compose(image, zbuf, buf.src_x.reshape(h, w), buf.src_y.reshape(h, w),
+                    buf.stretch.reshape(h, w))
 
 
-BAND_ROWS = 32
+BAND_ROWS = 32   # quad rows drawn at a time
+EPS = 1e-6       # barycentric slack: a pixel centre on a shared edge is inside both sides
+HALVES = ((0, 1, 2), (1, 3, 2))   # a quad's triangles a-b-c and b-d-c, by corner
 
 
-def _interpolate(pixels, buf, n, halves, cu, cv, sx, sy, cos_quad, w, h, src_x, src_y,
-                 stretch) -> None:
-    """Source position and stretch of the covered output `pixels`, from their triangles."""
-    half, q = np.divmod(buf.tri[pixels], n)
-    l0, l1 = buf.l0[pixels], buf.l1[pixels]
-    l2 = 1 - l0 - l1
-    first = half == 0
-    # Corner offsets within the quad: triangle a-b-c has b one column right and c one row
-    # down; b-d-c has b and d right, d and c down. So the source position is the quad's
-    # corner plus the weights of the shifted corners.
-    for names, sel, dx, dy in ((halves[0], first, l1, l2), (halves[1], ~first, l0 + l1,
-                                                             l1 + l2)):
-        qq, at = q[sel], pixels[sel]
-        src_x[at] = sx["a"][qq] + dx[sel]
-        src_y[at] = sy["a"][qq] + dy[sel]
-        # Solid angle of the patch at the old viewpoint over the one at the new: half a
-        # source pixel (each triangle is half a quad) against the triangle's output area,
-        # each weighted by the cosine of its pitch (equirectangular pixels shrink towards
-        # the poles).
-        tu = [cu[n_][qq] for n_ in names]
+def _keep_quads(depth: np.ndarray, step: float) -> np.ndarray:
+    """Quads (y, x)–(y+1, x+1), the right column wrapping round: False where an edge jumps."""
+    logd = np.log(depth)  # float32: the cut test needs no more
+    far = max(step, 1e-9) * depth.shape[1] / math.pi  # parallax of half a pixel
+    cut_v = cut_edges(logd, 0, far)                                        # (h-1) × w
+    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1, far)  # h × w
+    return ~(cut_v | np.roll(cut_v, -1, axis=1) | cut_h[:-1] | cut_h[1:])
+
+
+@dataclass(frozen=True)
+class _Mesh:
+    """Every source pixel centre at the new viewpoint: output coordinates u, v and z-buffer
+    key z (float32, h × (w+1): the first column repeated at the right, so the right corners
+    of quad column x are column x+1 even at the seam); which quads are kept, and the cosine
+    of each quad row's pitch (at row y + ½)."""
+    u: np.ndarray
+    v: np.ndarray
+    z: np.ndarray
+    keep: np.ndarray      # (h-1) × w
+    cos_row: np.ndarray   # h-1
+
+    @staticmethod
+    def build(depth: np.ndarray, yaw_deg: float, step: float) -> _Mesh:
+        h = depth.shape[0]
+        u, v, key = _project(depth, yaw_deg, step)
+        u, v = u.astype(np.float32), v.astype(np.float32)
+        u, v, key = (np.concatenate([a, a[:, :1]], axis=1) for a in (u, v, key))
+        cos_row = np.cos(np.radians(row_pitches(h)[:-1]) - math.radians(90.0 / h))
+        return _Mesh(u, v, key, _keep_quads(depth, step), cos_row.astype(np.float32))
+
+    @property
+    def width(self) -> int:
+        return self.keep.shape[1]
+
+    def corners(self, grid: np.ndarray, r0: int, r1: int) -> tuple[np.ndarray, ...]:
+        """a = (y, x), b = (y, x+1), c = (y+1, x), d = (y+1, x+1) of quad rows r0..r1-1."""
+        return grid[r0:r1, :-1], grid[r0:r1, 1:], grid[r0 + 1:r1 + 1, :-1], \
+            grid[r0 + 1:r1 + 1, 1:]
+
+
+class _ZBuffer:
+    """The nearest surface so far at each output pixel: its key, the source position it
+    shows and its stretch."""
+
+    def __init__(self, h: int, w: int):
+        self.z = np.full(h * w, np.inf, np.float32)
+        self.src_x = np.zeros(h * w, np.float32)
+        self.src_y = np.zeros(h * w, np.float32)
+        self.stretch = np.ones(h * w, np.float32)
+
+    def nearest(self, pix: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Take the nearer of each candidate (pixel `pix`, key `z`) and what is there; True
+        where a candidate is now the nearest (its attributes are then to be written)."""
+        np.minimum.at(self.z, pix, z)  # fast since numpy 1.25
+        return z <= self.z[pix]
+
+    def write(self, pix, src_x, src_y, stretch) -> None:
+        self.src_x[pix], self.src_y[pix], self.stretch[pix] = src_x, src_y, stretch
+
+
+def _weights(u, v, px, py):
+    """Barycentric weights l0, l1 of the points (px, py) in triangles (u0, v0)–(u1, v1)–
+    (u2, v2) (corner lists), how they change one pixel right (dx0, dx1) and one down (dy0,
+    dy1), and twice the signed area; weights are inf or NaN in degenerate triangles."""
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    a, b, c, d = v1 - v2, u2 - u1, v2 - v0, u0 - u2
+    area2 = a * d - b * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1 / area2
+        dx0, dy0, dx1, dy1 = a * inv, b * inv, c * inv, d * inv
+        ex, ey = px - u2, py - v2
+        l0 = dx0 * ex + dy0 * ey
+        l1 = dx1 * ex + dy1 * ey
+    return l0, l1, (dx0, dy0, dx1, dy1), area2
+
+
+def _inside(l0, l1):
+    with np.errstate(invalid="ignore"):
+        return (l0 >= -EPS) & (l1 >= -EPS) & (l0 + l1 <= 1 + EPS)
+
+
+def _stretch(v, area2, cos_row, h: int):
+    """Solid angle at the old viewpoint over the one at the new, for each triangle: half a
+    source pixel (a triangle is half a quad) against the triangle's output area, each
+    weighted by the cosine of its pitch (equirectangular pixels shrink towards the poles)."""
+    pitch_out = math.pi / 2 - ((v[0] + v[1] + v[2]) / 3 + 0.5) * (math.pi / h)
+    return (0.5 * cos_row) / np.maximum(0.5 * np.abs(area2) * np.cos(pitch_out), 1e-12)
+
+
+def _source_offset(half: int, l0, l1):
+    """Where in its quad, from corner a, a point of weights l0, l1 lies: triangle a-b-c has
+    b one column right and c one row down; b-d-c has b and d right, d and c down."""
+    if half == 0:
+        return l1, 1 - l0 - l1
+    return l0 + l1, 1 - l0
+
+
+@dataclass(frozen=True)
+class _Boxes:
+    """The output pixel boxes of the quads of rows r0..r1-1: columns bx..bx+nx, rows
+    by..by+ny (empty if nx or ny < 0), and which quads are small (kept, a box of at most
+    2×2 pixels, as nearly all are: a quad spans about one pixel) or others (kept, may
+    cover a pixel, and bigger or across the seam)."""
+    bx: np.ndarray
+    by: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+    small: np.ndarray
+    others: np.ndarray
+
+    @staticmethod
+    def of(mesh: _Mesh, r0: int, r1: int) -> _Boxes:
+        u, v = mesh.corners(mesh.u, r0, r1), mesh.corners(mesh.v, r0, r1)
+        umin = np.minimum(np.minimum(u[0], u[1]), np.minimum(u[2], u[3]))
+        umax = np.maximum(np.maximum(u[0], u[1]), np.maximum(u[2], u[3]))
+        vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
+        vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
+        bx, by = np.ceil(umin), np.ceil(vmin)
+        nx, ny = np.floor(umax) - bx, np.floor(vmax) - by
+        seam = umax - umin > mesh.width / 2  # then the box is wrong: unwrap per triangle
+        keep = mesh.keep[r0:r1]
+        nonempty = (nx >= 0) & (ny >= 0)
+        small = keep & ~seam & nonempty & (nx <= 1) & (ny <= 1)
+        return _Boxes(bx, by, nx, ny, small, keep & ~small & (seam | nonempty))
+
+
+def _draw_small_quads(mesh: _Mesh, r0: int, boxes: _Boxes, buf: _ZBuffer) -> None:
+    """Z-buffer the small quads of the band from row r0: both triangles against the box's
+    four pixels, on whole-band arrays (no per-quad gathers; each pixel's weights are the
+    box corner's plus a step)."""
+    w, h = mesh.width, mesh.keep.shape[0] + 1
+    r1 = r0 + boxes.bx.shape[0]
+    u, v, z = (mesh.corners(g, r0, r1) for g in (mesh.u, mesh.v, mesh.z))
+    bx, by, nx, ny = boxes.bx, boxes.by, boxes.nx, boxes.ny
+    in_box = {(ox, oy): boxes.small & (nx >= ox) & (ny >= oy) for oy in (0, 1) for ox in (0, 1)}
+    cos_row = mesh.cos_row[r0:r1, None]
+    for half, corners in enumerate(HALVES):
+        tu, tv, tz = ([g[k] for k in corners] for g in (u, v, z))
+        l0, l1, (dx0, dy0, dx1, dy1), area2 = _weights(tu, tv, bx, by)
+        live = np.abs(area2) > 1e-9
+        stretch = np.broadcast_to(_stretch(tv, area2, cos_row, h), area2.shape)
+        for (ox, oy), box in in_box.items():
+            w0, w1 = l0 + (ox * dx0 + oy * dy0), l1 + (ox * dx1 + oy * dy1)
+            i = np.flatnonzero(box & live & _inside(w0, w1))
+            w0, w1 = w0.ravel()[i], w1.ravel()[i]
+            key = w0 * tz[0].ravel()[i] + w1 * tz[1].ravel()[i] + (1 - w0 - w1) * \
+                tz[2].ravel()[i]
+            # int32: the largest panorama (16384×8192) has 2^27 pixels.
+            pix = (by.ravel()[i].astype(np.int32) + np.int32(oy)) * np.int32(w) + \
+                (bx.ravel()[i].astype(np.int32) + np.int32(ox))
+            win = buf.nearest(pix, key)
+            i, w0, w1 = i[win], w0[win], w1[win]
+            qy, qx = np.divmod(i.astype(np.int32), np.int32(w))
+            dx, dy = _source_offset(half, w0, w1)
+            buf.write(pix[win], qx + dx, (r0 + qy) + dy, stretch.ravel()[i])
+
+
+def _draw_triangles(mesh: _Mesh, quads: np.ndarray, buf: _ZBuffer) -> None:
+    """Z-buffer the triangles of the kept quads numbered `quads` (flat, y·w + x) that
+    are not small: magnified ahead, flattened near the poles, or across the seam.
+    A shape of box at a time; the limit is on the box's area, not its width, since
+    triangles are wide by the poles."""
+    if not len(quads):
+        return
+    w, h = mesh.width, mesh.keep.shape[0] + 1
+    qy, qx = np.divmod(quads.astype(np.int32), np.int32(w))
+    at = [(qy, qx), (qy, qx + 1), (qy + 1, qx), (qy + 1, qx + 1)]
+    for half, corners in enumerate(HALVES):
+        tu, tv, tz = ([g[at[k]] for k in corners] for g in (mesh.u, mesh.v, mesh.z))
+        # Unwrap across the seam: every corner on the first one's side.
         tu[1:] = [t + np.float32(w) * np.round((tu[0] - t) / np.float32(w)) for t in tu[1:]]
-        tv = [cv[n_][qq] for n_ in names]
-        area = 0.5 * np.abs((tv[1] - tv[2]) * (tu[0] - tu[2]) + (tu[2] - tu[1]) * (tv[0] - tv[2]))
-        pitch_out = math.pi / 2 - ((tv[0] + tv[1] + tv[2]) / 3 + 0.5) * (math.pi / h)
-        stretch[at] = (0.5 * cos_quad[qq]) / np.maximum(area * np.cos(pitch_out), 1e-12)
+        bx = np.ceil(np.minimum(np.minimum(tu[0], tu[1]), tu[2]))
+        by = np.ceil(np.minimum(np.minimum(tv[0], tv[1]), tv[2]))
+        nx = np.floor(np.maximum(np.maximum(tu[0], tu[1]), tu[2])) - bx + 1
+        ny = np.floor(np.maximum(np.maximum(tv[0], tv[1]), tv[2])) - by + 1
+        area2 = (tv[1] - tv[2]) * (tu[0] - tu[2]) - (tu[2] - tu[1]) * (tv[2] - tv[0])
+        stretch = _stretch(tv, area2, mesh.cos_row[qy], h)
+        ok = np.flatnonzero((nx > 0) & (ny > 0) & (np.abs(area2) > 1e-9))
+        kx = 2 ** np.ceil(np.log2(nx[ok])).astype(np.int64)
+        ky = 2 ** np.ceil(np.log2(ny[ok])).astype(np.int64)
+        fits = (kx * ky <= MAX_AREA) & (nx[ok] <= w // 2)  # else a tear: cut
+        ok, shape_id = ok[fits], kx[fits] * (MAX_AREA + 1) + ky[fits]
+        for sid in np.unique(shape_id):
+            t = ok[shape_id == sid]
+            bw, bh = int(sid // (MAX_AREA + 1)), int(sid % (MAX_AREA + 1))
+            gy, gx = np.divmod(np.arange(bw * bh, dtype=np.float32), bw)
+            px = bx[t, None] + gx[None, :]
+            py = by[t, None] + gy[None, :]
+            m = (gx[None, :] < nx[t, None]) & (gy[None, :] < ny[t, None]) & (py >= 0) & \
+                (py < h)
+            t = np.broadcast_to(t[:, None], m.shape)[m]
+            l0, l1, _, _ = _weights([c[t] for c in tu], [c[t] for c in tv], px[m], py[m])
+            inside = _inside(l0, l1)
+            t, l0, l1 = t[inside], l0[inside], l1[inside]
+            pix = py[m][inside].astype(np.int32) * np.int32(w) + \
+                np.mod(px[m][inside], w).astype(np.int32)
+            key = l0 * tz[0][t] + l1 * tz[1][t] + (1 - l0 - l1) * tz[2][t]
+            win = buf.nearest(pix, key)
+            t, l0, l1 = t[win], l0[win], l1[win]
+            dx, dy = _source_offset(half, l0, l1)
+            buf.write(pix[win], qx[t] + dx, qy[t] + dy, stretch[t])
 
 
 SKY = 1e30   # the z-buffer key of points at infinity: behind every surface
@@ -197,76 +341,6 @@ def _project(depth: np.ndarray, yaw_deg: float, step: float):
     v = (math.pi / 2 - np.arctan2(qz, horizontal)) * (h / math.pi) - 0.5
     key = np.where(far, SKY, np.hypot(horizontal, qz)).astype(np.float32)
     return u, v, key
-
-
-SMALL = 2   # boxes up to SMALL×SMALL pixels go in SMALL² passes over all their triangles
-
-
-class _ZBuffer:
-    """The nearest triangle so far at each output pixel: its key, its id and two of its
-    barycentric weights (the source position is interpolated once, at the end)."""
-
-    def __init__(self, n: int):
-        self.z = np.full(n, np.inf, np.float32)
-        self.tri = np.full(n, -1, np.int32)  # 2 triangles a pixel: below 2^31
-        self.l0 = np.zeros(n, np.float32)
-        self.l1 = np.zeros(n, np.float32)
-
-
-def _rasterize(U, V, Z, w: int, h: int, buf: _ZBuffer, base: int):
-    """Z-buffer triangles (corner lists U, V: output pixel coordinates, Z: keys) into
-    `buf`; triangle i is recorded as base + i."""
-    u0, u1, u2 = U
-    v0, v1, v2 = V
-    bx0 = np.ceil(np.minimum(np.minimum(u0, u1), u2))
-    by0 = np.ceil(np.minimum(np.minimum(v0, v1), v2))
-    nx = np.floor(np.maximum(np.maximum(u0, u1), u2)) - bx0 + 1
-    ny = np.floor(np.maximum(np.maximum(v0, v1), v2)) - by0 + 1
-    denom = (v1 - v2) * (u0 - u2) + (u2 - u1) * (v0 - v2)
-    live = (nx > 0) & (ny > 0) & (np.abs(denom) > 1e-9)
-    small = live & (nx <= SMALL) & (ny <= SMALL)
-    tri = np.flatnonzero(small)
-    for oy in range(SMALL):
-        for ox in range(SMALL):
-            py = by0[tri] + oy
-            t = tri[(nx[tri] > ox) & (ny[tri] > oy) & (py >= 0) & (py < h)]
-            _candidates(t, bx0[t] + ox, by0[t] + oy, U, V, Z, denom, w, buf, base)
-    # The rest (magnified ahead, flattened near the poles): a shape of box at a time; the
-    # limit is on the box's area, not its width, since triangles are wide by the poles.
-    big = np.flatnonzero(live & ~small)
-    kx = 2 ** np.ceil(np.log2(nx[big])).astype(np.int64)
-    ky = 2 ** np.ceil(np.log2(ny[big])).astype(np.int64)
-    fits = (kx * ky <= MAX_AREA) & (nx[big] <= w // 2)
-    big, kx, ky = big[fits], kx[fits], ky[fits]
-    shape_id = kx * (MAX_AREA + 1) + ky
-    for sid in np.unique(shape_id):
-        idx = big[shape_id == sid]
-        bw, bh = int(sid // (MAX_AREA + 1)), int(sid % (MAX_AREA + 1))
-        gy, gx = np.divmod(np.arange(bw * bh, dtype=np.float32), bw)
-        px = bx0[idx, None] + gx[None, :]
-        py = by0[idx, None] + gy[None, :]
-        m = (gx[None, :] < nx[idx, None]) & (gy[None, :] < ny[idx, None]) & (py >= 0) & (py < h)
-        t = np.broadcast_to(idx[:, None], m.shape)[m]
-        _candidates(t, px[m], py[m], U, V, Z, denom, w, buf, base)
-
-
-def _candidates(t, px, py, U, V, Z, denom, w, buf: _ZBuffer, base: int):
-    """Output pixels (px, py) that may lie in triangles t: test, interpolate, z-buffer."""
-    u0, u1, u2 = (c[t] for c in U)
-    v0, v1, v2 = (c[t] for c in V)
-    d = denom[t]
-    l0 = ((v1 - v2) * (px - u2) + (u2 - u1) * (py - v2)) / d
-    l1 = ((v2 - v0) * (px - u2) + (u0 - u2) * (py - v2)) / d
-    inside = (l0 >= -1e-6) & (l1 >= -1e-6) & (l0 + l1 <= 1 + 1e-6)
-    t, l0, l1 = t[inside], l0[inside], l1[inside]
-    # int32: the largest panorama (16384×8192) has 2^27 pixels.
-    pix = py[inside].astype(np.int32) * np.int32(w) + np.mod(px[inside], w).astype(np.int32)
-    z = l0 * Z[0][t] + l1 * Z[1][t] + (1 - l0 - l1) * Z[2][t]
-    np.minimum.at(buf.z, pix, z)
-    win = z <= buf.z[pix]
-    pix = pix[win]
-    buf.tri[pix], buf.l0[pix], buf.l1[pix] = t[win].astype(np.int32) + np.int32(base), \
-        l0[win], l1[win]
 
 
 def _compose(image, zbuf, src_x, src_y, stretch) -> DepthWarp:
