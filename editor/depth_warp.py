@@ -94,23 +94,33 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
     depth = check_depth(depth, image.shape)
     mesh = _Mesh.build(depth, yaw_deg, step)
     buf = _ZBuffer(h, w)
+    sky = mesh.sky_quads()
+    buf.fill_sky(mesh.vertices_of(sky))
+    drawn = mesh.keep & ~sky
     # In bands of quad rows: every numpy call stays short (the GIL is released often, so
     # the editor's event loop never waits long on a worker) and its arrays stay in cache.
+    others = []
     for r0 in range(0, h - 1, BAND_ROWS):
-        r1 = min(r0 + BAND_ROWS, h - 1)
-        boxes = _Boxes.of(mesh, r0, r1)
-        # The others first: where the triangles round a pixel centre tie (a surface that
-        # does not move), the last one drawn wins, and so it is the same one at the seam.
-        _draw_triangles(mesh, r0 * w + np.flatnonzero(boxes.others), buf)
-        _draw_small_quads(mesh, r0, boxes, buf)
-    zbuf = buf.z.astype(np.float64).reshape(h, w)
-    return _compose(image, zbuf, buf.src_x.reshape(h, w), buf.src_y.reshape(h, w),
-                    buf.stretch.reshape(h, w))
+        q0, q1 = r0 * mesh.stride, min(r0 + BAND_ROWS, h - 1) * mesh.stride
+        quads = _Quads.band(mesh, q0, q1)
+        may_cover = drawn[q0:q1] & quads.may_cover()
+        small = may_cover & quads.fits(2, 2)
+        _draw_quads(quads.subset(quads.by_box(np.flatnonzero(small))), buf)
+        buf.settle()
+        others.append(q0 + np.flatnonzero(may_cover & ~small))
+    # The few others all together (a band has few): drawn after the bands, but behind the
+    # small quads where depths tie (a still surface), as if drawn before them.
+    _draw_others(mesh, np.concatenate(others), buf)
+    buf.settle()
+    return _compose(image, buf.depth().reshape(h, w), buf.src_x.reshape(h, w),
+                    buf.src_y.reshape(h, w), buf.stretch.reshape(h, w))
 
 
-BAND_ROWS = 32   # quad rows drawn at a time
-EPS = 1e-6       # barycentric slack: a pixel centre on a shared edge is inside both sides
+BAND_ROWS = 32     # quad rows drawn at a time
+CHUNK = 2 ** 18    # quads (or pixels of triangle boxes) drawn at a time outside the bands
+EPS = 1e-6         # barycentric slack: a pixel centre on a shared edge is inside both sides
 HALVES = ((0, 1, 2), (1, 3, 2))   # a quad's triangles a-b-c and b-d-c, by corner
+BIG = (32, 4)      # a quad with a box over this many columns × rows is drawn per triangle
 
 
 def _keep_quads(depth: np.ndarray, step: float) -> np.ndarray:
@@ -125,52 +135,190 @@ def _keep_quads(depth: np.ndarray, step: float) -> np.ndarray:
 @dataclass(frozen=True)
 class _Mesh:
     """Every source pixel centre at the new viewpoint: output coordinates u, v and z-buffer
-    key z (float32, h × (w+1): the first column repeated at the right, so the right corners
-    of quad column x are column x+1 even at the seam); which quads are kept, and the cosine
-    of each quad row's pitch (at row y + ½)."""
+    key z (float32), row-major and flat with the first column repeated at the right, so the
+    right corners of quad column x are column x+1 even at the seam, and one more element,
+    so the last row's corners d stay in range. A quad is numbered by its corner a; `keep`
+    (False in the repeated column) tells the uncut ones. cos_row is the cosine of each quad
+    row's pitch (at row y + ½)."""
     u: np.ndarray
     v: np.ndarray
     z: np.ndarray
-    keep: np.ndarray      # (h-1) × w
-    cos_row: np.ndarray   # h-1
+    keep: np.ndarray
+    cos_row: np.ndarray
+    h: int
+    w: int
 
     @staticmethod
     def build(depth: np.ndarray, yaw_deg: float, step: float) -> _Mesh:
-        h = depth.shape[0]
+        h, w = depth.shape
         u, v, key = _project(depth, yaw_deg, step)
         u, v = u.astype(np.float32), v.astype(np.float32)
-        u, v, key = (np.concatenate([a, a[:, :1]], axis=1) for a in (u, v, key))
+        u, v, z = (np.append(np.concatenate([a, a[:, :1]], axis=1), a[-1, :1])
+                   for a in (u, v, key))
+        keep = np.zeros((h - 1, w + 1), bool)
+        keep[:, :w] = _keep_quads(depth, step)
         cos_row = np.cos(np.radians(row_pitches(h)[:-1]) - math.radians(90.0 / h))
-        return _Mesh(u, v, key, _keep_quads(depth, step), cos_row.astype(np.float32))
+        return _Mesh(u, v, z, keep.ravel(), cos_row.astype(np.float32), h, w)
 
     @property
-    def width(self) -> int:
-        return self.keep.shape[1]
+    def stride(self) -> int:
+        return self.w + 1
 
-    def corners(self, grid: np.ndarray, r0: int, r1: int) -> tuple[np.ndarray, ...]:
-        """a = (y, x), b = (y, x+1), c = (y+1, x), d = (y+1, x+1) of quad rows r0..r1-1."""
-        return grid[r0:r1, :-1], grid[r0:r1, 1:], grid[r0 + 1:r1 + 1, :-1], \
-            grid[r0 + 1:r1 + 1, 1:]
+    def corner_offsets(self) -> tuple[int, int, int, int]:
+        """Where corners a = (y, x), b = (y, x+1), c = (y+1, x), d = (y+1, x+1) are from a."""
+        return 0, 1, self.stride, self.stride + 1
+
+    def sky_quads(self) -> np.ndarray:
+        """Kept quads whose four corners are at infinity: they do not move, so each covers
+        exactly its four corners' pixels, with the sky key."""
+        n = len(self.keep)
+        sky = self.keep.copy()
+        for k in self.corner_offsets():
+            sky &= self.z[k:k + n] == SKY
+        return sky
+
+    def vertices_of(self, quads: np.ndarray) -> np.ndarray:
+        """The pixels (h × w) that are a corner of one of `quads` (a mask)."""
+        s, n = self.stride, len(quads)
+        corner = np.zeros(self.h * s + 1, bool)
+        for k in self.corner_offsets():
+            corner[k:k + n] |= quads
+        grid = corner[:self.h * s].reshape(self.h, s)
+        grid[:, 0] |= grid[:, self.w]  # the repeated column is column 0
+        return grid[:, :self.w]
+
+
+@dataclass(frozen=True)
+class _Quads:
+    """Some quads of the mesh: their numbers, their corners a, b, c, d (u, v, z: four arrays
+    each), their row's cosine, and their box of output pixels: columns bx..bx+nx, rows
+    by..by+ny (empty if nx or ny < 0; `pix` is the pixel at bx, by). Across the seam
+    (`seam`) the box is wrong: those quads are unwrapped per triangle."""
+    number: np.ndarray
+    u: tuple[np.ndarray, ...]
+    v: tuple[np.ndarray, ...]
+    z: tuple[np.ndarray, ...]
+    cos: np.ndarray
+    bx: np.ndarray
+    by: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+    seam: np.ndarray
+    pix: np.ndarray
+    w: int
+    h: int
+    stride: int
+
+    @staticmethod
+    def band(mesh: _Mesh, q0: int, q1: int) -> _Quads:
+        """Quads q0..q1-1 (whole rows), as slices of the mesh."""
+        u, v, z = ([g[q0 + k:q1 + k] for k in mesh.corner_offsets()]
+                   for g in (mesh.u, mesh.v, mesh.z))
+        cos = np.repeat(mesh.cos_row[q0 // mesh.stride:q1 // mesh.stride], mesh.stride)
+        return _Quads.of(mesh, np.arange(q0, q1, dtype=np.int32), u, v, z, cos)
+
+    @staticmethod
+    def numbered(mesh: _Mesh, number: np.ndarray) -> _Quads:
+        """The quads numbered `number`, gathered from the mesh."""
+        u, v, z = ([g[number + k] for k in mesh.corner_offsets()]
+                   for g in (mesh.u, mesh.v, mesh.z))
+        return _Quads.of(mesh, number, u, v, z, mesh.cos_row[number // mesh.stride])
+
+    @staticmethod
+    def of(mesh: _Mesh, number, u, v, z, cos) -> _Quads:
+        umin = np.minimum(np.minimum(u[0], u[1]), np.minimum(u[2], u[3]))
+        umax = np.maximum(np.maximum(u[0], u[1]), np.maximum(u[2], u[3]))
+        vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
+        vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
+        bx, by = np.ceil(umin), np.ceil(vmin)
+        nx, ny = np.floor(umax) - bx, np.floor(vmax) - by
+        # int32: the largest panorama (16384×8192) has 2^27 pixels.
+        pix = by.astype(np.int32) * np.int32(mesh.w) + bx.astype(np.int32)
+        return _Quads(number, tuple(u), tuple(v), tuple(z), cos, bx, by, nx, ny,
+                      umax - umin > mesh.w / 2, pix, mesh.w, mesh.h, mesh.stride)
+
+    def fits(self, kx: int, ky: int) -> np.ndarray:
+        """Quads whose box is at most kx × ky pixels, and not across the seam."""
+        return (self.nx < kx) & (self.ny < ky) & ~self.seam
+
+    def may_cover(self) -> np.ndarray:
+        """Quads whose box is not empty (or is not known: across the seam)."""
+        return ((self.nx >= 0) & (self.ny >= 0)) | self.seam
+
+    def by_box(self, i: np.ndarray) -> np.ndarray:
+        """The quads `i` in order of box rows, then columns, most first (so that those
+        with a given box pixel are a range)."""
+        return i[np.lexsort((-self.nx[i], self.ny[i]))]
+
+    def subset(self, i: np.ndarray) -> _Quads:
+        """The quads `i` of these."""
+        def corners(c):
+            return tuple(a[i] for a in c)
+        return _Quads(self.number[i], corners(self.u), corners(self.v), corners(self.z),
+                      self.cos[i], self.bx[i], self.by[i], self.nx[i], self.ny[i],
+                      self.seam[i], self.pix[i], self.w, self.h, self.stride)
 
 
 class _ZBuffer:
-    """The nearest surface so far at each output pixel: its key, the source position it
-    shows and its stretch."""
+    """The nearest surface so far at each output pixel, as one int64 key: its depth's float32
+    bits (which order as the depths do) above a serial number that counts down as
+    candidates are drawn, so one np.minimum.at is the whole z-test and of equal depths the
+    one drawn last wins (candidates drawn `behind` count down in a range of their own, above
+    the others'; the sky's is 0, below all: where a surface ties with it, it is the sky
+    too). What a pixel shows (source position, stretch) is written at settle(), for the
+    candidates still nearest then."""
+
+    EMPTY = np.iinfo(np.int64).max
+    SKY_SERIAL, FRONT, BEHIND = 0, 2 ** 31 - 1, 2 ** 32 - 1  # where serials start
 
     def __init__(self, h: int, w: int):
-        self.z = np.full(h * w, np.inf, np.float32)
+        self.h, self.w = h, w
+        self.key = np.full(h * w, self.EMPTY, np.int64)
         self.src_x = np.zeros(h * w, np.float32)
         self.src_y = np.zeros(h * w, np.float32)
         self.stretch = np.ones(h * w, np.float32)
+        self.serial = {False: self.FRONT, True: self.BEHIND}
+        self.pending: list[tuple[np.ndarray, ...]] = []
 
-    def nearest(self, pix: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Take the nearer of each candidate (pixel `pix`, key `z`) and what is there; True
-        where a candidate is now the nearest (its attributes are then to be written)."""
-        np.minimum.at(self.z, pix, z)  # fast since numpy 1.25
-        return z <= self.z[pix]
+    @staticmethod
+    def pack(z: np.ndarray, serial) -> np.ndarray:
+        bits = np.asarray(z, np.float32).view(np.int32)
+        bits = bits ^ ((bits >> 31) & np.int32(0x7FFFFFFF))  # negative depths order too
+        return (bits.astype(np.int64) << 32) | serial
 
-    def write(self, pix, src_x, src_y, stretch) -> None:
-        self.src_x[pix], self.src_y[pix], self.stretch[pix] = src_x, src_y, stretch
+    def fill_sky(self, pixels: np.ndarray) -> None:
+        """The sky at `pixels` (an h × w mask): it stays where it was, not stretched."""
+        self.key[pixels.ravel()] = self.pack(np.float32(SKY), self.SKY_SERIAL)
+        np.copyto(self.src_x.reshape(self.h, self.w), np.arange(self.w, dtype=np.float32),
+                  where=pixels)
+        np.copyto(self.src_y.reshape(self.h, self.w),
+                  np.arange(self.h, dtype=np.float32)[:, None], where=pixels)
+
+    def offer(self, pix, z, src_x, src_y, stretch, behind: bool = False) -> None:
+        """Z-test candidates (output pixel, depth) now; what the winners show (source
+        position, stretch) is written at settle()."""
+        n, start = len(pix), self.serial[behind]
+        if n > start - (self.FRONT if behind else self.SKY_SERIAL):  # run out: from now
+            start = self.BEHIND if behind else self.FRONT            # on ties go to the older
+        key = self.pack(z, start - np.arange(n, dtype=np.int64))
+        self.serial[behind] = start - n
+        np.minimum.at(self.key, pix, key)  # fast since numpy 1.25
+        self.pending.append((pix, key, src_x, src_y, stretch))
+
+    def settle(self) -> None:
+        for pix, key, *shown in self.pending:
+            win = self.key[pix] == key
+            at = pix[win]
+            for dst, src in zip((self.src_x, self.src_y, self.stretch), shown):
+                dst[at] = src[win]
+        self.pending.clear()
+
+    def depth(self) -> np.ndarray:
+        """The keys as distances (float64; inf where nothing was drawn)."""
+        bits = (self.key >> 32).astype(np.int32)
+        bits = bits ^ ((bits >> 31) & np.int32(0x7FFFFFFF))
+        return np.where(self.key == self.EMPTY, np.inf, bits.view(np.float32)).astype(
+            np.float64)
 
 
 def _weights(u, v, px, py):
@@ -191,8 +339,11 @@ def _weights(u, v, px, py):
 
 
 def _inside(l0, l1):
-    with np.errstate(invalid="ignore"):
-        return (l0 >= -EPS) & (l1 >= -EPS) & (l0 + l1 <= 1 + EPS)
+    return (l0 >= -EPS) & (l1 >= -EPS) & (l0 + l1 <= 1 + EPS)
+
+
+def _interpolate(l0, l1, z):
+    return l0 * z[0] + l1 * z[1] + (1 - l0 - l1) * z[2]
 
 
 def _stretch(v, area2, cos_row, h: int):
@@ -203,6 +354,43 @@ def _stretch(v, area2, cos_row, h: int):
     return (0.5 * cos_row) / np.maximum(0.5 * np.abs(area2) * np.cos(pitch_out), 1e-12)
 
 
+def _draw_quads(quads: _Quads, buf: _ZBuffer, behind: bool = False) -> None:
+    """Z-buffer `quads`, in order by_box(): both triangles against every pixel of the box, a
+    pixel of the box at a time over all quads that have it. No per-pixel gathers: a pixel's
+    weights are the box corner's plus a step per column and row."""
+    qy, qx = (c.astype(np.float32) for c in np.divmod(quads.number, quads.stride))
+    # Quads with box rows 0..ny are quads[starts[ny]:starts[ny + 1]].
+    if not len(qx):
+        return
+    starts = np.searchsorted(quads.ny, np.arange(-0.5, quads.ny[-1] + 1))
+    hits = []
+    for half, corners in enumerate(HALVES):
+        tu, tv, tz = ([g[k] for k in corners] for g in (quads.u, quads.v, quads.z))
+        l0, l1, (dx0, dy0, dx1, dy1), area2 = _weights(tu, tv, quads.bx, quads.by)
+        stretch = _stretch(tv, area2, quads.cos, quads.h)
+        live = np.abs(area2) > 1e-9
+        for rows, (g0, g1) in enumerate(zip(starts[:-1], starts[1:]), 1):
+            if g0 == g1:
+                continue
+            # Quads with box columns 0..ox or more: g0..ends[ox].
+            ends = g0 + np.searchsorted(-quads.nx[g0:g1], -np.arange(quads.nx[g0] + 1),
+                                        side="right")
+            for oy in range(rows):
+                for ox, end in enumerate(ends):
+                    at = slice(g0, end)
+                    with np.errstate(invalid="ignore"):   # degenerate triangles: not live
+                        w0 = l0[at] + (oy * dy0[at] + ox * dx0[at])
+                        w1 = l1[at] + (oy * dy1[at] + ox * dx1[at])
+                        i = np.flatnonzero(live[at] & _inside(w0, w1))
+                    w0, w1, i = w0[i], w1[i], i + g0
+                    dx, dy = _source_offset(half, w0, w1)
+                    hits.append((quads.pix[i] + np.int32(oy * quads.w + ox),
+                                 _interpolate(w0, w1, [c[i] for c in tz]), qx[i] + dx,
+                                 qy[i] + dy, stretch[i]))
+    pix, z, src_x, src_y, stretch = (np.concatenate(a) for a in zip(*hits))
+    buf.offer(pix, z, src_x, src_y, stretch, behind)
+
+
 def _source_offset(half: int, l0, l1):
     """Where in its quad, from corner a, a point of weights l0, l1 lies: triangle a-b-c has
     b one column right and c one row down; b-d-c has b and d right, d and c down."""
@@ -211,110 +399,62 @@ def _source_offset(half: int, l0, l1):
     return l0 + l1, 1 - l0
 
 
-@dataclass(frozen=True)
-class _Boxes:
-    """The output pixel boxes of the quads of rows r0..r1-1: columns bx..bx+nx, rows
-    by..by+ny (empty if nx or ny < 0), and which quads are small (kept, a box of at most
-    2×2 pixels, as nearly all are: a quad spans about one pixel) or others (kept, may
-    cover a pixel, and bigger or across the seam)."""
-    bx: np.ndarray
-    by: np.ndarray
-    nx: np.ndarray
-    ny: np.ndarray
-    small: np.ndarray
-    others: np.ndarray
-
-    @staticmethod
-    def of(mesh: _Mesh, r0: int, r1: int) -> _Boxes:
-        u, v = mesh.corners(mesh.u, r0, r1), mesh.corners(mesh.v, r0, r1)
-        umin = np.minimum(np.minimum(u[0], u[1]), np.minimum(u[2], u[3]))
-        umax = np.maximum(np.maximum(u[0], u[1]), np.maximum(u[2], u[3]))
-        vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
-        vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
-        bx, by = np.ceil(umin), np.ceil(vmin)
-        nx, ny = np.floor(umax) - bx, np.floor(vmax) - by
-        seam = umax - umin > mesh.width / 2  # then the box is wrong: unwrap per triangle
-        keep = mesh.keep[r0:r1]
-        nonempty = (nx >= 0) & (ny >= 0)
-        small = keep & ~seam & nonempty & (nx <= 1) & (ny <= 1)
-        return _Boxes(bx, by, nx, ny, small, keep & ~small & (seam | nonempty))
+def _draw_others(mesh: _Mesh, number: np.ndarray, buf: _ZBuffer) -> None:
+    """Z-buffer the quads numbered `number`, not small: magnified ahead, flattened near the
+    poles, or across the seam. Those with a box up to BIG as quads, CHUNK at a time; the
+    rest per triangle."""
+    quads = _Quads.numbered(mesh, number)
+    fits = np.flatnonzero(quads.fits(*BIG))
+    for start in range(0, len(fits), CHUNK):
+        some = quads.by_box(fits[start:start + CHUNK])
+        _draw_quads(quads.subset(some), buf, behind=True)
+    _draw_triangles(mesh, number[~quads.fits(*BIG)], buf)
 
 
-def _draw_small_quads(mesh: _Mesh, r0: int, boxes: _Boxes, buf: _ZBuffer) -> None:
-    """Z-buffer the small quads of the band from row r0: both triangles against the box's
-    four pixels, on whole-band arrays (no per-quad gathers; each pixel's weights are the
-    box corner's plus a step)."""
-    w, h = mesh.width, mesh.keep.shape[0] + 1
-    r1 = r0 + boxes.bx.shape[0]
-    u, v, z = (mesh.corners(g, r0, r1) for g in (mesh.u, mesh.v, mesh.z))
-    bx, by, nx, ny = boxes.bx, boxes.by, boxes.nx, boxes.ny
-    in_box = {(ox, oy): boxes.small & (nx >= ox) & (ny >= oy) for oy in (0, 1) for ox in (0, 1)}
-    cos_row = mesh.cos_row[r0:r1, None]
+def _draw_triangles(mesh: _Mesh, number: np.ndarray, buf: _ZBuffer) -> None:
+    """Z-buffer the triangles of the quads numbered `number`, each over its own box, pixel
+    by pixel, about CHUNK pixels at a time. A triangle whose box, rounded up to powers of
+    two, holds more than MAX_AREA pixels is a tear: cut (the limit is on the area, not the
+    width, since triangles are wide by the poles)."""
+    s, w, h = mesh.stride, mesh.w, mesh.h
+    cos = mesh.cos_row[number // s]
+    qy, qx = (c.astype(np.float32) for c in np.divmod(number, s))
     for half, corners in enumerate(HALVES):
-        tu, tv, tz = ([g[k] for k in corners] for g in (u, v, z))
-        l0, l1, (dx0, dy0, dx1, dy1), area2 = _weights(tu, tv, bx, by)
-        live = np.abs(area2) > 1e-9
-        stretch = np.broadcast_to(_stretch(tv, area2, cos_row, h), area2.shape)
-        for (ox, oy), box in in_box.items():
-            w0, w1 = l0 + (ox * dx0 + oy * dy0), l1 + (ox * dx1 + oy * dy1)
-            i = np.flatnonzero(box & live & _inside(w0, w1))
-            w0, w1 = w0.ravel()[i], w1.ravel()[i]
-            key = w0 * tz[0].ravel()[i] + w1 * tz[1].ravel()[i] + (1 - w0 - w1) * \
-                tz[2].ravel()[i]
-            # int32: the largest panorama (16384×8192) has 2^27 pixels.
-            pix = (by.ravel()[i].astype(np.int32) + np.int32(oy)) * np.int32(w) + \
-                (bx.ravel()[i].astype(np.int32) + np.int32(ox))
-            win = buf.nearest(pix, key)
-            i, w0, w1 = i[win], w0[win], w1[win]
-            qy, qx = np.divmod(i.astype(np.int32), np.int32(w))
-            dx, dy = _source_offset(half, w0, w1)
-            buf.write(pix[win], qx + dx, (r0 + qy) + dy, stretch.ravel()[i])
-
-
-def _draw_triangles(mesh: _Mesh, quads: np.ndarray, buf: _ZBuffer) -> None:
-    """Z-buffer the triangles of the kept quads numbered `quads` (flat, y·w + x) that
-    are not small: magnified ahead, flattened near the poles, or across the seam.
-    A shape of box at a time; the limit is on the box's area, not its width, since
-    triangles are wide by the poles."""
-    if not len(quads):
-        return
-    w, h = mesh.width, mesh.keep.shape[0] + 1
-    qy, qx = np.divmod(quads.astype(np.int32), np.int32(w))
-    at = [(qy, qx), (qy, qx + 1), (qy + 1, qx), (qy + 1, qx + 1)]
-    for half, corners in enumerate(HALVES):
-        tu, tv, tz = ([g[at[k]] for k in corners] for g in (mesh.u, mesh.v, mesh.z))
+        tu, tv, tz = ([g[number + mesh.corner_offsets()[k]] for k in corners]
+                      for g in (mesh.u, mesh.v, mesh.z))
         # Unwrap across the seam: every corner on the first one's side.
         tu[1:] = [t + np.float32(w) * np.round((tu[0] - t) / np.float32(w)) for t in tu[1:]]
         bx = np.ceil(np.minimum(np.minimum(tu[0], tu[1]), tu[2]))
         by = np.ceil(np.minimum(np.minimum(tv[0], tv[1]), tv[2]))
-        nx = np.floor(np.maximum(np.maximum(tu[0], tu[1]), tu[2])) - bx + 1
-        ny = np.floor(np.maximum(np.maximum(tv[0], tv[1]), tv[2])) - by + 1
+        nx = (np.floor(np.maximum(np.maximum(tu[0], tu[1]), tu[2])) - bx + 1).astype(np.int64)
+        ny = (np.floor(np.maximum(np.maximum(tv[0], tv[1]), tv[2])) - by + 1).astype(np.int64)
         area2 = (tv[1] - tv[2]) * (tu[0] - tu[2]) - (tu[2] - tu[1]) * (tv[2] - tv[0])
-        stretch = _stretch(tv, area2, mesh.cos_row[qy], h)
-        ok = np.flatnonzero((nx > 0) & (ny > 0) & (np.abs(area2) > 1e-9))
-        kx = 2 ** np.ceil(np.log2(nx[ok])).astype(np.int64)
-        ky = 2 ** np.ceil(np.log2(ny[ok])).astype(np.int64)
-        fits = (kx * ky <= MAX_AREA) & (nx[ok] <= w // 2)  # else a tear: cut
-        ok, shape_id = ok[fits], kx[fits] * (MAX_AREA + 1) + ky[fits]
-        for sid in np.unique(shape_id):
-            t = ok[shape_id == sid]
-            bw, bh = int(sid // (MAX_AREA + 1)), int(sid % (MAX_AREA + 1))
-            gy, gx = np.divmod(np.arange(bw * bh, dtype=np.float32), bw)
-            px = bx[t, None] + gx[None, :]
-            py = by[t, None] + gy[None, :]
-            m = (gx[None, :] < nx[t, None]) & (gy[None, :] < ny[t, None]) & (py >= 0) & \
-                (py < h)
-            t = np.broadcast_to(t[:, None], m.shape)[m]
-            l0, l1, _, _ = _weights([c[t] for c in tu], [c[t] for c in tv], px[m], py[m])
-            inside = _inside(l0, l1)
-            t, l0, l1 = t[inside], l0[inside], l1[inside]
-            pix = py[m][inside].astype(np.int32) * np.int32(w) + \
-                np.mod(px[m][inside], w).astype(np.int32)
-            key = l0 * tz[0][t] + l1 * tz[1][t] + (1 - l0 - l1) * tz[2][t]
-            win = buf.nearest(pix, key)
-            t, l0, l1 = t[win], l0[win], l1[win]
+        t = np.flatnonzero((nx > 0) & (ny > 0) & (np.abs(area2) > 1e-9))
+        t = t[(_pow2(nx[t]) * _pow2(ny[t]) <= MAX_AREA) & (nx[t] <= w // 2)]
+        stretch = _stretch(tv, area2, cos, h)
+        count = nx[t] * ny[t]
+        ends = np.cumsum(count)
+        cuts = np.searchsorted(ends, np.arange(CHUNK, ends[-1] if len(t) else 0, CHUNK))
+        for some in np.split(t, cuts):
+            # Every (triangle, pixel of its box), row by row.
+            count = nx[some] * ny[some]
+            tri = np.repeat(some, count)
+            k = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
+            oy, ox = np.divmod(k, nx[tri])
+            px, py = bx[tri] + ox.astype(np.float32), by[tri] + oy.astype(np.float32)
+            l0, l1, _, _ = _weights([c[tri] for c in tu], [c[tri] for c in tv], px, py)
+            inside = np.flatnonzero(_inside(l0, l1) & (py >= 0) & (py < h))
+            tri, l0, l1 = tri[inside], l0[inside], l1[inside]
+            pix = py[inside].astype(np.int32) * np.int32(w) + \
+                np.mod(px[inside], w).astype(np.int32)
             dx, dy = _source_offset(half, l0, l1)
-            buf.write(pix[win], qx[t] + dx, qy[t] + dy, stretch[t])
+            buf.offer(pix, _interpolate(l0, l1, [c[tri] for c in tz]), qx[tri] + dx,
+                      qy[tri] + dy, stretch[tri], behind=True)
+
+
+def _pow2(n: np.ndarray) -> np.ndarray:
+    """The powers of two at or above n (n ≥ 1)."""
+    return 2 ** np.ceil(np.log2(n)).astype(np.int64)
 
 
 SKY = 1e30   # the z-buffer key of points at infinity: behind every surface
