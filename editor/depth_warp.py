@@ -68,19 +68,23 @@ def cut_edges(logd: np.ndarray, axis: int, far: float = np.inf) -> np.ndarray:
     finite = np.isfinite(logd)
     fa, fb = (finite[:-1], finite[1:]) if axis == 0 else (finite[:, :-1], finite[:, 1:])
     la, lb = (logd[:-1], logd[1:]) if axis == 0 else (logd[:, :-1], logd[:, 1:])
-    near = np.where(fa, la, lb) < math.log(far)
     with np.errstate(invalid="ignore"):
         g = np.abs(np.diff(logd, axis=axis))
     g = np.where(fa & fb, g, 0.0)
-    pad = [(0, 0), (0, 0)]
-    pad[axis] = (2, 2)
-    gp = np.pad(g, pad, mode="edge")
+    # Both tests only where they can pass (few edges), so the median is not taken for all.
+    cut = fa != fb
+    at = np.nonzero(cut)
+    cut[at] = np.where(fa[at], la[at], lb[at]) < math.log(far)
+    at = np.nonzero(g > JUMP)
     n = g.shape[axis]
-    a, b, c, e = (gp[k:k + n] if axis == 0 else gp[:, k:k + n] for k in (0, 1, 3, 4))
+    # The steps beside, two either way (the edge's own at the ends, as padding would).
+    a, b, c, e = (g[tuple(np.clip(i + k, 0, n - 1) if dim == axis else i
+                          for dim, i in enumerate(at))] for k in (-2, -1, 1, 2))
     # The median of four, the mean of the middle two: (sum - largest - smallest) / 2.
     median = 0.5 * (a + b + c + e - np.maximum(np.maximum(a, b), np.maximum(c, e))
                     - np.minimum(np.minimum(a, b), np.minimum(c, e)))
-    return ((fa != fb) & near) | ((g > JUMP) & (g > JUMP_RATIO * median))
+    cut[at] |= g[at] > JUMP_RATIO * median
+    return cut
 
 
 def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
