@@ -252,7 +252,8 @@ class _Quads:
     def by_box(self, i: np.ndarray) -> np.ndarray:
         """The quads `i` in order of box rows, then columns, most first (so that those
         with a given box pixel are a range)."""
-        return i[np.lexsort((-self.nx[i], self.ny[i]))]
+        rank = (self.ny[i] * (BIG[0] + 1) - self.nx[i]).astype(np.int16)
+        return i[np.argsort(rank, kind="stable")]  # small integers: a radix sort
 
     def subset(self, i: np.ndarray) -> _Quads:
         """The quads `i` of these."""
@@ -371,8 +372,8 @@ def _draw_quads(quads: _Quads, buf: _ZBuffer, behind: bool = False) -> None:
     for half, corners in enumerate(HALVES):
         tu, tv, tz = ([g[k] for k in corners] for g in (quads.u, quads.v, quads.z))
         l0, l1, (dx0, dy0, dx1, dy1), area2 = _weights(tu, tv, quads.bx, quads.by)
+        l0[np.abs(area2) <= 1e-9] = np.nan  # degenerate: inside nowhere
         stretch = _stretch(tv, area2, quads.cos, quads.h)
-        live = np.abs(area2) > 1e-9
         for rows, (g0, g1) in enumerate(zip(starts[:-1], starts[1:]), 1):
             if g0 == g1:
                 continue
@@ -380,12 +381,16 @@ def _draw_quads(quads: _Quads, buf: _ZBuffer, behind: bool = False) -> None:
             ends = g0 + np.searchsorted(-quads.nx[g0:g1], -np.arange(quads.nx[g0] + 1),
                                         side="right")
             for oy in range(rows):
+                group = slice(g0, g1)
+                row0, row1 = (l0[group] + oy * dy0[group], l1[group] + oy * dy1[group]) \
+                    if oy else (l0[group], l1[group])
                 for ox, end in enumerate(ends):
                     at = slice(g0, end)
-                    with np.errstate(invalid="ignore"):   # degenerate triangles: not live
-                        w0 = l0[at] + (oy * dy0[at] + ox * dx0[at])
-                        w1 = l1[at] + (oy * dy1[at] + ox * dx1[at])
-                        i = np.flatnonzero(live[at] & _inside(w0, w1))
+                    w0, w1 = row0[:end - g0], row1[:end - g0]
+                    if ox:
+                        w0, w1 = w0 + ox * dx0[at], w1 + ox * dx1[at]
+                    with np.errstate(invalid="ignore"):
+                        i = np.flatnonzero(_inside(w0, w1))
                     w0, w1, i = w0[i], w1[i], i + g0
                     dx, dy = _source_offset(half, w0, w1)
                     hits.append((quads.pix[i] + np.int32(oy * quads.w + ox),
