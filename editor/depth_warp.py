@@ -475,21 +475,34 @@ def _project(depth: np.ndarray, yaw_deg: float, step: float):
     h, w = depth.shape
     # float64: in float32 a pixel centre can round across a triangle's edge, and then a
     # no-move warp would leave pinholes.
-    yaw = np.radians(column_yaws(w))[None, :]
+    yaw = np.radians(column_yaws(w))
     pitch = np.radians(row_pitches(h))[:, None]
+    a = math.radians(yaw_deg)
+    towards = (step * math.cos(a), step * math.sin(a))
+    u, v = np.empty((h, w)), np.empty((h, w))
+    key = np.empty((h, w), np.float32)
+    # In bands: the temporaries stay in cache (and are not mapped afresh each time).
+    for r0 in range(0, h, BAND_ROWS):
+        rows = slice(r0, r0 + BAND_ROWS)
+        u[rows], v[rows], key[rows] = _project_rows(depth[rows], pitch[rows], yaw, towards, h, w)
+    return u, v, key
+
+
+def _project_rows(depth, pitch, yaw, towards, h: int, w: int):
     far = ~np.isfinite(depth)
     d = np.where(far, 1.0, depth).astype(np.float64)
-    a = math.radians(yaw_deg)
-    cx, cy = np.where(far, 0.0, step * math.cos(a)), np.where(far, 0.0, step * math.sin(a))
+    cx, cy = np.where(far, 0.0, towards[0]), np.where(far, 0.0, towards[1])
     cp = np.cos(pitch)
     qx = d * cp * np.cos(yaw) - cx
     qy = d * cp * np.sin(yaw) - cy
     qz = d * np.sin(pitch)
-    horizontal = np.hypot(qx, qy)
+    # Square roots, not np.hypot: it has no vector loop (ten times slower), and these
+    # distances are far from overflowing.
+    r2 = qx * qx + qy * qy
+    horizontal = np.sqrt(r2)
     u = (np.arctan2(qy, qx) + math.pi) * (w / (2 * math.pi)) - 0.5
     v = (math.pi / 2 - np.arctan2(qz, horizontal)) * (h / math.pi) - 0.5
-    key = np.where(far, SKY, np.hypot(horizontal, qz)).astype(np.float32)
-    return u, v, key
+    return u, v, np.where(far, SKY, np.sqrt(r2 + qz * qz))
 
 
 def _compose(image, zbuf, src_x, src_y, stretch) -> DepthWarp:
