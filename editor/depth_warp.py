@@ -195,51 +195,44 @@ class _Mesh:
 @dataclass(frozen=True)
 class _Quads:
     """Some quads of the mesh: their numbers, their corners a, b, c, d (u, v, z: four arrays
-    each), their row's cosine, and their box of output pixels: columns bx..bx+nx, rows
-    by..by+ny (empty if nx or ny < 0; `pix` is the pixel at bx, by). Across the seam
-    (`seam`) the box is wrong: those quads are unwrapped per triangle."""
+    each) and their box of output pixels: columns bx..bx+nx, rows by..by+ny (empty if nx or
+    ny < 0). Across the seam (`seam`) the box is wrong: those quads are unwrapped per
+    triangle."""
+    mesh: _Mesh
     number: np.ndarray
     u: tuple[np.ndarray, ...]
     v: tuple[np.ndarray, ...]
     z: tuple[np.ndarray, ...]
-    cos: np.ndarray
     bx: np.ndarray
     by: np.ndarray
     nx: np.ndarray
     ny: np.ndarray
     seam: np.ndarray
-    pix: np.ndarray
-    w: int
-    h: int
-    stride: int
 
     @staticmethod
     def band(mesh: _Mesh, q0: int, q1: int) -> _Quads:
-        """Quads q0..q1-1 (whole rows), as slices of the mesh."""
+        """Quads q0..q1-1, as slices of the mesh."""
         u, v, z = ([g[q0 + k:q1 + k] for k in mesh.corner_offsets()]
                    for g in (mesh.u, mesh.v, mesh.z))
-        cos = np.repeat(mesh.cos_row[q0 // mesh.stride:q1 // mesh.stride], mesh.stride)
-        return _Quads.of(mesh, np.arange(q0, q1, dtype=np.int32), u, v, z, cos)
+        return _Quads.of(mesh, np.arange(q0, q1, dtype=np.int32), u, v, z)
 
     @staticmethod
     def numbered(mesh: _Mesh, number: np.ndarray) -> _Quads:
         """The quads numbered `number`, gathered from the mesh."""
         u, v, z = ([g[number + k] for k in mesh.corner_offsets()]
                    for g in (mesh.u, mesh.v, mesh.z))
-        return _Quads.of(mesh, number, u, v, z, mesh.cos_row[number // mesh.stride])
+        return _Quads.of(mesh, number, u, v, z)
 
     @staticmethod
-    def of(mesh: _Mesh, number, u, v, z, cos) -> _Quads:
+    def of(mesh: _Mesh, number, u, v, z) -> _Quads:
         umin = np.minimum(np.minimum(u[0], u[1]), np.minimum(u[2], u[3]))
         umax = np.maximum(np.maximum(u[0], u[1]), np.maximum(u[2], u[3]))
         vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
         vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
         bx, by = np.ceil(umin), np.ceil(vmin)
         nx, ny = np.floor(umax) - bx, np.floor(vmax) - by
-        # int32: the largest panorama (16384×8192) has 2^27 pixels.
-        pix = by.astype(np.int32) * np.int32(mesh.w) + bx.astype(np.int32)
-        return _Quads(number, tuple(u), tuple(v), tuple(z), cos, bx, by, nx, ny,
-                      umax - umin > mesh.w / 2, pix, mesh.w, mesh.h, mesh.stride)
+        return _Quads(mesh, number, tuple(u), tuple(v), tuple(z), bx, by, nx, ny,
+                      umax - umin > mesh.w / 2)
 
     def fits(self, kx: int, ky: int) -> np.ndarray:
         """Quads whose box is at most kx × ky pixels, and not across the seam."""
@@ -259,9 +252,9 @@ class _Quads:
         """The quads `i` of these."""
         def corners(c):
             return tuple(a[i] for a in c)
-        return _Quads(self.number[i], corners(self.u), corners(self.v), corners(self.z),
-                      self.cos[i], self.bx[i], self.by[i], self.nx[i], self.ny[i],
-                      self.seam[i], self.pix[i], self.w, self.h, self.stride)
+        return _Quads(self.mesh, self.number[i], corners(self.u), corners(self.v),
+                      corners(self.z), self.bx[i], self.by[i], self.nx[i], self.ny[i],
+                      self.seam[i])
 
 
 class _ZBuffer:
@@ -319,11 +312,10 @@ class _ZBuffer:
         self.pending.clear()
 
     def depth(self) -> np.ndarray:
-        """The keys as distances (float64; inf where nothing was drawn)."""
+        """The keys as distances (inf where nothing was drawn)."""
         bits = (self.key >> 32).astype(np.int32)
-        bits = bits ^ ((bits >> 31) & np.int32(0x7FFFFFFF))
-        return np.where(self.key == self.EMPTY, np.inf, bits.view(np.float32)).astype(
-            np.float64)
+        bits ^= (bits >> 31) & np.int32(0x7FFFFFFF)
+        return np.where(self.key == self.EMPTY, np.float32(np.inf), bits.view(np.float32))
 
 
 def _weights(u, v, px, py):
@@ -363,17 +355,21 @@ def _draw_quads(quads: _Quads, buf: _ZBuffer, behind: bool = False) -> None:
     """Z-buffer `quads`, in order by_box(): both triangles against every pixel of the box, a
     pixel of the box at a time over all quads that have it. No per-pixel gathers: a pixel's
     weights are the box corner's plus a step per column and row."""
-    qy, qx = (c.astype(np.float32) for c in np.divmod(quads.number, quads.stride))
-    # Quads with box rows 0..ny are quads[starts[ny]:starts[ny + 1]].
-    if not len(qx):
+    if not len(quads.number):
         return
+    mesh = quads.mesh
+    row, column = np.divmod(quads.number, mesh.stride)  # of corner a, in the source
+    qy, qx = row.astype(np.float32), column.astype(np.float32)
+    # int32: the largest panorama (16384×8192) has 2^27 pixels.
+    box_pix = quads.by.astype(np.int32) * np.int32(mesh.w) + quads.bx.astype(np.int32)
+    # Quads with box rows 0..ny are quads[starts[ny]:starts[ny + 1]].
     starts = np.searchsorted(quads.ny, np.arange(-0.5, quads.ny[-1] + 1))
     hits = []
     for half, corners in enumerate(HALVES):
         tu, tv, tz = ([g[k] for k in corners] for g in (quads.u, quads.v, quads.z))
         l0, l1, (dx0, dy0, dx1, dy1), area2 = _weights(tu, tv, quads.bx, quads.by)
         l0[np.abs(area2) <= 1e-9] = np.nan  # degenerate: inside nowhere
-        stretch = _stretch(tv, area2, quads.cos, quads.h)
+        stretch = _stretch(tv, area2, mesh.cos_row[row], mesh.h)
         for rows, (g0, g1) in enumerate(zip(starts[:-1], starts[1:]), 1):
             if g0 == g1:
                 continue
@@ -393,11 +389,11 @@ def _draw_quads(quads: _Quads, buf: _ZBuffer, behind: bool = False) -> None:
                         i = np.flatnonzero(_inside(w0, w1))
                     w0, w1, i = w0[i], w1[i], i + g0
                     dx, dy = _source_offset(half, w0, w1)
-                    hits.append((quads.pix[i] + np.int32(oy * quads.w + ox),
+                    hits.append((box_pix[i] + np.int32(oy * mesh.w + ox),
                                  _interpolate(w0, w1, [c[i] for c in tz]), qx[i] + dx,
                                  qy[i] + dy, stretch[i]))
-    pix, z, src_x, src_y, stretch = (np.concatenate(a) for a in zip(*hits))
-    buf.offer(pix, z, src_x, src_y, stretch, behind)
+    pix, z, src_x, src_y, shown_stretch = (np.concatenate(a) for a in zip(*hits))
+    buf.offer(pix, z, src_x, src_y, shown_stretch, behind)
 
 
 def _source_offset(half: int, l0, l1):
