@@ -124,7 +124,7 @@ BAND_ROWS = 32     # quad rows drawn at a time
 CHUNK = 2 ** 18    # quads (or pixels of triangle boxes) drawn at a time outside the bands
 EPS = 1e-6         # barycentric slack: a pixel centre on a shared edge is inside both sides
 HALVES = ((0, 1, 2), (1, 3, 2))   # a quad's triangles a-b-c and b-d-c, by corner
-BIG = (32, 4)      # a quad with a box over this many columns × rows is drawn per triangle
+BIG = (16, 4)      # a quad with a box over this many columns × rows is drawn per triangle
 
 
 def _keep_quads(depth: np.ndarray, step: float) -> np.ndarray:
