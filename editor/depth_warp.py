@@ -2,14 +2,14 @@
 its mesh (pure numpy/OpenCV, no Qt).
 
 Each source pixel centre is a 3-D point (its ray times its depth; `inf` stays a direction).
-Neighbouring pixels form triangles, wrapping across the seam. A quad whose corners jump in
-depth (a silhouette, not a slanted surface) is cut, so what it would have spanned stays a
-hole instead of being smeared over. The triangles are rasterized at the new viewpoint with
-a z-buffer (the nearer surface wins); each covered output pixel gets the source position
-it shows, and the image is sampled there with OpenCV's `remap`. Out come the warped image,
-its depth (distance from the new viewpoint; NaN in holes), the hole mask (pixels no source
-surface reaches) and the stretch map (source over output solid angle, as
-`warp.stretch_map`; 1 in holes).
+Neighbouring pixels form quads of two triangles, wrapping across the seam. A quad whose
+corners jump in depth (a silhouette, not a slanted surface) is cut, so what it would have
+spanned stays a hole instead of being smeared over. The triangles are rasterized at the new
+viewpoint with a z-buffer (the nearer surface wins); each covered output pixel gets the
+source position it shows, and the image is sampled there with OpenCV's `remap`. Out come
+the warped image, its depth (distance from the new viewpoint; NaN in holes), the hole mask
+(pixels no source surface reaches) and the stretch map (source over output solid angle, as
+`warp.stretch_map`; 1 in holes and in the sky, which does not move).
 
 A silhouette is told from a slanted surface by comparing each log-depth step between
 neighbours with the steps beside it: a floor seen at a grazing angle changes depth quickly
@@ -17,6 +17,20 @@ but smoothly, an object's edge jumps once (the idea of Matrix-3D's and HunyuanWo
 cuts, with a test that does not tear grazing floors). The caps round the poles, which the
 pixel grid cannot triangulate in equirectangular coordinates, are filled from the nearest
 covered row of their column.
+
+The rasterizer is whole-array numpy, so it works by quads, not triangles or pixels: a quad
+spans about one output pixel, and nearly every quad's box of output pixels is at most 2×2.
+Each box pixel is tested against both triangles at once for all the quads that have it,
+its barycentric weights the box corner's plus a step per column and row (no gathers per
+pixel). Quads at infinity do not move, so they cover exactly their own corners: those
+pixels are filled directly. Quads with bigger boxes (magnified ahead, flattened near the
+poles) go the same way after the bands, ordered by box size so that those with a given box
+pixel are a slice; the few huge ones, and those across the seam, per triangle. The z-test
+is one np.minimum.at on int64 keys, a depth's float32 bits above a serial number, so equal
+depths resolve in drawing order; what a pixel shows is written once a band, for the
+candidates still nearest. Everything goes in bands of rows or chunks of quads, so that no
+numpy call holds the GIL for long (the editor's event loop never waits on a worker) and the
+temporaries stay in cache.
 """
 
 from __future__ import annotations
@@ -112,8 +126,9 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
         _draw_quads(quads.subset(quads.by_box(np.flatnonzero(small))), buf)
         buf.settle()
         others.append(q0 + np.flatnonzero(may_cover & ~small))
-    # The few others all together (a band has few): drawn after the bands, but behind the
-    # small quads where depths tie (a still surface), as if drawn before them.
+    # The bigger quads all together (a band has too few of each box size to be drawn well
+    # alone): after the bands, but behind the small quads where depths tie (a surface that
+    # does not move), as if drawn before them.
     _draw_others(mesh, np.concatenate(others), buf)
     buf.settle()
     return _compose(image, buf.depth().reshape(h, w), buf.src_x.reshape(h, w),
@@ -376,16 +391,17 @@ def _draw_quads(quads: _Quads, buf: _ZBuffer, behind: bool = False) -> None:
             # Quads with box columns 0..ox or more: g0..ends[ox].
             ends = g0 + np.searchsorted(-quads.nx[g0:g1], -np.arange(quads.nx[g0] + 1),
                                         side="right")
+            group = slice(g0, g1)
             for oy in range(rows):
-                group = slice(g0, g1)
-                row0, row1 = (l0[group] + oy * dy0[group], l1[group] + oy * dy1[group]) \
-                    if oy else (l0[group], l1[group])
+                with np.errstate(invalid="ignore"):
+                    row0, row1 = (l0[group] + oy * dy0[group], l1[group] + oy * dy1[group]) \
+                        if oy else (l0[group], l1[group])
                 for ox, end in enumerate(ends):
                     at = slice(g0, end)
                     w0, w1 = row0[:end - g0], row1[:end - g0]
-                    if ox:
-                        w0, w1 = w0 + ox * dx0[at], w1 + ox * dx1[at]
-                    with np.errstate(invalid="ignore"):
+                    with np.errstate(invalid="ignore"):  # NaN: degenerate
+                        if ox:
+                            w0, w1 = w0 + ox * dx0[at], w1 + ox * dx1[at]
                         i = np.flatnonzero(_inside(w0, w1))
                     w0, w1, i = w0[i], w1[i], i + g0
                     dx, dy = _source_offset(half, w0, w1)
