@@ -71,7 +71,36 @@ def main():
     print(f"  mesh warp holes vs the truly disoccluded (within 2 px): precision {precision:.3f}, "
           f"recall {recall:.3f}; warped depth error {median * 100:.4f} % median, "
           f"{p95 * 100:.3f} % 95th percentile")
+    stall = longest_gil_hold(lambda: depth_warp(src.image, src.depth, args.yaw, args.step))
+    print(f"  mesh warp's longest hold of the GIL (gap of a 1 ms heartbeat thread): "
+          f"{stall * 1000:.0f} ms")
     estimation(args.width)
+
+
+def longest_gil_hold(fn, repeat=3):
+    """The longest gap between the beats of a thread that sleeps 1 ms at a time while `fn`
+    runs: how long `fn` keeps other Python threads (the editor's event loop) waiting."""
+    import threading
+    import time
+
+    worst = 0.0
+    for _ in range(repeat):
+        gaps, stop = [0.0], threading.Event()
+
+        def beat():
+            last = time.perf_counter()
+            while not stop.is_set():
+                time.sleep(0.001)
+                now = time.perf_counter()
+                gaps.append(now - last)
+                last = now
+        thread = threading.Thread(target=beat)
+        thread.start()
+        fn()
+        stop.set()
+        thread.join()
+        worst = max(worst, max(gaps))
+    return worst
 
 
 def mesh_quality(src, truth, mesh, position):
