@@ -680,13 +680,13 @@ def cmd_add(args) -> int:
 
 
 def cmd_reheal(args) -> int:
-    from . import document, images, spawn
+    from . import document, fusion, images, spawn
     world, doc = _open_to_change(args) if not args.out else document.open_world(args.world)
     try:
         request = spawn.reheal_request(world, args.id, _spawn_settings(args, world),
                                        args.proxy, args.camera_height)
         result = spawn.prepare_spawn(world, request).run()
-        shares = ", ".join(f"{sid} {100 * share:.0f} %" for sid, _, share in result.sources)
+        shares = fusion.describe(result.sources)
         if args.out:
             images.save_image(args.out, result.panorama)
         else:
@@ -861,10 +861,10 @@ def cmd_info(args) -> int:
     for s in info["scenes"]:
         cell = f"cell {s['cell'][0]:+d},{s['cell'][1]:+d}" if s["cell"] else "off-grid"
         made = "root" if s["parent"] is None else (
-            f"from {s['parent']} yaw {s['yaw']:.1f} step {s['step']:.2f} {s['proxy']}"
-            f" / {s['backend']}")
+            f"from {s['parent']} yaw {_number(s['yaw'], '.1f')} step "
+            f"{_number(s['step'], '.2f')} {s['proxy']} / {s['backend']}")
         if s["sources"]:
-            made += " fused " + "+".join(f"{src['id']}:{100 * src['share']:.0f}%"
+            made += " fused " + "+".join(f"{src['id']}:{abs(100 * src['share']):.0f}%"
                                          for src in s["sources"])
         print(printable(f"  {s['id']:>5}  {s['title'][:32]:32}  {cell:14} "
                         f"({s['position'][0]:+.2f}, {s['position'][1]:+.2f})  "
@@ -874,6 +874,11 @@ def cmd_info(args) -> int:
                         f"distance {l['distance']:.2f}"))
     _print_grid(info["scenes"])
     return 0
+
+
+def _number(value, spec: str) -> str:
+    """A lineage number as text; "?" where the file left it out."""
+    return "?" if value is None else format(value, spec)
 
 
 def _print_grid(scenes) -> None:

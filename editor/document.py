@@ -31,7 +31,8 @@ import numpy as np
 
 from . import depth, images
 from .world_lock import LockFileError, LockHeld, WorldLock, lock_timeout
-from .model import IMAGE_KINDS, ImageRef, Lineage, Link, Scene, World, check_scene_id
+from .model import (IMAGE_KINDS, MAX_CELL, ImageRef, Lineage, Link, Scene, World,
+                    check_scene_id)
 
 SCHEMA_VERSION = 2
 APPLICATION_ID = 0x556E526C  # "UnRl" in the SQLite header, so `file` and we can tell
@@ -56,7 +57,6 @@ MIGRATIONS: dict[int, list[str]] = {
 }
 MAX_TEXT = 1 << 20
 PANORAMA_QUALITY = 95  # JPEG quality of generated panoramas in a world file
-MAX_CELL = 100_000  # grid cells beyond this are damage, not a world
 
 
 class WorldFileError(Exception):

@@ -215,5 +215,6 @@ def reach_for(step: float) -> float:
 
 
 def describe(shares) -> str:
-    return ", ".join(f"{sid} {100 * share:.0f} %" for sid, _, share in shares)
+    """"s1 61 %, s3 32 %": the sources and their shares, for people."""
+    return ", ".join(f"{sid} {abs(100 * share):.0f} %" for sid, _, share in shares)
 

@@ -372,14 +372,16 @@ class SceneInspector(QGroupBox):
             settings = html.escape(", ".join(f"{k} {v}" for k, v in lin.settings.items()
                                              if k in ("strength", "steps", "model", "unet")
                                              and v is not None))
-            text = (f"from {name}<br>yaw {lin.yaw:.1f}°, step {lin.step:.2f}, {html.escape(str(lin.proxy))} proxy"
+            yaw = "?" if lin.yaw is None else f"{lin.yaw:.1f}"
+            step = "?" if lin.step is None else f"{lin.step:.2f}"
+            text = (f"from {name}<br>yaw {yaw}°, step {step}, {html.escape(str(lin.proxy))} proxy"
                     f"{height}<br>restored by <b>{html.escape(str(lin.backend))}</b>"
                     f"{' (' + settings + ')' if settings else ''}"
                     f"{f', seed {lin.seed}' if lin.seed is not None else ''}"
                     f"{f', {lin.seconds:.2f} s' if lin.seconds is not None else ''}")
             if lin.sources:
                 text += "<br>fused from " + html.escape(", ".join(
-                    f"{src['id']} {100 * src['share']:.0f} %" for src in lin.sources))
+                    f"{src['id']} {abs(100 * src['share']):.0f} %" for src in lin.sources))
         self.lineage.setText(text)
         has_pair = scene.distorted is not None
         self.compare.setEnabled(has_pair)

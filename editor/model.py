@@ -26,6 +26,22 @@ class WorldError(ValueError):
 
 
 MAX_ID_LENGTH = 128
+MAX_CELL = 100_000        # grid cells beyond this are damage, not a world
+MAX_POSITION = 1e6        # sphere radii; farther is damage too (and float32 cannot place it)
+
+
+def check_place(position, cell) -> tuple[tuple[float, float], tuple[int, int] | None]:
+    """A scene's position (finite, within ±MAX_POSITION) and cell (within ±MAX_CELL) as
+    the world file will store them; WorldError names what is out of range."""
+    x, y = (float(position[0]), float(position[1]))
+    if not all(math.isfinite(v) and abs(v) <= MAX_POSITION for v in (x, y)):
+        raise WorldError(f"position ({x:g}, {y:g}) is not within ±{MAX_POSITION:g}")
+    if cell is None:
+        return (x, y), None
+    c = (int(cell[0]), int(cell[1]))
+    if max(abs(c[0]), abs(c[1])) > MAX_CELL:
+        raise WorldError(f"grid cell {c} is not within ±{MAX_CELL}")
+    return (x, y), c
 
 
 def check_scene_id(scene_id) -> str:
@@ -335,8 +351,8 @@ class World:
         check_scene_id(scene.id)
         if scene.id in self.scenes:
             raise WorldError(f"a scene {scene.id!r} already exists")
+        scene.position, scene.cell = check_place(scene.position, scene.cell)
         if scene.cell is not None:
-            scene.cell = (int(scene.cell[0]), int(scene.cell[1]))
             other = self.scene_at(scene.cell)
             if other is not None:
                 raise WorldError(f"cell {scene.cell} is taken by {other.id!r}")
@@ -367,13 +383,14 @@ class World:
         if unknown:
             raise WorldError(f"cannot change {', '.join(sorted(unknown))} of a scene")
         if "cell" in changes and changes["cell"] is not None:
-            cell = (int(changes["cell"][0]), int(changes["cell"][1]))
+            cell = check_place(scene.position, changes["cell"])[1]
+            assert cell is not None
             other = self.scene_at(cell)
             if other is not None and other.id != scene_id:
                 raise WorldError(f"cell {cell} is taken by {other.id!r}")
             changes["cell"] = cell
         if "position" in changes:
-            changes["position"] = (float(changes["position"][0]), float(changes["position"][1]))
+            changes["position"] = check_place(changes["position"], None)[0]
         old = {k: getattr(scene, k) for k in changes}
         for k, v in changes.items():
             setattr(scene, k, v)

@@ -9,11 +9,10 @@ off-grid and links with the nearest scene within two grid steps.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .model import CARDINALS, ImageRef, Scene, World, WorldError, bearing, grid_step
+from .model import (CARDINALS, MAX_CELL, ImageRef, Scene, World, bearing, check_place,
+                    grid_step)
 from .spawn import PlaceTaken, occupant, root_scene
 
 SNAP = 0.1  # of a grid step: how near a position must be to a cell's place
@@ -55,10 +54,10 @@ def place_known(world: World, panorama: np.ndarray, position, title: str, source
                 depth_origin: str = "exact") -> tuple[Scene, list[tuple[str, str]]]:
     """The scene and its (a, b) links for a known panorama at `position`, not yet added.
     PlaceTaken (naming the scene) when a scene already stands there."""
-    position = (float(position[0]), float(position[1]))
-    if not all(math.isfinite(v) for v in position):
-        raise WorldError(f"position {position} is not finite")
+    position = check_place(position, None)[0]
     cell = cell_at(world, position)
+    if cell is not None and max(abs(cell[0]), abs(cell[1])) > MAX_CELL:
+        cell = None  # beyond the grid's range: off-grid
     holder = world.scene_at(cell) if cell is not None else None
     if holder is not None and bearing(holder.position, position)[1] > SNAP * grid_step(world):
         cell = None  # the cell's scene was moved there: this one stays off-grid

@@ -24,6 +24,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any, Union
 
+from .tours.bundle import member_limit_problem
+
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 TYPES = {".js": "text/javascript", ".mjs": "text/javascript", ".json": "application/json",
@@ -117,11 +119,40 @@ class ZipSite:
         return name if info is not None and not info.is_dir() else None
 
     def open(self, name: str):
-        # A handle per request, so threads never share one; a member (a panorama, a
-        # tile) is small enough to read whole, which checks its CRC too.
-        with zipfile.ZipFile(self.archive) as zf:
-            data = zf.read(self.members[name])
-        return io.BytesIO(data), len(data)
+        """A stream of the member (a handle per request, so threads never share one),
+        within the import's limits: no member so large or so compressed that serving it
+        is a zip bomb; zipfile stops at the declared size and checks the CRC."""
+        info = self.members[name]
+        if member_limit_problem(info):
+            raise OSError(f"{name}: over the size or compression limits")
+        zf = zipfile.ZipFile(self.archive)
+        try:
+            return _ClosingStream(zf.open(info), zf), info.file_size
+        except BaseException:
+            zf.close()
+            raise
+
+
+class _ClosingStream(io.RawIOBase):
+    """A zip member's stream that closes its archive with it."""
+
+    def __init__(self, member, archive: zipfile.ZipFile):
+        super().__init__()
+        self.member, self.archive = member, archive
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        data = self.member.read(len(buffer))
+        buffer[:len(data)] = data
+        return len(data)
+
+    def close(self) -> None:
+        if not self.closed:
+            self.member.close()
+            self.archive.close()
+        super().close()
 
 
 Site = Union[FolderSite, ZipSite]
@@ -155,6 +186,9 @@ class BundleHandler(BaseHTTPRequestHandler):
 
     def answer(self, body: bool) -> None:
         site = self.server.site
+        if not self.host_is_ours():
+            self.send_error(HTTPStatus.NOT_FOUND)
+            return
         names = request_names(self.path)
         found = site.find(names) if names is not None else None
         if found is not None and found[0] == "folder":
@@ -176,6 +210,16 @@ class BundleHandler(BaseHTTPRequestHandler):
             self.send_error(HTTPStatus.NOT_FOUND)
             return
         self.send(stream, size, str(found[1]), body)
+
+    def host_is_ours(self) -> bool:
+        """The Host a browser sent names this server (127.0.0.1 or localhost, our port):
+        a page elsewhere that rebinds its own name to 127.0.0.1 cannot read the bundle."""
+        host = self.headers.get("Host")
+        if host is None:
+            return True  # HTTP/1.0 without one: not a browser
+        port = self.server.server_address[1]
+        return host.lower() in {"127.0.0.1", "localhost", f"127.0.0.1:{port}",
+                                f"localhost:{port}"}
 
     def send(self, stream, size: int, name: str, body: bool) -> None:
         try:

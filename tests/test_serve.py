@@ -40,12 +40,12 @@ def server(request, bundles):
     server.server_close()
 
 
-def get(server, target, method="GET"):
+def get(server, target, method="GET", host="127.0.0.1"):
     """Status and body of a request sent exactly as written (no client-side clean-up)."""
     conn = http.client.HTTPConnection(*server.server_address, timeout=10)
     try:
         conn.putrequest(method, target, skip_host=True, skip_accept_encoding=True)
-        conn.putheader("Host", "127.0.0.1")
+        conn.putheader("Host", host)
         conn.endheaders()
         response = conn.getresponse()
         return response.status, response.read(), response
@@ -154,3 +154,31 @@ def test_cli_prints_the_address_and_stops_on_ctrl_c(bundles):
     r = subprocess.run([sys.executable, "-m", "editor", "serve", str(bundles[0] / "nope")],
                        capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 1 and r.stderr.count("\n") == 1 and "no such folder" in r.stderr
+
+
+def test_only_our_own_host_name_is_answered(server):
+    """A page whose name was rebound to 127.0.0.1 sends its own Host: refused."""
+    port = server.server_address[1]
+    for host in ("evil.example", f"evil.example:{port}", f"127.0.0.1.evil:{port}"):
+        assert get(server, "/index.html", host=host)[0] == 404
+    for host in (f"localhost:{port}", f"127.0.0.1:{port}", "LOCALHOST"):
+        assert get(server, "/index.html", host=host)[0] == 200
+
+
+def test_a_zip_bomb_member_is_not_served_and_big_members_stream(tmp_path):
+    import zipfile
+    archive = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("index.html", "<html>tour</html>")
+        zf.writestr("bomb.bin", b"\0" * (64 << 20))   # 64 MiB of zeros: ~1000:1
+        zf.writestr("big.bin", os.urandom(3 << 20))    # 3 MiB that do not compress
+    server = running(archive)
+    try:
+        assert get(server, "/bomb.bin")[0] == 404
+        status, body, _ = get(server, "/big.bin")
+        assert status == 200 and len(body) == 3 << 20
+        with zipfile.ZipFile(archive) as zf:
+            assert body == zf.read("big.bin")
+    finally:
+        server.shutdown()
+        server.server_close()

@@ -48,6 +48,16 @@ DEFAULT_STEP = 0.35
 CARDINAL_TOLERANCE = 20.0
 
 
+def member_limit_problem(info: zipfile.ZipInfo) -> str | None:
+    """Why a zip member is too big to unpack (or serve), or None: over MAX_ENTRY_BYTES,
+    or compressed more than MAX_RATIO:1 (a zip bomb)."""
+    if info.file_size > MAX_ENTRY_BYTES:
+        return f"is {info.file_size} bytes, above the limit"
+    if info.compress_size and info.file_size / info.compress_size > MAX_RATIO:
+        return f"compresses {info.file_size / info.compress_size:.0f}:1 (a zip bomb?)"
+    return None
+
+
 class ExportError(Exception):
     """An export that cannot be done; nothing was written."""
 
@@ -324,13 +334,9 @@ def _extract_member(zf, info, archive: Path, dest: Path, seen: set, total: int) 
     if info.is_dir():
         (dest / rel).mkdir(parents=True, exist_ok=True)
         return total
-    if info.file_size > MAX_ENTRY_BYTES:
-        raise TourImportError(f"{archive}: member {info.filename!r} is "
-                              f"{info.file_size} bytes, above the limit")
-    if info.compress_size and info.file_size / info.compress_size > MAX_RATIO:
-        raise TourImportError(f"{archive}: member {info.filename!r} compresses "
-                              f"{info.file_size / info.compress_size:.0f}:1 "
-                              "(a zip bomb?)")
+    problem = member_limit_problem(info)
+    if problem:
+        raise TourImportError(f"{archive}: member {info.filename!r} {problem}")
     target = dest / rel
     if dest.resolve() not in target.resolve().parents:
         raise TourImportError(f"{archive}: member {info.filename!r} leaves the folder")
