@@ -75,7 +75,28 @@ def test_bad_fusion_input_is_one_line(tmp_path):
     w = _world(tmp_path)
     for args, needle in [(("add", w, tmp_path / "none.png", "--at", 0, 1), "none.png"),
                          (("add", w, w, "--at", "nan", 0), "finite"),
+                         (("add", w, tmp_path / "none.png", "--at", 1e300, 0), "none.png"),
                          (("reheal", w, "s9"), "no scene 's9'"),
                          (("reheal", w, "s2", "--out", tmp_path / "x.txt"), "x.txt")]:
         r = unroll(*args)
         assert r.returncode == 1 and needle in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_a_place_far_away_stays_in_range_and_the_world_still_opens(tmp_path):
+    w = _world(tmp_path)
+    photo = tmp_path / "photo.png"
+    assert unroll("demo", photo, "--width", 256).returncode == 0
+    r = unroll("add", w, photo, "--at", 70000, 0)  # 200000 rows north: off the grid's range
+    assert r.returncode == 0, r.stderr
+    assert _info(w)[r.stdout.strip()]["cell"] is None
+    r = unroll("add", w, photo, "--at", 1e300, 1e300)
+    assert r.returncode == 1 and "not within" in r.stderr and r.stderr.count("\n") == 1
+    r = unroll("add", w, photo, "--at", 39999.6, 0)  # row -99999 (grid step 0.4): near the end
+    assert r.returncode == 0, r.stderr
+    sid = r.stdout.strip()
+    for _ in range(2):  # the second spawn north would leave the range: refused
+        r = unroll("spawn", w, "--from", sid, "--yaw", 0, "--step", 0.4, "--backend",
+                   "classical")
+        sid = r.stdout.strip() or sid
+    assert r.returncode == 1 and "not within ±100000" in r.stderr
+    assert unroll("info", w).returncode == 0
