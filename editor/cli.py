@@ -348,6 +348,15 @@ def check_arguments(args) -> None:
                     check_writable_suffix(path)
                 except ValueError as exc:
                     raise CliError(str(exc)) from None
+                _check_output_place(Path(path))
+
+
+def _check_output_place(path: Path) -> None:
+    """An output file's place, checked before the work: not a folder, in one that exists."""
+    if path.is_dir():
+        raise CliError(f"{path}: is a folder; name the image file to write")
+    if not path.parent.is_dir():
+        raise CliError(f"{path}: the folder {path.parent} does not exist")
 
 
 def cmd_warp(args) -> int:
@@ -642,11 +651,16 @@ def cmd_spawn(args) -> int:
                                                 parent)
         request = spawn.SpawnRequest(args.source, args.yaw, step, proxy, height,
                                      _spawn_settings(args, world), title=args.title,
-                                     sources=args.sources, replace=args.replace)
+                                     sources=args.sources, replace=args.replace,
+                                     depth_sources=args.proxy in ("auto", "depth"))
         try:
             job = spawn.prepare_spawn(world, request)
         except spawn.PlaceTaken as exc:
             raise CliError(f"{args.world}: {exc} (--replace)") from None
+        if job.replaces:
+            print(printable(f"{job.replaces}: a new version, spawned at its own place (yaw "
+                            f"{job.request.yaw:g}°, step {job.request.step:g} from "
+                            f"{args.source})"), file=sys.stderr)
         scene = spawn.apply_spawn(world, job.run())
         _saved(document.save_world, world, doc.path, doc)
     finally:
@@ -714,6 +728,7 @@ def cmd_grow(args) -> int:
         settings = _spawn_settings(args, world)
         total = len(spawn.plan_grow(world, centre, args.rings))
         bar = tqdm(total=total, desc="growing", unit="scene", file=sys.stderr, disable=not total)
+        made = 0
 
         def step_progress(done, steps):
             bar.set_postfix_str(f"step {done}/{steps}")
@@ -723,6 +738,7 @@ def cmd_grow(args) -> int:
                                        if settings.backend == "diffusion" else None,
                                        sources=args.sources):
             scene = spawn.add_placed(world, *grown.placed(world))
+            made += 1
             # Save after every scene: an interrupted grow resumes where it stopped.
             _saved(document.save_world, world, doc.path, doc)
             world.scene_at(grown.step.parent_cell).panorama.release()
@@ -731,7 +747,8 @@ def cmd_grow(args) -> int:
         bar.close()
     finally:
         doc.close()
-    print(f"{total} new scene(s); the world has {len(world.scenes)}")
+    skipped = f" ({total - made} place(s) held by off-grid scenes)" if made < total else ""
+    print(f"{made} new scene(s){skipped}; the world has {len(world.scenes)}")
     return 0
 
 

@@ -94,7 +94,11 @@ def sources_near(world: World, position, parent: str, reach: float,
             found.append((distance, scene.id))
     found.sort()
     views = [source_view(world.scene(sid)) for _, sid in found[:MAX_SOURCES - 1]]
-    return views if with_depth else [SourceView(v.id, v.position, v.panorama) for v in views]
+    return views if with_depth else [without_depth(v) for v in views]
+
+
+def without_depth(view: SourceView) -> SourceView:
+    return SourceView(view.id, view.position, view.panorama)
 
 
 def reproject(source: SourceView, position, shape, proxy: str,

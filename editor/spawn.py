@@ -47,6 +47,8 @@ class SpawnRequest:
     title: str | None = None
     sources: str = "parent"   # "near": fused from every scene within reach (fusion)
     replace: bool = False     # a place that holds a scene gets a new version of it
+    # Other sources go through their depth, unless the user chose a proxy (sphere, floor).
+    depth_sources: bool = True
 
 
 @dataclass(frozen=True)
@@ -201,8 +203,8 @@ def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
     cell = request.cell if request.cell is not None else cell_towards(parent.cell, request.yaw)
     there = occupant(world, target, cell, request.step)
     if there is not None:
-        if there.id == parent.id:
-            raise PlaceTaken(f"a step of {request.step:g} stays at scene {parent.id!r} itself")
+        if there.id == parent.id:  # not a place to replace: the parent itself
+            raise WorldError(f"a step of {request.step:g} stays at scene {parent.id!r} itself")
         if not request.replace:
             where = f"cell {there.cell}" if there.cell is not None else "that place"
             raise PlaceTaken(f"{where} already holds scene {there.id!r} ({there.title}); "
@@ -215,7 +217,8 @@ def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
     if request.sources == "near":
         exclude = (there.id,) if there is not None else ()
         others = tuple(fusion.sources_near(world, target, parent.id,
-                                           fusion.reach_for(request.step), exclude))
+                                           fusion.reach_for(request.step), exclude,
+                                           request.depth_sources))
     depth = parent.depth if request.proxy == "depth" else None
     return SpawnJob(request, parent.position, parent.panorama, depth, others,
                     there.id if there is not None else None)
@@ -438,7 +441,10 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
     for k, g in enumerate(plan):
         check_cancel(cancel)
         parent = world.scene_at(g.parent_cell)
-        source = views[g.parent_cell]
+        source = views.get(g.parent_cell)
+        if source is None or occupant(world, offset(source.position, g.yaw, step), None,
+                                      step) is not None:
+            continue  # someone stands there off-grid (or on a cell skipped for that)
         depth = source.depth.get() if source.depth is not None else None
         kind = proxy if proxy != "auto" else ("depth" if depth is not None else "floor")
         request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, kind,
@@ -450,7 +456,8 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
             reach = fusion.reach_for(step)
             near = [(bearing(v.position, target)[1], i, v) for i, v in enumerate(
                 [v for c, v in views.items() if c != g.parent_cell] + off_grid)]
-            others = tuple(v for d, _, v in sorted(near) if d <= reach)[:fusion.MAX_SOURCES - 1]
+            others = tuple(v if proxy in ("auto", "depth") else fusion.without_depth(v)
+                           for d, _, v in sorted(near) if d <= reach)[:fusion.MAX_SOURCES - 1]
         result = spawn_scene(source.panorama.get(), request, spawn_progress, cancel, depth,
                              others, source.position)
         views[g.cell] = fusion.SourceView(  # named by its cell until it is placed

@@ -111,8 +111,9 @@ def test_a_spawn_into_a_place_that_holds_a_scene_is_refused_unless_it_replaces()
     off_grid = spawn.SpawnRequest("s1", 91.0, 0.4, "depth", 0.3, CLASSICAL)
     with pytest.raises(spawn.PlaceTaken, match="'s2'"):  # 7 mm away is the same place
         spawn.prepare_spawn(world, off_grid)
-    with pytest.raises(spawn.PlaceTaken, match="stays at scene 's1'"):
+    with pytest.raises(WorldError, match="stays at scene 's1'") as stays:
         spawn.prepare_spawn(world, spawn.SpawnRequest("s1", 0.0, 0.0, replace=True))
+    assert not isinstance(stays.value, spawn.PlaceTaken)  # replacing cannot help there
     job = spawn.prepare_spawn(world, spawn.SpawnRequest("s1", 91.0, 0.4, "depth", 0.3,
                                                         CLASSICAL, sources="near",
                                                         replace=True))
@@ -216,3 +217,17 @@ def test_the_live_preview_fuses_like_the_spawn_and_paints_what_nobody_saw():
     taken = preview_job(world, spawn.SpawnRequest("s1", 45.0, 0.4 * math.sqrt(2), "depth",
                                                   0.3, sources="near"), 256)()
     assert taken.shape == (128, 256, 3)
+
+
+def test_grow_skips_a_place_an_off_grid_scene_holds():
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s9", (0.4, 0.0), None))
+    grown = list(spawn.grow_scenes(world, "s1", 1, 0.4, "auto", 0.3, CLASSICAL))
+    assert sorted(g.step.cell for g in grown) == [(-1, 0), (0, 1), (1, 0)]  # not (0, -1)
+
+
+def test_a_proxy_the_user_chose_is_every_source_s_geometry():
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.4, 0.4), (1, -1)))
+    request = spawn.SpawnRequest("s1", 0.0, 0.4, "floor", 0.3, CLASSICAL, sources="near",
+                                 depth_sources=False)
+    result = spawn.prepare_spawn(world, request).run()
+    assert [g for _, g, _ in result.sources] == ["floor", "floor"] and result.depth is None

@@ -82,7 +82,8 @@ class SpawnController(QObject):
         request = spawn.SpawnRequest(parent_id, round(yaw % 360.0, 3), round(step, 4), proxy,
                                      height, self._settings(values),
                                      cell=tuple(cell) if cell is not None else None,
-                                     sources=values.sources)
+                                     sources=values.sources,
+                                     depth_sources=values.proxy in ("auto", "depth"))
         job = self._prepared(request)
         if job is None:
             return None
@@ -98,12 +99,16 @@ class SpawnController(QObject):
     def _prepared(self, request: spawn.SpawnRequest):
         """The job for a request; a place that holds a scene asks before a new version."""
         try:
-            return spawn.prepare_spawn(self.world, request)
-        except spawn.PlaceTaken as exc:
-            if not self.dialogs.confirm("Spawn", f"{str(exc)[:1].upper()}{str(exc)[1:]}.\n\n"
-                                        "Make a new version of that scene?"):
-                return None
-            return spawn.prepare_spawn(self.world, replace(request, replace=True))
+            try:
+                return spawn.prepare_spawn(self.world, request)
+            except spawn.PlaceTaken as exc:
+                if not self.dialogs.confirm("Spawn", f"{str(exc)[:1].upper()}{str(exc)[1:]}."
+                                            "\n\nMake a new version of that scene?"):
+                    return None
+                return spawn.prepare_spawn(self.world, replace(request, replace=True))
+        except WorldError as exc:
+            self.dialogs.error("Spawn", f"{str(exc)[:1].upper()}{str(exc)[1:]}.")
+            return None
 
     def _spawned(self, result: spawn.SpawnResult) -> None:
         if result.replaces is not None:
@@ -264,7 +269,8 @@ class SpawnController(QObject):
             step, proxy, height = spawn.check_spawn(values.step, values.proxy,
                                                     values.camera_height, self.world, scene)
             run = preview_job(self.world, spawn.SpawnRequest(
-                sid, values.yaw, step, proxy, height, sources=values.sources), PREVIEW_WIDTH)
+                sid, values.yaw, step, proxy, height, sources=values.sources,
+                depth_sources=values.proxy in ("auto", "depth")), PREVIEW_WIDTH)
         except (WarpParameterError, WorldError):
             return
         self.previews.cancel_all()
