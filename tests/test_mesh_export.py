@@ -207,3 +207,15 @@ def test_khronos_validator_finds_no_error_or_warning(tmp_path, world):
     report = json.loads(run.stdout)
     problems = [m for m in report["messages"] if m["severity"] < 2]  # 0 errors, 1 warnings
     assert report["numErrors"] == 0 and report["numWarnings"] == 0, problems
+
+
+def test_a_failed_export_leaves_no_folder_it_made(tmp_path, small_demo_pano):
+    from editor import tours
+    no_depth = spawn.world_from_panorama(small_demo_pano, "Flat", "", "test")
+    with pytest.raises(tours.ExportError, match="depth"):
+        tours.export_world(no_depth, tmp_path / "new" / "sub" / "x.glb", "glb")
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(tours.ExportError):
+        tours.export_world(no_depth, tmp_path / "kept" / "sub" / "x.ply", "ply")
+    assert (tmp_path / "kept").is_dir() and not (tmp_path / "kept" / "sub").exists()

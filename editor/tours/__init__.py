@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -52,30 +53,52 @@ def export_world(world: World, out, fmt: str = "web", as_zip: bool = False,
                              mesh_options or MeshOptions())
     out = _target(Path(out), ".zip" if as_zip else None, overwrite, is_bundle,
                   "a bundle Unroll wrote")
+    with _folders_made_for(out):
+        try:
+            writer = ZipWriter(out) if as_zip else FolderWriter(out)
+        except OSError as exc:
+            raise ExportError(f"{out}: cannot write here ({exc.strerror or exc})") from None
+        try:
+            WRITERS[fmt](world, writer, max_width, progress, cancel)
+            check_cancel(cancel)
+            writer.write(MARKER, json.dumps({"generator": "Unroll", "format": fmt,
+                                             "version": __version__}))
+            writer.commit()
+        except OSError as exc:
+            writer.abort()
+            raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
+                              "written") from None
+        except BaseException:
+            writer.abort()
+            raise
+    return out
+
+
+@contextmanager
+def _folders_made_for(out: Path):
+    """Make the missing folders `out` goes in; if the export fails, remove those made
+    (while still empty), so a failure leaves nothing behind."""
+    missing = [p for p in (out.parent, *out.parent.parents) if not p.exists()]
     try:
-        writer = ZipWriter(out) if as_zip else FolderWriter(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(out)
     except OSError as exc:
         raise ExportError(f"{out}: cannot write here ({exc.strerror or exc})") from None
     try:
-        WRITERS[fmt](world, writer, max_width, progress, cancel)
-        check_cancel(cancel)
-        writer.write(MARKER, json.dumps({"generator": "Unroll", "format": fmt,
-                                         "version": __version__}))
-        writer.commit()
-    except OSError as exc:
-        writer.abort()
-        raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
-                          "written") from None
+        yield
     except BaseException:
-        writer.abort()
+        for folder in missing:  # the innermost first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
         raise
-    return out
 
 
 def _target(out: Path, suffix: str | None, overwrite: bool, replaceable, what: str) -> Path:
     """The checked path to export to: `suffix` added when missing (None: a folder); an
     existing one only with `overwrite` and only when `replaceable` (an earlier export,
-    never a folder or file of the user's). Its folder is made, old temporaries removed."""
+    never a folder or file of the user's)."""
     if not out.name or out.name in (".", ".."):
         raise ExportError(f"{str(out)!r}: not a name to export to")
     if suffix and out.suffix.lower() != suffix:
@@ -89,11 +112,6 @@ def _target(out: Path, suffix: str | None, overwrite: bool, replaceable, what: s
     if out.exists() and not replaceable(out):
         raise ExportError(f"{out}: exists and is not {what}; refusing to replace it "
                           "(choose a new name)")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale_temps(out)
-    except OSError as exc:
-        raise ExportError(f"{out}: cannot write here ({exc.strerror or exc})") from None
     return out
 
 
@@ -104,11 +122,12 @@ def _export_model(world: World, out: Path, fmt: str, max_width: int | None, prog
     if max_width:
         options = replace(options, texture_width=min(max_width, options.texture_width))
     data = mesh_export.WRITERS[fmt](world, options, progress, cancel)
-    try:
-        write_file(out, data)
-    except OSError as exc:
-        raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
-                          "written") from None
+    with _folders_made_for(out):
+        try:
+            write_file(out, data)
+        except OSError as exc:
+            raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
+                              "written") from None
     return out
 
 
