@@ -15,6 +15,9 @@ SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", 
                "models", "export", "import", "depth", "scene", "serve")
 
 
+EXIT_BUG = 70  # sysexits' EX_SOFTWARE: not bad input (1) nor a usage mistake (argparse's 2)
+
+
 class CliError(Exception):
     """Bad input from the command line, reported as one line and exit status 1."""
 
@@ -288,7 +291,7 @@ def run(argv: list[str]) -> int:
         print(f"unroll {args.command}: internal error ({type(exc).__name__}: "
               f"{printable(str(exc))[:200]}); this is a bug in Unroll — details in {log}",
               file=sys.stderr)
-        return 2
+        return EXIT_BUG
 
 
 def _describe(exc: BaseException) -> str:

@@ -141,6 +141,8 @@ def _lineage(text, sid) -> Lineage:
         data = _strict_json(_text(text, f"lineage of {sid}"))
     except RecursionError:
         raise ValueError(f"lineage of {sid} is nested too deeply") from None
+    except ValueError as exc:  # JSONDecodeError too
+        raise ValueError(f"lineage of {sid}: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("settings", {}), (dict, type(None))):
         raise ValueError(f"lineage of {sid} is not an object")
     for key, kind in LINEAGE_TYPES.items():

@@ -179,3 +179,14 @@ def test_export_in_3d_and_its_notes(tmp_path):
     assert r.returncode == 0 and f"unroll serve {tmp_path / 'pano'}" in r.stderr, r.stderr
     r = unroll("export", w, tmp_path / "web")
     assert r.returncode == 0 and "unroll serve" not in r.stderr
+
+
+def test_an_unexpected_failure_is_reported_as_a_bug_with_its_own_status(monkeypatch, tmp_path,
+                                                                         capsys):
+    from editor import cli
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(cli, "cmd_info", lambda args: 1 / 0)
+    assert cli.run(["info", "x.world"]) == cli.EXIT_BUG == 70
+    err = capsys.readouterr().err
+    assert "this is a bug in Unroll" in err and err.count("\n") == 1
+    assert list((tmp_path / "unroll").iterdir())
