@@ -36,7 +36,7 @@ class Quiet:
         return lambda *a, **k: "discard" if name == "save_discard_cancel" else True
 
 
-def heartbeat(app, window, spawns=4):
+def heartbeat(app, window, spawns=(("s1", 0.0), ("s1", 90.0), ("s1", 180.0), ("s1", 270.0))):
     gaps, clock = [], QElapsedTimer()
     clock.start()
     last = [clock.elapsed()]
@@ -50,8 +50,8 @@ def heartbeat(app, window, spawns=4):
     timer.setInterval(10)
     timer.timeout.connect(beat)
     timer.start()
-    for yaw in (0.0, 90.0, 180.0, 270.0)[:spawns]:
-        window.spawner.spawn("s1", yaw, 0.35)
+    for parent, yaw in spawns:
+        window.spawner.spawn(parent, yaw, 0.35)
     t = time.perf_counter()
     while window.jobs.active() or window.session.autosaver.busy:
         app.processEvents()
@@ -98,6 +98,10 @@ def main():
               f"autosave) in {secs:.1f} s:")
         print(f"  worst event-loop stall {worst} ms, 99th percentile {p99:.0f} ms "
               f"(target < 50 ms)")
+        # The corners next: each fused from the scenes around it (fusion's warps and merge).
+        worst, p99, secs = heartbeat(app, window, (("s2", 90.0), ("s2", 270.0)))
+        print(f"  2 fused spawns (from 3 scenes each) in {secs:.1f} s: worst stall {worst} ms, "
+              f"99th percentile {p99:.0f} ms")
 
         path = Path(tmp) / "large.world"
         t = time.perf_counter()
