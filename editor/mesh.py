@@ -94,23 +94,31 @@ def viewpoint(position: tuple[float, float], camera_height: float) -> np.ndarray
     return np.array([position[1], camera_height, -position[0]])
 
 
+def surface_quads(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The quads (y, x)–(y+1, x+1) of a rows × cols grid of depths (the right column
+    wrapping round) that make the surface: (kept, filled), each (rows−1) × cols.
+
+    kept_quads cuts every quad between a surface and the sky, so an uncut quad with a
+    finite corner is all surface (kept). A quad cut between two surfaces is filled: closed
+    at the nearer one's distance (its far corners pulled forward along their rays), so from
+    the viewpoint nothing shows through a silhouette, and the fill never reaches behind
+    another surface or below the floor, as pushing near corners back would; seen from
+    elsewhere it is a fin one grid cell wide."""
+    finite = np.isfinite(depth)
+    cut = ~kept_quads(np.log(depth))
+    keep = ~cut & finite[:-1]
+    right = np.roll(finite, -1, axis=1)
+    fill = cut & finite[:-1] & finite[1:] & right[:-1] & right[1:]
+    return keep, fill
+
+
 def scene_mesh(depth: np.ndarray, max_triangles: int) -> SceneMesh:
     """The surface a depth map (H×2H ray distances, inf = sky) describes, in at most
     `max_triangles` triangles."""
     depth = check_depth(depth, depth.shape)
     grid = Grid.sample(depth, rows_for_triangles(depth.shape[0], max_triangles))
     (h, w), cols = depth.shape, len(grid.xs)
-    finite = np.isfinite(grid.depth)
-    cut = ~kept_quads(np.log(grid.depth))
-    # kept_quads cuts every quad between a surface and the sky, so an uncut quad with a
-    # finite corner is all surface. A quad cut between two surfaces is closed at the
-    # nearer one's distance (its far corners pulled forward along their rays): from the
-    # viewpoint nothing shows through a silhouette, and the fill never reaches behind
-    # another surface or below the floor, as pushing near corners back would; seen from
-    # elsewhere it is a fin one grid cell wide.
-    keep = ~cut & finite[:-1]
-    right = np.roll(finite, -1, axis=1)
-    fill = cut & finite[:-1] & finite[1:] & right[:-1] & right[1:]
+    keep, fill = surface_quads(grid.depth)
 
     # The vertex grid has one more column, a copy of the first with u past 1, so the
     # quads across the seam need no texture coordinate that jumps back to 0.

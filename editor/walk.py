@@ -147,3 +147,15 @@ def walk_frame(plan: WalkPlan, t: float, fade: tuple[float, float] = (0.25, 0.85
     b = _look_up(plan.target, plan.target_shape, plan.rays, (s - 1) * ox, (s - 1) * oy,
                  plan.target_proxy)
     return cv2.addWeighted(a, 1.0 - alpha, b, alpha, 0.0)
+
+
+def free_view(panorama: np.ndarray, surface: Surface, offset: tuple[float, float],
+              yaw_deg: float, pitch_deg: float, hfov_deg: float, width: int,
+              height: int) -> np.ndarray:
+    """A width×height pinhole view from `offset` (x, y from the scene's viewpoint, at eye
+    height) through the scene's surface: what a walk shows from there, standing still."""
+    from .perspective import view_directions
+    rays = view_directions(yaw_deg, pitch_deg, hfov_deg, width, height)
+    dx, dy, dz = (np.ascontiguousarray(rays[..., i], dtype=np.float32) for i in range(3))
+    return _look_up(pad_for_sampling(panorama), panorama.shape, (dx, dy, dz), offset[0],
+                    offset[1], surface)

@@ -69,6 +69,12 @@ class WebLevel(Record):
     file: Text
 
 
+class WebDepth(Record):
+    width: Size
+    file: Text
+    origin: Annotated[str, Field(max_length=16)] | None = None
+
+
 class WebScene(Record):
     id: Id
     title: Text | None = None
@@ -76,6 +82,7 @@ class WebScene(Record):
     position: tuple[Coordinate, Coordinate] = (0.0, 0.0)
     cell: tuple[CellIndex, CellIndex] | None = None
     levels: list[WebLevel] = Field(min_length=1, max_length=16)
+    depth: WebDepth | None = None
 
 
 class WebLink(Record):

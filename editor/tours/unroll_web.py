@@ -3,8 +3,10 @@ and read back (an exact round trip).
 
 Panoramas travel as data: URIs in scenes/NAME-W.js (so the tour opens from file://, where
 browsers refuse WebGL textures from image files), several widths per scene for devices with
-smaller texture limits. World data is embedded as JSON with <, > and & escaped, and the
-viewer sets all text with textContent.
+smaller texture limits. A scene with depth also ships its surface grid (`web_depth`, a PNG
+as a data: URI in scenes/NAME-depth.js), from which the viewer builds its mesh. World data
+is embedded as JSON with <, > and & escaped, and the viewer sets all text with textContent.
+The depth reads back at the tour's resolution (the grid resized to the panorama).
 """
 
 from __future__ import annotations
@@ -15,13 +17,18 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
+
+from ..depth import ORIGINS
+from ..depth import check as depth_check
 from ..images import fit_width
-from ..model import World, grid_step
+from ..model import ImageRef, World, grid_step
 from ..paths import resource
+from . import web_depth
 from .bundle import (Builder, TourImportError, inside, jpeg_with_gpano, json_for_html,
                      pano_from_bytes, read_text, scene_order, scenes_in_order)
 from .jsobject import parse_js_object
-from .records import WebWorld, parse
+from .records import WebScene, WebWorld, parse
 
 WEB_FORMAT = "unroll-web-1"
 
@@ -31,14 +38,14 @@ def levels_for(width: int) -> list[int]:
     return [width] + [w for w in (4096, 2048) if w < width]
 
 
-def world_json(world: World, levels: dict) -> dict:
+def world_json(world: World, levels: dict, depths: dict) -> dict:
     return {
         "format": WEB_FORMAT, "title": world.title, "prompt": world.prompt,
         "start": world.start if world.start in world.scenes else scene_order(world)[0],
         "camera_height": world.camera_height, "grid_step": grid_step(world),
         "scenes": [{"id": s.id, "title": s.title, "prompt": s.prompt,
                     "position": list(s.position), "cell": list(s.cell) if s.cell else None,
-                    "levels": levels[s.id]}
+                    "levels": levels[s.id], "depth": depths.get(s.id)}
                    for s in (world.scenes[i] for i in scene_order(world))],
         "links": [{"from": l.source, "to": l.target, "yaw": l.yaw, "distance": l.distance}
                   for l in world.links.values()
@@ -46,6 +53,7 @@ def world_json(world: World, levels: dict) -> dict:
     }
 
 
+VIEWER_FILES = ("unroll-geometry.js", "unroll-viewer.js", "unroll-viewer.css")
 WEB_PAGE = """<!doctype html>
 <html lang="en">
 <head>
@@ -65,9 +73,11 @@ WEB_PAGE = """<!doctype html>
   <ul id="unroll-list"></ul>
 </nav>
 <button id="unroll-fullscreen" type="button" aria-label="Full screen"><svg width="16" height="16" viewBox="0 0 16 16" aria-hidden="true"><path d="M1 6V1h5M10 1h5v5M15 10v5h-5M6 15H1v-5" fill="none" stroke="currentColor" stroke-width="2"/></svg></button>
+<button id="unroll-vr" type="button" hidden>Enter VR</button>
 <canvas id="unroll-minimap" width="160" height="160" aria-label="Map of the world"></canvas>
 <div id="unroll-status" role="status"></div>
 <script id="unroll-world" type="application/json">{world}</script>
+<script src="unroll-geometry.js"></script>
 <script src="unroll-viewer.js"></script>
 <script src="{first}"></script>
 </body>
@@ -75,9 +85,22 @@ WEB_PAGE = """<!doctype html>
 """
 
 
+def write_depth(scene, stem: str, pano_width: int, writer) -> dict | None:
+    """The scene's surface grid as scenes/STEM-depth.js, and its entry in the world data."""
+    if scene.depth is None:
+        return None
+    depth = scene.depth.get()
+    width = web_depth.grid_width(pano_width, depth.shape[1])
+    uri = "data:image/png;base64," + base64.b64encode(web_depth.encode(depth, width)).decode()
+    name = f"scenes/{stem}-depth.js"
+    writer.write(name, f"UnrollViewer.depth({json.dumps(scene.id)}, \"{uri}\");\n")
+    return {"width": width, "file": name, "origin": scene.depth_origin}
+
+
 def write(world, writer, max_width=None, progress=None, cancel=None):
-    levels = {}
+    levels, depths = {}, {}
     for scene, stem, pano in scenes_in_order(world, max_width, progress, cancel):
+        depths[scene.id] = write_depth(scene, stem, pano.shape[1], writer)
         entries = []
         for width in levels_for(pano.shape[1]):
             img = fit_width(pano, width)
@@ -87,15 +110,27 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
                                f"\"{uri}\");\n")
             entries.append({"width": img.shape[1], "file": name})
         levels[scene.id] = entries
-    for asset in ("unroll-viewer.js", "unroll-viewer.css"):
+    for asset in VIEWER_FILES:
         writer.write(asset, resource(f"web/{asset}").read_bytes())
-    data = world_json(world, levels)
+    data = world_json(world, levels, depths)
     # The start scene's panorama loads with the page (a level most devices can hold).
     start_levels = levels[data["start"]]
     first = next((l for l in start_levels if l["width"] <= 4096), start_levels[-1])["file"]
     page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data),
                            first=html.escape(first))
     writer.write("index.html", page)
+
+
+def read_depth(root: Path, sc: WebScene, shape, what: str) -> np.ndarray:
+    """A scene's depth from its grid, at the panorama's size (nearest, as depth files are
+    resized): the tour's resolution, not the world's."""
+    assert sc.depth is not None
+    script = read_text(inside(root, sc.depth.file, what))
+    uri = re.search(r'"data:image/png;base64,([A-Za-z0-9+/=]+)"', script)
+    grid = web_depth.decode(base64.b64decode(uri.group(1))) if uri else None
+    if grid is None:
+        raise TourImportError(f"{what}: {sc.depth.file} holds no depth grid")
+    return depth_check(grid, shape, f"{what}: scene {sc.id}")
 
 
 def read(root: Path, page: str, what: str) -> World:
@@ -123,6 +158,9 @@ def read(root: Path, page: str, what: str) -> World:
         b.add(sc.id, sc.title if sc.title is not None else sc.id, pano, "import:unroll-web",
               sc.prompt, encoded)
         scene = b.world.scenes[sc.id]
+        if sc.depth is not None:
+            scene.depth = ImageRef(read_depth(root, sc, pano.shape, what))
+            scene.depth_origin = sc.depth.origin if sc.depth.origin in ORIGINS else "carried"
         scene.position, scene.cell = sc.position, sc.cell
         if sc.cell is not None:
             cells[sc.cell] = sc.id

@@ -1,66 +1,93 @@
-/* Unroll web viewer: a small WebGL 360° tour player with parallax-correct walking.
+/* Unroll web viewer: a small WebGL 360° tour player that draws each scene as a mesh
+ * through its depth, walks through the meshes, steps inside a scene, and runs in VR.
  *
- * Works from file:// — panoramas arrive as data: URIs inside <script> files
- * (scenes/ID-W.js call UnrollViewer.image), since browsers refuse WebGL textures
- * from file:// images. No network, no dependencies. Every text from the world
- * (titles, prompts) is set with textContent, never parsed as HTML.
+ * Works from file:// — panoramas and depth grids arrive as data: URIs inside <script>
+ * files (scenes/ID-W.js call UnrollViewer.image, scenes/ID-depth.js UnrollViewer.depth),
+ * since browsers refuse WebGL textures from file:// images. No network, no dependencies
+ * (unroll-geometry.js is ours). Every text from the world (titles, prompts) is set with
+ * textContent, never parsed as HTML.
  *
- * Conventions as in the editor: yaw 0 at the image centre, east positive; world
- * x = north, y = east, z = up; links carry the yaw and distance to the neighbour.
- * Walking: the view rays leave s·D (D = displacement to the neighbour) and meet the
- * scene's proxy (unit sphere, optionally cut by a floor at -h), exactly as the warp
- * does, and cross-fade into the neighbour seen from (s-1)·D.
+ * Conventions as in the editor: yaw 0 at the image centre, east positive; world x =
+ * north, y = east, z = up; links carry the yaw and distance to the neighbour; the eye is
+ * at z = 0, the floor at −camera_height. A scene is drawn as its surface (unroll-geometry:
+ * its depth, cut at silhouettes as the editor cuts it, or the floor proxy without depth)
+ * in front of a sky sphere centred on the eye; every fragment looks the panorama up in the
+ * direction its surface point has from the scene's viewpoint, so from the viewpoint the
+ * view is the panorama's own, and from elsewhere it has the parallax of the depth.
+ * Walking: the eye moves along the link through the current scene's surface while the
+ * destination's surface, seen from the same place, is blended in.
+ * Without WebGL the plain panorama is drawn per pixel on a 2-D canvas (bilinear, full
+ * resolution), walks cross-fading through the floor proxy.
  */
 (function () {
   "use strict";
+  var G = window.UnrollGeometry;
   var world = JSON.parse(document.getElementById("unroll-world").textContent);
   // Maps keyed by scene id have no prototype, so an id such as "__proto__" is just a key.
   function table() { return Object.create(null); }
   var scenes = table(), order = [];
   world.scenes.forEach(function (s) { scenes[s.id] = s; order.push(s.id); });
-  var images = table(), waiting = table();
   var PI = Math.PI, DEG = PI / 180;
+  var HEIGHT = world.camera_height || 0;
+  var FIRST_PITCH = -15;     // the first view looks a little down, at the floor's hotspots
+  var STEP = 0.02;           // one key press moves the eye this far inside a scene…
+  var STEP_LIMIT = 0.3;      // …up to this far from the viewpoint (world units)
+  var PROXY_ROWS = 64;       // the floor proxy's grid (its error is far below a pixel)
+  var NEAR = 0.01, FAR = 1e5, SKY = 1000;
+  var XR_EYE = 1.6;          // metres from the floor to the eye in VR: sets the world's scale
+  var HOTSPOT_RADIUS = 0.05; // world units, the hotspot discs drawn in VR and hit by pointing
 
-  var VS = "attribute vec2 p; varying vec2 v; void main(){ v = p; gl_Position = vec4(p, 0.0, 1.0); }";
+  var VS = [
+    "attribute vec3 p;",
+    "uniform mat4 mvp;",
+    "uniform vec3 shift;",
+    "uniform float scale;",
+    "varying vec3 dir;",
+    "void main() { dir = p; gl_Position = mvp * vec4(shift + scale * p, 1.0); }"].join("\n");
+  // The direction from the scene's viewpoint to the surface point picks the texel.
   var FS = [
     "precision highp float;",
-    "varying vec2 v;",
-    "uniform sampler2D texA, texB;",
-    "uniform vec2 offA, offB;",
-    "uniform float mixAB, floorH, tanX, tanY;",
-    "uniform vec3 fwd, right, up;",
+    "varying vec3 dir;",
+    "uniform sampler2D pano;",
     "const float PI = 3.141592653589793;",
-    "vec3 hit(vec3 d, vec2 c) {",
-    "  float b = c.x * d.x + c.y * d.y;",
-    "  float t = -b + sqrt(max(b * b - dot(c, c) + 1.0, 0.0));",
-    "  vec3 p = vec3(c, 0.0) + t * d;",
-    "  if (floorH > 0.0 && d.z < 0.0) {",
-    "    float tf = floorH / -d.z;",
-    "    vec2 q = c + tf * d.xy;",
-    "    if (dot(q, q) + floorH * floorH <= 1.0) p = vec3(q, -floorH);",
-    "  }",
-    "  return p;",
-    "}",
-    "vec4 look(sampler2D tex, vec3 p) {",
-    "  float yaw = atan(p.y, p.x);",
-    "  float pitch = atan(p.z, length(p.xy));",
-    "  return texture2D(tex, vec2(yaw / (2.0 * PI) + 0.5, 0.5 - pitch / PI));",
-    "}",
     "void main() {",
-    "  vec3 d = normalize(fwd + v.x * tanX * right + v.y * tanY * up);",
-    "  vec4 a = look(texA, hit(d, offA));",
-    "  if (mixAB > 0.0) { a = mix(a, look(texB, hit(d, offB)), mixAB); }",
-    "  gl_FragColor = vec4(a.rgb, 1.0);",
+    "  float yaw = atan(dir.y, dir.x);",
+    "  float pitch = atan(dir.z, length(dir.xy));",
+    "  gl_FragColor = vec4(texture2D(pano, vec2(yaw / (2.0 * PI) + 0.5, 0.5 - pitch / PI)).rgb, 1.0);",
+    "}"].join("\n");
+  var MARKER_VS = [
+    "attribute vec3 p;",
+    "uniform mat4 mvp;",
+    "uniform vec3 centre;",
+    "uniform float radius;",
+    "varying vec2 at;",
+    "void main() { at = p.xy; gl_Position = mvp * vec4(centre + radius * vec3(p.xy, 0.0), 1.0); }"
+  ].join("\n");
+  var MARKER_FS = [
+    "precision mediump float;",
+    "varying vec2 at;",
+    "uniform float lit;",
+    "void main() {",
+    "  float r = length(at);",
+    "  if (r > 1.0) discard;",
+    "  vec3 fill = mix(vec3(0.25, 0.61, 1.0), vec3(1.0, 0.75, 0.16), lit);",
+    "  gl_FragColor = vec4(r > 0.75 ? vec3(1.0) : fill, 1.0);",
     "}"].join("\n");
 
   var canvas = document.getElementById("unroll-canvas");
-  var gl = canvas.getContext("webgl", {preserveDrawingBuffer: true}) ||
-           canvas.getContext("experimental-webgl", {preserveDrawingBuffer: true});
+  var attributes = {preserveDrawingBuffer: true, xrCompatible: true};
+  var gl = canvas.getContext("webgl", attributes) ||
+           canvas.getContext("experimental-webgl", attributes);
   var ctx2d = gl ? null : canvas.getContext("2d");  // CPU fallback without WebGL
-  var view = {yaw: 0, pitch: 0, hfov: 90};
-  var current = null, walking = null, textures = table(), prog = null, uni = {};
+  var uintIndices = gl ? !!gl.getExtension("OES_element_index_uint") : false;
   var maxTexture = gl ? gl.getParameter(gl.MAX_TEXTURE_SIZE) : 2048;
+  var view = {yaw: 0, pitch: FIRST_PITCH, hfov: 90};
+  var eye = [0, 0];          // the eye's offset from the current scene's viewpoint
+  var current = null, walking = null;
+  var programs = {}, textures = table(), meshes = table(), shared = {};
+  var stats = {frames: 0, walkFrames: 0, drawn: null};
 
+  // -- WebGL programs and shared meshes ---------------------------------------------------
   function shader(type, src) {
     var s = gl.createShader(type);
     gl.shaderSource(s, src);
@@ -69,26 +96,45 @@
     return s;
   }
 
-  function setup() {
-    if (!gl) return;  // drawn by draw2d instead
-    prog = gl.createProgram();
-    gl.attachShader(prog, shader(gl.VERTEX_SHADER, VS));
-    gl.attachShader(prog, shader(gl.FRAGMENT_SHADER, FS));
+  function program(vs, fs, names) {
+    var prog = gl.createProgram();
+    gl.attachShader(prog, shader(gl.VERTEX_SHADER, vs));
+    gl.attachShader(prog, shader(gl.FRAGMENT_SHADER, fs));
     gl.linkProgram(prog);
-    gl.useProgram(prog);
-    var buf = gl.createBuffer();
-    gl.bindBuffer(gl.ARRAY_BUFFER, buf);
-    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
-    var loc = gl.getAttribLocation(prog, "p");
-    gl.enableVertexAttribArray(loc);
-    gl.vertexAttribPointer(loc, 2, gl.FLOAT, false, 0, 0);
-    ["texA", "texB", "offA", "offB", "mixAB", "floorH", "tanX", "tanY", "fwd", "right", "up"]
-      .forEach(function (n) { uni[n] = gl.getUniformLocation(prog, n); });
-    gl.uniform1i(uni.texA, 0);
-    gl.uniform1i(uni.texB, 1);
+    var uni = {};
+    names.forEach(function (n) { uni[n] = gl.getUniformLocation(prog, n); });
+    return {prog: prog, uni: uni, p: gl.getAttribLocation(prog, "p")};
   }
 
-  // -- images: the largest level the device can hold as a texture -----------------------
+  function upload(mesh) {
+    var vbo = gl.createBuffer(), ibo = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, vbo);
+    gl.bufferData(gl.ARRAY_BUFFER, mesh.positions, gl.STATIC_DRAW);
+    var wide = mesh.vertices > 65535;  // only with OES_element_index_uint (checked)
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, wide ? mesh.indices : new Uint16Array(mesh.indices),
+                  gl.STATIC_DRAW);
+    return {vbo: vbo, ibo: ibo, count: mesh.indices.length,
+            type: wide ? gl.UNSIGNED_INT : gl.UNSIGNED_SHORT};
+  }
+
+  function release(mesh) { gl.deleteBuffer(mesh.vbo); gl.deleteBuffer(mesh.ibo); }
+
+  function setup() {
+    if (!gl) return;  // drawn by draw2d instead
+    programs.surface = program(VS, FS, ["mvp", "shift", "scale", "pano"]);
+    programs.marker = program(MARKER_VS, MARKER_FS, ["mvp", "centre", "radius", "lit"]);
+    shared.sky = upload(G.sphereMesh(32));
+    shared.proxy = upload(G.surfaceMesh(G.proxyGrid(PROXY_ROWS, HEIGHT)));
+    shared.disc = upload({positions: new Float32Array([-1, -1, 0, 1, -1, 0, -1, 1, 0, 1, 1, 0]),
+                          indices: new Uint32Array([0, 1, 2, 2, 1, 3]), vertices: 4});
+    gl.disable(gl.CULL_FACE);  // the world frame is left-handed: both faces are seen
+  }
+
+  // -- images and depth: the largest level the device can hold as a texture ----------------
+  var images = table(), imageWaiting = table();
+  var depthUris = table(), grids = table(), depthWaiting = table();
+
   function level(scene) {
     var best = scene.levels[scene.levels.length - 1];
     scene.levels.forEach(function (l) { if (l.width <= maxTexture && l.width > best.width) best = l; });
@@ -96,38 +142,87 @@
     return best;
   }
 
+  /* A document image: while the page loads, it holds the load event until decoded. */
+  function decodeImage(uri, done) {
+    var img = document.createElement("img");
+    img.hidden = true;
+    img.alt = "";
+    img.onload = function () { img.remove(); done(img); };
+    document.body.appendChild(img);
+    img.src = uri;
+  }
+
+  function flush(waiting, id, value) {
+    (waiting[id] || []).forEach(function (f) { f(value); });
+    delete waiting[id];
+  }
+
   window.UnrollViewer = {
     image: function (id, width, uri) {
-      // A document image: while the page loads, it holds the load event until decoded.
-      var img = document.createElement("img");
-      img.hidden = true;
-      img.alt = "";
-      img.onload = function () {
+      decodeImage(uri, function (img) {
         if (images[id] && images[id].width >= img.width) return;
         images[id] = img;
-        (waiting[id] || []).forEach(function (f) { f(img); });
-        delete waiting[id];
-        img.remove();
-      };
-      document.body.appendChild(img);
-      img.src = uri;
+        flush(imageWaiting, id, img);
+      });
+    },
+    depth: function (id, uri) {
+      depthUris[id] = uri;
+      if (depthWaiting[id]) decodeDepth(id);
     }
   };
 
-  function load(id, done) {
-    if (images[id]) { done(images[id]); return; }
-    var first = !waiting[id];
-    (waiting[id] = waiting[id] || []).push(done);
-    var file = level(scenes[id]).file;
+  function decodeDepth(id) {
+    decodeImage(depthUris[id], function (img) {
+      var c = document.createElement("canvas");
+      c.width = img.width; c.height = img.height;
+      var g = c.getContext("2d", {willReadFrequently: true});
+      g.drawImage(img, 0, 0);
+      grids[id] = G.depthGrid(g.getImageData(0, 0, c.width, c.height).data, c.width, c.height);
+      flush(depthWaiting, id, grids[id]);
+    });
+  }
+
+  function addScript(file) {
     // Compared as text, not put into a selector: ids and file names are data.
     var present = Array.prototype.some.call(document.scripts, function (el) {
       return el.getAttribute("src") === file;
     });
-    if (first && !present) {
-      var s = document.createElement("script");
-      s.src = file;
-      document.head.appendChild(s);
-    }
+    if (present) return;
+    var s = document.createElement("script");
+    s.src = file;
+    document.head.appendChild(s);
+  }
+
+  function loadImage(id, done) {
+    if (images[id]) { done(); return; }
+    var first = !imageWaiting[id];
+    (imageWaiting[id] = imageWaiting[id] || []).push(done);
+    if (first) addScript(level(scenes[id]).file);
+  }
+
+  /* The depth grid, when the scene has one and the mesh can be drawn. */
+  function hasDepth(id) { return !!(gl && uintIndices && scenes[id].depth); }
+
+  function loadDepth(id, done) {
+    if (!hasDepth(id) || grids[id]) { done(); return; }
+    var first = !depthWaiting[id];
+    (depthWaiting[id] = depthWaiting[id] || []).push(done);
+    if (!first) return;
+    if (depthUris[id]) decodeDepth(id);
+    else addScript(scenes[id].depth.file);
+  }
+
+  function load(id, done) { loadImage(id, function () { loadDepth(id, done); }); }
+
+  /* GPU resources of what is on screen only: the current scene and a walk's target. */
+  function keepOnly(id) {
+    var keep = table(); keep[current] = 1; if (walking) keep[walking.target] = 1; keep[id] = 1;
+    Object.keys(textures).forEach(function (k) {
+      if (!keep[k]) { gl.deleteTexture(textures[k]); delete textures[k]; }
+    });
+    Object.keys(meshes).forEach(function (k) {
+      if (!keep[k]) { release(meshes[k]); delete meshes[k]; delete grids[k]; }
+    });
   }
 
   function texture(id) {
@@ -141,108 +236,170 @@
     gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
     gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
     textures[id] = t;
-    var keep = table(); keep[current] = 1; if (walking) keep[walking.target] = 1; keep[id] = 1;
-    Object.keys(textures).forEach(function (k) {  // free what is not on screen
-      if (!keep[k]) { gl.deleteTexture(textures[k]); delete textures[k]; }
-    });
+    keepOnly(id);
     return t;
   }
 
-  // -- drawing ---------------------------------------------------------------------------
-  function basis() {
-    var y = view.yaw * DEG, p = view.pitch * DEG;
-    return {
-      fwd: [Math.cos(p) * Math.cos(y), Math.cos(p) * Math.sin(y), Math.sin(p)],
-      right: [-Math.sin(y), Math.cos(y), 0],
-      up: [-Math.sin(p) * Math.cos(y), -Math.sin(p) * Math.sin(y), Math.cos(p)]
-    };
+  function meshOf(id) {
+    if (!grids[id]) return shared.proxy;
+    if (!meshes[id]) { meshes[id] = upload(G.surfaceMesh(grids[id])); keepOnly(id); }
+    return meshes[id];
+  }
+
+  // -- drawing through WebGL ----------------------------------------------------------------
+  function drawMesh(mesh, mvp, shift, scale) {
+    var s = programs.surface;
+    gl.uniformMatrix4fv(s.uni.mvp, false, mvp);
+    gl.uniform3f(s.uni.shift, shift[0], shift[1], shift[2]);
+    gl.uniform1f(s.uni.scale, scale);
+    gl.bindBuffer(gl.ARRAY_BUFFER, mesh.vbo);
+    gl.vertexAttribPointer(s.p, 3, gl.FLOAT, false, 0, 0);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, mesh.ibo);
+    gl.drawElements(gl.TRIANGLES, mesh.count, mesh.type, 0);
+  }
+
+  /* One scene seen from `at` (its own frame): the sky at infinity behind its surface. */
+  function drawSurfaces(id, mvp, at) {
+    gl.depthRange(1, 1);  // the sky lies behind everything
+    drawMesh(shared.sky, mvp, [at[0], at[1], 0], SKY);
+    gl.depthRange(0, 1);
+    drawMesh(meshOf(id), mvp, [0, 0, 0], 1);
+  }
+
+  /* Scene `id` from `at`, over what is drawn with weight `alpha`. A blended scene first
+   * lays down its depth alone, so only its nearest surface is blended in, once. */
+  function drawScene(id, camera, at, alpha) {
+    var mvp = G.multiply(camera, G.translation(-at[0], -at[1], 0));
+    gl.useProgram(programs.surface.prog);
+    gl.enableVertexAttribArray(programs.surface.p);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_2D, texture(id));
+    gl.uniform1i(programs.surface.uni.pano, 0);
+    gl.clear(gl.DEPTH_BUFFER_BIT);
+    if (alpha < 1) {
+      gl.colorMask(false, false, false, false);
+      drawSurfaces(id, mvp, at);
+      gl.colorMask(true, true, true, true);
+      gl.enable(gl.BLEND);
+      gl.blendColor(0, 0, 0, alpha);
+      gl.blendFunc(gl.CONSTANT_ALPHA, gl.ONE_MINUS_CONSTANT_ALPHA);
+    }
+    drawSurfaces(id, mvp, at);
+    gl.disable(gl.BLEND);
+  }
+
+  /* What is on screen, through `camera` (the current scene's frame, relative to the eye,
+   * to clip space): the walk's two scenes, or the current one from the eye. */
+  function drawWorld(camera) {
+    gl.enable(gl.DEPTH_TEST);
+    gl.depthFunc(gl.LEQUAL);
+    gl.clearColor(0, 0, 0, 1);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    if (!walking) { drawScene(current, camera, eye, 1); return; }
+    var w = walking;
+    if (w.mix < 1) drawScene(current, camera, w.eyeA, 1);
+    if (w.mix > 0) drawScene(w.target, camera, w.eyeB, w.mix < 1 ? w.mix : 1);
+  }
+
+  function fitCanvas() {
+    var w = canvas.clientWidth, h = canvas.clientHeight, dpr = window.devicePixelRatio || 1;
+    var W = Math.max(2, Math.round(w * dpr)), H = Math.max(2, Math.round(h * dpr));
+    if (canvas.width !== W || canvas.height !== H) { canvas.width = W; canvas.height = H; }
+  }
+
+  function frustum() {
+    var tanX = Math.tan(view.hfov * DEG / 2);
+    return {tanX: tanX, tanY: tanX * canvas.clientHeight / Math.max(canvas.clientWidth, 1)};
   }
 
   function draw() {
-    if (!current || !images[current]) return;
-    if (!gl) { draw2d(); return; }
-    var w = canvas.clientWidth, h = canvas.clientHeight, dpr = window.devicePixelRatio || 1;
-    if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(h * dpr)) {
-      canvas.width = Math.round(w * dpr); canvas.height = Math.round(h * dpr);
-    }
-    gl.viewport(0, 0, canvas.width, canvas.height);
-    var b = basis(), tanX = Math.tan(view.hfov * DEG / 2), tanY = tanX * h / Math.max(w, 1);
-    gl.uniform3fv(uni.fwd, b.fwd); gl.uniform3fv(uni.right, b.right); gl.uniform3fv(uni.up, b.up);
-    gl.uniform1f(uni.tanX, tanX); gl.uniform1f(uni.tanY, tanY);
-    gl.uniform1f(uni.floorH, world.camera_height || 0);
-    gl.activeTexture(gl.TEXTURE0);
-    gl.bindTexture(gl.TEXTURE_2D, texture(current));
-    if (walking) {
-      var s = walking.s, D = walking.d;
-      gl.uniform2f(uni.offA, s * D[0], s * D[1]);
-      gl.uniform2f(uni.offB, (s - 1) * D[0], (s - 1) * D[1]);
-      gl.uniform1f(uni.mixAB, walking.mix);
-      gl.activeTexture(gl.TEXTURE1);
-      gl.bindTexture(gl.TEXTURE_2D, texture(walking.target));
+    if (!current || !images[current] || xr.session) return;
+    fitCanvas();
+    var b = G.basis(view.yaw, view.pitch), f = frustum();
+    if (gl) {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      gl.viewport(0, 0, canvas.width, canvas.height);
+      drawWorld(G.multiply(G.perspective(f.tanX, f.tanY, NEAR, FAR), G.rotation(b)));
     } else {
-      gl.uniform2f(uni.offA, 0, 0); gl.uniform2f(uni.offB, 0, 0); gl.uniform1f(uni.mixAB, 0);
-      gl.activeTexture(gl.TEXTURE1);
-      gl.bindTexture(gl.TEXTURE_2D, texture(current));
+      draw2d(b, f);
     }
-    gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
-    placeHotspots(b, tanX, tanY, w, h);
+    placeHotspots(b, f);
+    drawn();
   }
 
-  // -- the CPU fallback: the same geometry, per pixel, at a reduced resolution ------------
+  /* What the last frame showed (the tests read it), and `data-ready` once a still view is
+   * on screen. */
+  function drawn() {
+    stats.frames++;
+    var w = walking;
+    stats.drawn = w ? {scene: current, target: w.target, s: w.s, mix: w.mix,
+                       eye: w.eyeA.slice()} : {scene: current, eye: eye.slice()};
+    if (w && w.s > 0 && w.s < 1) stats.walkFrames++;
+    if (!w) document.body.dataset.ready = "1";
+  }
+
+  // -- the CPU fallback: the plain panorama, bilinear, at full resolution --------------------
   var pixels = table();
   function pixelsOf(id) {
     if (pixels[id]) return pixels[id];
     var img = images[id], c = document.createElement("canvas");
     c.width = img.width; c.height = img.height;
-    var g = c.getContext("2d");
+    var g = c.getContext("2d", {willReadFrequently: true});
     g.drawImage(img, 0, 0);
     var kept = table();  // hold at most the scenes on screen
     [current, walking && walking.target].forEach(function (k) { if (k && pixels[k]) kept[k] = pixels[k]; });
     pixels = kept;
     return (pixels[id] = {data: g.getImageData(0, 0, c.width, c.height).data, w: c.width, h: c.height});
   }
-  function hitJS(d, cx, cy, out) {
+
+  /* Where the ray from (cx, cy) along d meets the floor proxy, as a direction (yaw, pitch)
+   * from the viewpoint, into out. */
+  function hitProxy(d, cx, cy, out) {
     var b = cx * d[0] + cy * d[1], t = -b + Math.sqrt(Math.max(b * b - cx * cx - cy * cy + 1, 0));
-    var px = cx + t * d[0], py = cy + t * d[1], pz = t * d[2], h = world.camera_height || 0;
-    if (h > 0 && d[2] < 0) {
-      var tf = h / -d[2], qx = cx + tf * d[0], qy = cy + tf * d[1];
-      if (qx * qx + qy * qy + h * h <= 1) { px = qx; py = qy; pz = -h; }
+    var px = cx + t * d[0], py = cy + t * d[1], pz = t * d[2];
+    if (HEIGHT > 0 && d[2] < 0) {
+      var tf = HEIGHT / -d[2], qx = cx + tf * d[0], qy = cy + tf * d[1];
+      if (qx * qx + qy * qy + HEIGHT * HEIGHT <= 1) { px = qx; py = qy; pz = -HEIGHT; }
     }
     out[0] = Math.atan2(py, px); out[1] = Math.atan2(pz, Math.sqrt(px * px + py * py));
   }
-  function draw2d() {
-    var w = canvas.clientWidth, h = canvas.clientHeight, scale = 0.5;
-    var W = Math.max(2, Math.round(w * scale)), H = Math.max(2, Math.round(h * scale));
-    if (canvas.width !== W || canvas.height !== H) { canvas.width = W; canvas.height = H; }
-    var b = basis(), tanX = Math.tan(view.hfov * DEG / 2), tanY = tanX * h / Math.max(w, 1);
-    var A = pixelsOf(current), B = walking ? pixelsOf(walking.target) : null;
+
+  function draw2d(b, f) {
+    var W = canvas.width, H = canvas.height;
+    var A = pixelsOf(current), B = walking && walking.mix > 0 ? pixelsOf(walking.target) : null;
     var out = ctx2d.createImageData(W, H), o = out.data, d = [0, 0, 0], ang = [0, 0];
-    var s = walking ? walking.s : 0, m = walking ? walking.mix : 0, D = walking ? walking.d : [0, 0];
+    var m = B ? walking.mix : 0, ea = walking ? walking.eyeA : [0, 0], eb = walking ? walking.eyeB : [0, 0];
     for (var y = 0; y < H; y++) {
       var vy = 1 - 2 * (y + 0.5) / H;
       for (var x = 0; x < W; x++) {
-        var vx = 2 * (x + 0.5) / W - 1;
-        d[0] = b.fwd[0] + vx * tanX * b.right[0] + vy * tanY * b.up[0];
-        d[1] = b.fwd[1] + vx * tanX * b.right[1] + vy * tanY * b.up[1];
-        d[2] = b.fwd[2] + vx * tanX * b.right[2] + vy * tanY * b.up[2];
-        var n = Math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-        d[0] /= n; d[1] /= n; d[2] /= n;
-        var k = 4 * (y * W + x);
-        hitJS(d, s * D[0], s * D[1], ang);
+        var vx = 2 * (x + 0.5) / W - 1, k = 4 * (y * W + x);
+        for (var c = 0; c < 3; c++) d[c] = b.fwd[c] + vx * f.tanX * b.right[c] + vy * f.tanY * b.up[c];
+        if (walking) hitProxy(d, ea[0], ea[1], ang); else direction(d, ang);
         sample(A, ang, o, k, 1 - m, false);
-        if (B && m > 0) { hitJS(d, (s - 1) * D[0], (s - 1) * D[1], ang); sample(B, ang, o, k, m, true); }
+        if (B) { hitProxy(d, eb[0], eb[1], ang); sample(B, ang, o, k, m, true); }
         o[k + 3] = 255;
       }
     }
     ctx2d.putImageData(out, 0, 0);
-    placeHotspots(b, tanX, tanY, w, h);
   }
+
+  function direction(d, out) {
+    out[0] = Math.atan2(d[1], d[0]); out[1] = Math.atan2(d[2], Math.sqrt(d[0] * d[0] + d[1] * d[1]));
+  }
+
+  /* Bilinear, wrapping round in longitude and clamped at the poles (as the editor's). */
   function sample(P, ang, o, k, weight, add) {
-    var u = Math.floor((ang[0] / (2 * PI) + 0.5) * P.w) % P.w, v = Math.floor((0.5 - ang[1] / PI) * P.h);
-    if (u < 0) u += P.w;
+    var u = (ang[0] / (2 * PI) + 0.5) * P.w - 0.5, v = (0.5 - ang[1] / PI) * P.h - 0.5;
     v = Math.min(Math.max(v, 0), P.h - 1);
-    var i = 4 * (v * P.w + u);
-    for (var c = 0; c < 3; c++) o[k + c] = (add ? o[k + c] : 0) + P.data[i + c] * weight;
+    var u0 = Math.floor(u), v0 = Math.floor(v), fu = u - u0, fv = v - v0;
+    var x0 = ((u0 % P.w) + P.w) % P.w, x1 = (x0 + 1) % P.w, y1 = Math.min(v0 + 1, P.h - 1);
+    var i00 = 4 * (v0 * P.w + x0), i01 = 4 * (v0 * P.w + x1);
+    var i10 = 4 * (y1 * P.w + x0), i11 = 4 * (y1 * P.w + x1), D = P.data;
+    for (var c = 0; c < 3; c++) {
+      var top = D[i00 + c] + (D[i01 + c] - D[i00 + c]) * fu;
+      var bottom = D[i10 + c] + (D[i11 + c] - D[i10 + c]) * fu;
+      o[k + c] = (add ? o[k + c] : 0) + (top + (bottom - top) * fv) * weight;
+    }
   }
 
   var pending = false;
@@ -257,6 +414,12 @@
   var buttons = [];
 
   function linksFrom(id) { return world.links.filter(function (l) { return l.from === id; }); }
+
+  /* Where a link's neighbour stands on the floor, in the current scene's frame. */
+  function floorPoint(l) {
+    var a = l.yaw * DEG;
+    return [l.distance * Math.cos(a), l.distance * Math.sin(a), -(HEIGHT || 0.3)];
+  }
 
   function makeHotspots() {
     layer.textContent = "";
@@ -273,19 +436,18 @@
       btn.addEventListener("click", function (e) { e.stopPropagation(); walkTo(l); });
       btn.style.display = "none";  // until the first frame places it
       layer.appendChild(btn);
-      var pitch = -Math.atan2(world.camera_height || 0.3, Math.max(l.distance, 1e-3)) / DEG;
-      return {el: btn, yaw: l.yaw, pitch: pitch};
+      return {el: btn, link: l, at: floorPoint(l)};
     });
   }
 
-  function placeHotspots(b, tanX, tanY, w, h) {
+  function placeHotspots(b, f) {
+    var w = canvas.clientWidth, h = canvas.clientHeight;
     buttons.forEach(function (hs) {
-      var y = hs.yaw * DEG, p = hs.pitch * DEG;
-      var d = [Math.cos(p) * Math.cos(y), Math.cos(p) * Math.sin(y), Math.sin(p)];
+      var d = [hs.at[0] - eye[0], hs.at[1] - eye[1], hs.at[2]];
       var z = d[0] * b.fwd[0] + d[1] * b.fwd[1] + d[2] * b.fwd[2];
-      if (walking || z < 0.05) { hs.el.style.display = "none"; return; }
-      var x = (d[0] * b.right[0] + d[1] * b.right[1] + d[2] * b.right[2]) / z / tanX;
-      var u = (d[0] * b.up[0] + d[1] * b.up[1] + d[2] * b.up[2]) / z / tanY;
+      if (walking || z < 0.05 * Math.hypot(d[0], d[1], d[2])) { hs.el.style.display = "none"; return; }
+      var x = (d[0] * b.right[0] + d[1] * b.right[1] + d[2] * b.right[2]) / z / f.tanX;
+      var u = (d[0] * b.up[0] + d[1] * b.up[1] + d[2] * b.up[2]) / z / f.tanY;
       hs.el.style.display = "";
       hs.el.style.left = ((x + 1) / 2 * w) + "px";
       hs.el.style.top = ((1 - u) / 2 * h) + "px";
@@ -293,18 +455,19 @@
   }
 
   // -- scenes ----------------------------------------------------------------------------
-  function show(id, keepView) {
+  /* Show scene `id`; `at` (optional) is the eye's offset from its viewpoint. */
+  function show(id, at) {
     if (!scenes[id]) id = world.start;
     var scene = scenes[id];
+    delete document.body.dataset.ready;
     load(id, function () {
       current = id;
+      eye = at && gl ? clampStep(at, Infinity) : [0, 0];
       document.body.dataset.scene = id;
       document.getElementById("unroll-scene-title").textContent = scene.title;
       document.getElementById("unroll-prompt").textContent = scene.prompt || "";
       document.title = scene.title + " — " + world.title;
-      if (location.hash !== "#scene=" + encodeURIComponent(id)) {
-        history.replaceState(null, "", "#scene=" + encodeURIComponent(id));
-      }
+      if (sceneInHash() !== id) history.replaceState(null, "", "#scene=" + encodeURIComponent(id));
       Array.prototype.forEach.call(document.querySelectorAll("#unroll-list button"), function (b) {
         b.setAttribute("aria-current", b.dataset.scene === id ? "true" : "false");
       });
@@ -317,24 +480,56 @@
 
   function smooth(t) { t = Math.min(Math.max(t, 0), 1); return t * t * (3 - 2 * t); }
 
+  /* Walk along a link: through both depths the eye goes the link's whole length; through
+   * a proxy (a unit sphere) it must stay inside it, as in the editor. */
   function walkTo(link) {
     if (walking) return;
     load(link.to, function () {
-      var dist = Math.min(link.distance, 0.9), a = link.yaw * DEG;
-      walking = {target: link.to, d: [dist * Math.cos(a), dist * Math.sin(a)], s: 0, mix: 0};
+      var depths = hasDepth(current) && hasDepth(link.to);
+      var dist = depths ? link.distance : Math.min(link.distance, 0.9), a = link.yaw * DEG;
+      walking = {target: link.to, d: [dist * Math.cos(a), dist * Math.sin(a)], from: eye.slice(),
+                 t0: performance.now(), s: 0, mix: 0, eyeA: eye.slice(), eyeB: [0, 0]};
+      advanceWalk(walking.t0);
       document.body.dataset.walking = "true";
-      var t0 = performance.now(), dur = 900;
-      (function step(now) {
-        var t = Math.min((now - t0) / dur, 1);
-        walking.s = smooth(t);
-        walking.mix = smooth((t - 0.25) / 0.6);
+      (function step() {
+        if (!walking) return;
+        advanceWalk(performance.now());
         draw();
-        if (t < 1) { requestAnimationFrame(step); return; }
-        walking = null;
-        delete document.body.dataset.walking;
-        show(link.to, true);
-      })(t0);
+        if (walking) requestAnimationFrame(step);
+      })();
     });
+  }
+
+  /* The walk at time `now` (both the page's frames and a VR session's call it); at its end
+   * the destination is shown from its viewpoint. */
+  function advanceWalk(now) {
+    var w = walking, t = Math.min((now - w.t0) / UnrollViewer.walkDuration, 1);
+    w.s = smooth(t);
+    w.mix = smooth((t - 0.25) / 0.6);
+    for (var k = 0; k < 2; k++) {
+      w.eyeA[k] = w.from[k] + w.s * (w.d[k] - w.from[k]);
+      w.eyeB[k] = w.eyeA[k] - w.d[k];
+    }
+    if (t < 1) return;
+    walking = null;
+    delete document.body.dataset.walking;
+    show(w.target);
+  }
+
+  // -- stepping inside a scene ---------------------------------------------------------------
+  function clampStep(at, limit) {
+    var r = Math.hypot(at[0], at[1]), k = r > limit ? limit / r : 1;
+    return [at[0] * k, at[1] * k];
+  }
+
+  /* Move the eye `forward` and `rightward` of where the view looks (parallax through the
+   * depth; a scene without depth has the floor proxy's). */
+  function stepEye(forward, rightward) {
+    if (!gl || walking || !current) return;
+    var y = view.yaw * DEG, limit = Math.max(STEP_LIMIT, Math.hypot(eye[0], eye[1]));
+    eye = clampStep([eye[0] + forward * Math.cos(y) - rightward * Math.sin(y),
+                     eye[1] + forward * Math.sin(y) + rightward * Math.cos(y)], limit);
+    redraw();
   }
 
   // -- scene list and minimap --------------------------------------------------------------
@@ -390,6 +585,119 @@
     if (best) show(best);
   });
 
+  // -- VR (WebXR): the scene per eye, through its mesh; point at a hotspot and select ---------
+  var xr = {session: null, space: null, layer: null, yaw: 0, views: 0, frames: 0, lit: null};
+  var vrButton = document.getElementById("unroll-vr");
+
+  function offerVR() {
+    if (!gl || !navigator.xr || !navigator.xr.isSessionSupported) return;
+    navigator.xr.isSessionSupported("immersive-vr").then(function (ok) {
+      vrButton.hidden = !ok;
+    }, function () {});
+  }
+
+  function enterVR() {
+    if (xr.session) { xr.session.end(); return; }
+    var session;
+    navigator.xr.requestSession("immersive-vr").then(function (s) {
+      session = s;
+      return gl.makeXRCompatible ? gl.makeXRCompatible() : null;
+    }).then(function () {
+      xr.layer = new XRWebGLLayer(session, gl);
+      session.updateRenderState({baseLayer: xr.layer, depthNear: NEAR, depthFar: FAR});
+      return session.requestReferenceSpace("local");  // its origin: the eye at the start
+    }).then(function (space) {
+      xr.session = session; xr.space = space; xr.yaw = view.yaw;
+      session.addEventListener("select", selectInVR);
+      session.addEventListener("end", function () { xr.session = null; vrButton.textContent = "Enter VR"; redraw(); });
+      vrButton.textContent = "Exit VR";
+      session.requestAnimationFrame(frameInVR);
+    }).catch(function (e) {
+      if (session) session.end();
+      document.getElementById("unroll-status").textContent = "VR could not start: " + e.message;
+    });
+  }
+
+  function metres() { return XR_EYE / (HEIGHT || 0.3); }
+
+  function frameInVR(now, frame) {
+    var session = frame.session || xr.session;
+    if (!xr.session) return;
+    session.requestAnimationFrame(frameInVR);
+    var pose = frame.getViewerPose(xr.space);
+    if (!pose) return;
+    if (walking) advanceWalk(now);
+    xr.lit = walking ? null : pointedAt(frame);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, xr.layer.framebuffer);
+    gl.enable(gl.SCISSOR_TEST);  // each eye clears its own half only
+    var toXR = G.toXR(metres(), xr.yaw);
+    pose.views.forEach(function (v) {
+      var vp = xr.layer.getViewport(v);
+      gl.viewport(vp.x, vp.y, vp.width, vp.height);
+      gl.scissor(vp.x, vp.y, vp.width, vp.height);
+      var camera = G.multiply(v.projectionMatrix, G.multiply(v.transform.inverse.matrix, toXR));
+      drawWorld(camera);
+      if (!walking) drawMarkers(camera);
+      xr.views++;
+    });
+    gl.disable(gl.SCISSOR_TEST);
+    xr.frames++;
+    if (current) stats.drawn = {scene: current, eye: eye.slice(), views: pose.views.length};
+  }
+
+  function drawMarkers(camera) {
+    var m = programs.marker, mvp = G.multiply(camera, G.translation(-eye[0], -eye[1], 0));
+    gl.useProgram(m.prog);
+    gl.enableVertexAttribArray(m.p);
+    gl.uniformMatrix4fv(m.uni.mvp, false, mvp);
+    gl.uniform1f(m.uni.radius, HOTSPOT_RADIUS);
+    gl.bindBuffer(gl.ARRAY_BUFFER, shared.disc.vbo);
+    gl.vertexAttribPointer(m.p, 3, gl.FLOAT, false, 0, 0);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, shared.disc.ibo);
+    buttons.forEach(function (hs) {
+      gl.uniform3f(m.uni.centre, hs.at[0], hs.at[1], hs.at[2] + 0.002);  // just above the floor
+      gl.uniform1f(m.uni.lit, hs.link === xr.lit ? 1 : 0);
+      gl.drawElements(gl.TRIANGLES, shared.disc.count, shared.disc.type, 0);
+    });
+  }
+
+  /* The link whose hotspot a controller's ray passes within HOTSPOT_RADIUS of, nearest
+   * first; the ray in the current scene's frame. */
+  function hotspotOnRay(origin, dir) {
+    var best = null, bestT = Infinity;
+    buttons.forEach(function (hs) {
+      var q = [hs.at[0] - origin[0], hs.at[1] - origin[1], hs.at[2] - origin[2]];
+      var t = q[0] * dir[0] + q[1] * dir[1] + q[2] * dir[2];
+      var miss = Math.hypot(q[0] - t * dir[0], q[1] - t * dir[1], q[2] - t * dir[2]);
+      if (t > 0 && miss < HOTSPOT_RADIUS && t < bestT) { best = hs.link; bestT = t; }
+    });
+    return best;
+  }
+
+  function rayOf(frame, source) {
+    var pose = source && source.targetRaySpace && frame.getPose(source.targetRaySpace, xr.space);
+    if (!pose) return null;
+    var m = pose.transform.matrix, k = metres();
+    var o = G.fromXR(k, xr.yaw, [m[12], m[13], m[14]]);
+    var d = G.fromXR(1, xr.yaw, [-m[8], -m[9], -m[10]]);
+    var n = Math.hypot(d[0], d[1], d[2]) || 1;
+    return {origin: [o[0] + eye[0], o[1] + eye[1], o[2]], dir: [d[0] / n, d[1] / n, d[2] / n]};
+  }
+
+  function pointedAt(frame) {
+    var hit = null;
+    Array.prototype.forEach.call(xr.session.inputSources || [], function (source) {
+      var ray = rayOf(frame, source);
+      hit = hit || (ray && hotspotOnRay(ray.origin, ray.dir));
+    });
+    return hit;
+  }
+
+  function selectInVR(e) {
+    var ray = rayOf(e.frame, e.inputSource), link = ray && hotspotOnRay(ray.origin, ray.dir);
+    if (link) walkTo(link);
+  }
+
   // -- input -------------------------------------------------------------------------------
   var pointers = {}, drag = null;
   canvas.addEventListener("pointerdown", function (e) {
@@ -421,13 +729,19 @@
     e.preventDefault();
     setView(view.yaw, view.pitch, view.hfov * Math.pow(1.0015, e.deltaY));
   }, {passive: false});
+
+  // W A S D and Shift+arrows step; arrows turn; + and - zoom.
+  var STEPS = {w: [1, 0], s: [-1, 0], a: [0, -1], d: [0, 1],
+               ArrowUp: [1, 0], ArrowDown: [-1, 0], ArrowLeft: [0, -1], ArrowRight: [0, 1]};
   document.addEventListener("keydown", function (e) {
     if (e.target && e.target.tagName === "BUTTON" && (e.key === "Enter" || e.key === " ")) return;
-    var step = view.hfov / 12, k = e.key;
-    if (k === "ArrowLeft") setView(view.yaw - step, view.pitch);
-    else if (k === "ArrowRight") setView(view.yaw + step, view.pitch);
-    else if (k === "ArrowUp") setView(view.yaw, view.pitch + step);
-    else if (k === "ArrowDown") setView(view.yaw, view.pitch - step);
+    var turn = view.hfov / 12, k = e.key.length === 1 ? e.key.toLowerCase() : e.key;
+    var stepKey = STEPS[k] && (k.length === 1 ? !e.ctrlKey && !e.metaKey : e.shiftKey);
+    if (stepKey) stepEye(STEPS[k][0] * STEP, STEPS[k][1] * STEP);
+    else if (k === "ArrowLeft") setView(view.yaw - turn, view.pitch);
+    else if (k === "ArrowRight") setView(view.yaw + turn, view.pitch);
+    else if (k === "ArrowUp") setView(view.yaw, view.pitch + turn);
+    else if (k === "ArrowDown") setView(view.yaw, view.pitch - turn);
     else if (k === "+" || k === "=") setView(view.yaw, view.pitch, view.hfov / 1.15);
     else if (k === "-") setView(view.yaw, view.pitch, view.hfov * 1.15);
     else if (k === "f") toggleFullscreen();
@@ -446,25 +760,52 @@
     else if (root.requestFullscreen) root.requestFullscreen();
   }
   document.getElementById("unroll-fullscreen").addEventListener("click", toggleFullscreen);
+  vrButton.addEventListener("click", enterVR);
   window.addEventListener("resize", redraw);
-  function sceneInHash() {  // a malformed deep link (#scene=%) is no link, not a crash
-    var m = /scene=([^&]+)/.exec(location.hash);
-    try { return m ? decodeURIComponent(m[1]) : null; } catch (e) { return null; }
+
+  // -- links: #scene=ID&at=X,Y&yaw=DEG&pitch=DEG&hfov=DEG&ui=0 -------------------------------
+  function hashParams() {  // a malformed part (#scene=%) is no parameter, not a crash
+    var params = table();
+    location.hash.replace(/^#/, "").split("&").forEach(function (part) {
+      var m = /^([a-z]+)=(.*)$/.exec(part);
+      if (!m) return;
+      try { params[m[1]] = decodeURIComponent(m[2]); } catch (e) { /* ignored */ }
+    });
+    return params;
+  }
+  function sceneInHash() { var id = hashParams().scene; return id === undefined ? null : id; }
+  function number(text) { var x = Number(text); return text !== undefined && text !== "" && isFinite(x) ? x : null; }
+
+  /* The view a link asks for: its direction, and the eye at world position `at` (in the
+   * scene's frame, relative to its viewpoint). */
+  function followHash() {
+    var p = hashParams(), id = p.scene !== undefined && scenes[p.scene] ? p.scene : world.start;
+    var yaw = number(p.yaw), pitch = number(p.pitch), hfov = number(p.hfov);
+    setView(yaw !== null ? yaw : view.yaw, pitch !== null ? pitch : view.pitch,
+            hfov !== null ? hfov : view.hfov);
+    document.body.classList.toggle("unroll-no-ui", p.ui === "0");
+    var at = (p.at || "").split(",").map(number), pos = scenes[id].position;
+    var offset = at.length === 2 && at[0] !== null && at[1] !== null ?
+      [at[0] - pos[0], at[1] - pos[1]] : null;
+    if (id !== current || offset) show(id, offset);
   }
   window.addEventListener("hashchange", function () {
-    var id = sceneInHash();
-    if (id !== null && id !== current) show(id);
+    if (sceneInHash() !== null) followHash();
   });
 
   window.UnrollViewer.state = function () {
-    return {scene: current, yaw: view.yaw, pitch: view.pitch, hfov: view.hfov,
-            walking: !!walking, maxTexture: maxTexture};
+    return {scene: current, yaw: view.yaw, pitch: view.pitch, hfov: view.hfov, eye: eye.slice(),
+            walking: !!walking, maxTexture: maxTexture, webgl: !!gl, depth: !!grids[current],
+            frames: stats.frames, walkFrames: stats.walkFrames, drawn: stats.drawn,
+            xr: {active: !!xr.session, frames: xr.frames, views: xr.views}};
   };
   window.UnrollViewer.setView = setView;
+  window.UnrollViewer.step = stepEye;
+  window.UnrollViewer.walkDuration = 900;  // ms
 
   setup();
   document.getElementById("unroll-world-title").textContent = world.title;
   buildList();
-  var linked = sceneInHash();
-  show(linked !== null ? linked : world.start);
+  offerVR();
+  followHash();
 })();
