@@ -59,7 +59,7 @@ def decode(data: bytes) -> np.ndarray | None:
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None or bgr.shape[1] != 2 * bgr.shape[0]:
         return None
-    code = bgr[..., 2].astype(np.uint16) << 8 | bgr[..., 1]
+    code = (bgr[..., 2].astype(np.uint16) << 8) | bgr[..., 1].astype(np.uint16)
     scale = (LOG_MAX - LOG_MIN) / (INFINITY_CODE - 1)
     depth = np.exp2(code.astype(np.float32) * np.float32(scale) + np.float32(LOG_MIN))
     depth[code == INFINITY_CODE] = np.inf
