@@ -36,8 +36,12 @@ def bundle(tmp_path_factory):
 
 
 class Page:
-    def __init__(self, browser, url):
-        self.page = browser.new_page(viewport={"width": 800, "height": 500})
+    def __init__(self, browser, url, init_script=None):
+        """`init_script` runs before the page's own (a fake navigator.xr, no WebGL…)."""
+        self.context = browser.new_context(viewport={"width": 800, "height": 500})
+        if init_script:
+            self.context.add_init_script(init_script)
+        self.page = self.context.new_page()
         self.errors, self.requests, self.dialogs = [], [], []
         self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
@@ -54,6 +58,7 @@ class Page:
 
     def close(self):
         self.page.close()
+        self.context.close()
 
 
 def test_panorama_draws_from_file_url_without_network(browser, bundle):
@@ -61,6 +66,10 @@ def test_panorama_draws_from_file_url_without_network(browser, bundle):
     page = Page(browser, (out / "index.html").as_uri())
     try:
         assert page.page.evaluate("document.body.dataset.scene") == "s1"
+        assert page.page.evaluate("UnrollViewer.state().pitch") == -15  # a little down…
+        for sid in ("s2", "s3"):  # …so that the floor's hotspots ahead are on screen
+            box = page.page.locator(f'button.unroll-hotspot[data-scene="{sid}"]').bounding_box()
+            assert sid == "s3" or (box and 0 < box["x"] < 800 and 0 < box["y"] < 500)
         page.page.evaluate("UnrollViewer.setView(30, 0, 90)")
         time.sleep(0.3)
         shot = page.screenshot()
@@ -244,7 +253,8 @@ def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
     assert rc == 0, report
     img = cv2.imread(str(shot))
     assert img is not None and img.std() > 10, report
-    expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, 0.0, 90.0, 800, 500)
+    # The first view looks 15° down (the floor's hotspots in sight).
+    expected = perspective_view(world.scenes["s1"].panorama.get(), 0.0, -15.0, 90.0, 800, 500)
     band = (slice(200, 300), slice(450, 600))
     assert np.abs(img[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 15
 

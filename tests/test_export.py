@@ -142,3 +142,41 @@ def test_max_width_and_levels(tmp_path, tour_world):
     assert data["scenes"][0]["levels"][0]["width"] == 128
     assert unroll_web.levels_for(8192) == [8192, 4096, 2048]
     assert unroll_web.levels_for(2048) == [2048]
+
+
+def test_web_bundle_ships_depth_and_reads_it_back(tmp_path, tour_world):
+    """A scene with depth ships its surface grid (16-bit log depth and the editor's cut per
+    quad, in one PNG); scenes without depth ship none; the import gets the depth back at
+    the tour's resolution."""
+    from editor import synth
+    from editor.mesh import Grid, surface_quads
+    from editor.model import ImageRef
+    from editor.tours import web_depth
+    depth = synth.render_demo(0.0, 0.0, 256).depth
+    tour_world.update_scene("s1", depth=ImageRef(depth), depth_origin="exact")
+    out = tours.export_world(tour_world, tmp_path / "tour", "web")
+    _, data = web_world_json(out)
+    entry = data["scenes"][0]["depth"]
+    assert entry == {"width": 256, "file": "scenes/s1-depth.js", "origin": "exact"}
+    assert all(s["depth"] is None for s in data["scenes"][1:])
+    script = (out / entry["file"]).read_text()
+    assert script.startswith('UnrollViewer.depth("s1", "data:image/png;base64,')
+    png = base64.b64decode(re.search(r"base64,([^\"]+)", script).group(1))
+    with Image.open(io.BytesIO(png)) as im:
+        assert im.mode == "RGB" and im.size == (256, 128)
+        rgb = np.asarray(im)
+    grid = Grid.sample(depth, 128).depth
+    decoded = web_depth.decode(png)
+    finite = np.isfinite(grid)
+    assert (np.isfinite(decoded) == finite).all()
+    assert np.abs(decoded[finite] / grid[finite] - 1).max() < 3e-4  # 16-bit log2 steps
+    keep, fill = surface_quads(grid)
+    assert ((rgb[:-1, :, 2] == web_depth.KEPT) == keep).all()
+    assert ((rgb[:-1, :, 2] == web_depth.FILLED) == fill).all()
+    assert fill.any() and keep.mean() > 0.3
+    world = tours.import_tour(out)
+    back = world.scenes["s1"].depth.get()
+    assert back.shape == (128, 256) and world.scenes["s1"].depth_origin == "exact"
+    both = np.isfinite(back) & np.isfinite(depth)
+    assert np.median(np.abs(back[both] / depth[both] - 1)) < 0.01
+    assert world.scenes["s2"].depth is None

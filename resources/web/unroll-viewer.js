@@ -601,7 +601,9 @@
     var session;
     navigator.xr.requestSession("immersive-vr").then(function (s) {
       session = s;
-      return gl.makeXRCompatible ? gl.makeXRCompatible() : null;
+      // Made XR-compatible at creation; asking again can wait for a device forever.
+      var compatible = (gl.getContextAttributes() || {}).xrCompatible;
+      return compatible || !gl.makeXRCompatible ? null : gl.makeXRCompatible();
     }).then(function () {
       xr.layer = new XRWebGLLayer(session, gl);
       session.updateRenderState({baseLayer: xr.layer, depthNear: NEAR, depthFar: FAR});
