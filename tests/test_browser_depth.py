@@ -105,7 +105,7 @@ def test_walking_through_depth_moves_through_the_meshes(browser, depth_world, de
     try:
         assert page.page.evaluate("UnrollViewer.state().pitch") == -15  # a little down
         assert page.page.locator("#unroll-vr").is_hidden()  # no immersive-vr here
-        page.page.evaluate("UnrollViewer.walkDuration = 6000; UnrollViewer.setView(20, -10, 90)")
+        page.page.evaluate("UnrollViewer.walkDuration = 6000; UnrollViewer.setView(20, -20, 90)")
         page.page.locator('button.unroll-hotspot[data-scene="s2"]').click()
         page.page.wait_for_function("document.body.dataset.walking === 'true'", timeout=3000)
         frames = []
@@ -127,9 +127,9 @@ def test_walking_through_depth_moves_through_the_meshes(browser, depth_world, de
     (w, h), here, north = VIEW, renders["s1"].image, renders["s2"].image
     for drawn, image in mids[:3]:
         x, y = drawn["eye"]  # s1 stands at the origin: its frame is the world's
-        truth = perspective_view(synth.render_demo(x, y, WIDTH).image, 20, -10, 90, w, h)
-        fade = cv2.addWeighted(perspective_view(here, 20, -10, 90, w, h), 1 - drawn["mix"],
-                               perspective_view(north, 20, -10, 90, w, h), drawn["mix"], 0)
+        truth = perspective_view(synth.render_demo(x, y, WIDTH).image, 20, -20, 90, w, h)
+        fade = cv2.addWeighted(perspective_view(here, 20, -20, 90, w, h), 1 - drawn["mix"],
+                               perspective_view(north, 20, -20, 90, w, h), drawn["mix"], 0)
         ours, faded = mean_error(image, truth), mean_error(fade, truth)
         print(f"s {drawn['s']:.2f} mix {drawn['mix']:.2f}: {ours:.2f} against a fade's {faded:.2f}")
         assert ours < 0.8 * faded
