@@ -611,8 +611,11 @@
     }).then(function (space) {
       xr.session = session; xr.space = space; xr.yaw = view.yaw;
       session.addEventListener("select", selectInVR);
-      session.addEventListener("end", function () { xr.session = null; vrButton.textContent = "Enter VR"; redraw(); });
+      session.addEventListener("end", function () {
+        xr.session = null; vrButton.textContent = "Enter VR"; layer.hidden = false; redraw();
+      });
       vrButton.textContent = "Exit VR";
+      layer.hidden = true;  // the page's hotspots are not where the headset looks
       session.requestAnimationFrame(frameInVR);
     }).catch(function (e) {
       if (session) session.end();
