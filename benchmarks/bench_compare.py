@@ -26,7 +26,7 @@ from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from bench_gui import Quiet  # noqa: E402
 from common import machine  # noqa: E402
-from editor import images, spawn, warp  # noqa: E402
+from editor import images, warp, worlds  # noqa: E402
 from editor.app import MainWindow  # noqa: E402
 from editor.model import ImageRef, Lineage, Scene  # noqa: E402
 
@@ -35,7 +35,7 @@ def large_spawned_world(width: int):
     rng = np.random.default_rng(0)
     shape = (width // 2, width, 3)
     distorted, restored = (rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(2))
-    world = spawn.world_from_panorama(restored[::8, ::8].copy(), "compare", "", "bench")
+    world = worlds.world_from_panorama(restored[::8, ::8].copy(), "compare", "", "bench")
     world.add_scene(Scene("s2", "Plaza → N", (0.35, 0.0), (0, -1), "",
                           Lineage(parent="s1", yaw=0.0, step=0.35, source="spawn"),
                           ImageRef(restored), ImageRef(images.thumbnail(restored)),

@@ -26,7 +26,7 @@ from PySide6.QtCore import QElapsedTimer, QTimer  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from common import machine  # noqa: E402
-from editor import document, images, spawn, synth  # noqa: E402
+from editor import document, images, synth, worlds  # noqa: E402
 from editor.app import MainWindow  # noqa: E402
 from editor.model import ImageRef, Lineage, Scene, World  # noqa: E402
 
@@ -87,7 +87,7 @@ def main():
         window = MainWindow(dialogs=Quiet(), recovery_folder=Path(tmp) / "rec")
         window.resize(1500, 900)
         window.show()
-        window.session.set_world(spawn.demo_world(2048), modified=True)
+        window.session.set_world(worlds.demo_world(2048), modified=True)
         window.grid.select("s1")
         for _ in range(10):
             app.processEvents()

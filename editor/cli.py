@@ -425,14 +425,14 @@ def cmd_demo(args) -> int:
 
 
 def cmd_new(args) -> int:
-    from . import document, spawn
+    from . import document, worlds
     path = Path(args.world)
     if path.exists() and not args.force:
         raise CliError(f"{path}: already exists (use --force to replace it)")
     if (args.depth or args.depth_model) and not args.image:
         raise CliError("--depth and --depth-model go with --image (the demo has its own depth)")
     if args.image:
-        world = spawn.world_from_image(args.image, args.title, args.prompt or "")
+        world = worlds.world_from_image(args.image, args.title, args.prompt or "")
         _give_depth(world, args)
     elif args.model:
         if not args.prompt:
@@ -440,10 +440,10 @@ def cmd_new(args) -> int:
         from .restore import RestoreSettings
         settings = RestoreSettings(backend="diffusion", negative_prompt=args.negative_prompt,
                                    steps=args.steps, guidance=args.guidance, seed=args.seed)
-        world = spawn.world_from_prompt(args.prompt, args.model, args.width, settings,
+        world = worlds.world_from_prompt(args.prompt, args.model, args.width, settings,
                                         args.title, _TerminalProgress("generating"))
     else:
-        world = spawn.demo_world(args.width, title=args.title or "Demo world")
+        world = worlds.demo_world(args.width, title=args.title or "Demo world")
         if args.prompt is not None:
             world.prompt = args.prompt
     if args.camera_height is not None:
@@ -719,7 +719,7 @@ def cmd_reheal(args) -> int:
 def cmd_grow(args) -> int:
     from tqdm import tqdm
 
-    from . import document, spawn
+    from . import document, grow, spawn
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
     world, doc = _open_to_change(args)
@@ -729,14 +729,14 @@ def cmd_grow(args) -> int:
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")
         settings = _spawn_settings(args, world)
-        total = len(spawn.plan_grow(world, centre, args.rings))
+        total = len(grow.plan_grow(world, centre, args.rings))
         bar = tqdm(total=total, desc="growing", unit="scene", file=sys.stderr, disable=not total)
         made = 0
 
         def step_progress(done, steps):
             bar.set_postfix_str(f"step {done}/{steps}")
 
-        for grown in spawn.grow_scenes(world, centre, args.rings, step, proxy, height, settings,
+        for grown in grow.grow_scenes(world, centre, args.rings, step, proxy, height, settings,
                                        spawn_progress=step_progress
                                        if settings.backend == "diffusion" else None,
                                        sources=args.sources):

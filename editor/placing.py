@@ -13,7 +13,8 @@ import numpy as np
 
 from .model import (CARDINALS, MAX_CELL, ImageRef, Scene, World, bearing, check_place,
                     grid_step)
-from .spawn import PlaceTaken, occupant, root_scene
+from .spawn import PlaceTaken, occupant
+from .worlds import root_scene
 
 SNAP = 0.1  # of a grid step: how near a position must be to a cell's place
 

@@ -1,4 +1,4 @@
-"""The operations both the CLI and the editor use to grow a world (no Qt here).
+"""Spawning a scene: the operations both the CLI and the editor use (no Qt here).
 
 - `check_spawn` validates what a user asked for (step, proxy, camera height);
 - `prepare_spawn` turns a request into a `SpawnJob` against the world: the target place
@@ -8,32 +8,26 @@
   a finished `SpawnResult` out; it touches no world;
 - `place_spawn` is the owner's half: the new scene and the links it gets, built but not
   added (the CLI adds them with `apply_spawn`, the editor through an undo command);
-  `replacement` the same for a new version of an existing scene;
-- `grow_scenes` yields the results of a breadth-first grow one by one, from a snapshot
-  (the CLI saves after each, the editor collects them into one undo step);
-- `root_scene`, `world_from_panorama`, `world_from_prompt`, `demo_world` start worlds.
+  `replacement` the same for a new version of an existing scene.
+
+Growing many at once is `editor.grow`; starting a world, `editor.worlds`.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from . import fusion, images, synth, warp
+from . import fusion, images, warp
 from .depth import complete_holes
 from .depth_warp import depth_warp
 from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, bearing,
-                    cell_towards, free_cell, offset)
+                    cell_towards, offset)
 from .restore import (RestoreSettings, check_cancel, get_restorer, lineage_settings,
                       resolve_backend, settings_used)
-
-DEMO_PROMPT = "a sunlit stone plaza with pillars, boxes and rocks under a clear sky"
-
 
 @dataclass(frozen=True)
 class SpawnRequest:
@@ -361,158 +355,3 @@ def apply_spawn(world: World, result: SpawnResult, grid_neighbours: bool = False
 def _compass(yaw: float) -> str:
     names = ["N", "NE", "E", "SE", "S", "SW", "W", "NW"]
     return names[int(((yaw % 360) + 22.5) // 45) % 8]
-
-
-# -- growing ---------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class GrowStep:
-    parent_cell: tuple[int, int]
-    cell: tuple[int, int]
-    yaw: float
-
-
-def plan_grow(world: World, start: str, rings: int) -> list[GrowStep]:
-    """Missing cells within `rings` 4-neighbour moves of `start`, breadth first.
-
-    Each step names the cell it grows from, which exists by the time it runs
-    (either already, or made by an earlier step). Existing scenes are walked
-    through, never replaced, so a plan made after an interruption resumes.
-    """
-    origin = world.scene(start)
-    if origin.cell is None:
-        raise WorldError(f"scene {start!r} is not on the grid; growing needs a grid cell")
-    seen = {origin.cell}
-    filled = {s.cell for s in world.scenes.values() if s.cell is not None}
-    queue = deque([(origin.cell, 0)])
-    steps = []
-    while queue:
-        cell, dist = queue.popleft()
-        if dist == rings:
-            continue
-        for yaw, (dc, dr) in CARDINALS.items():
-            nxt = (cell[0] + dc, cell[1] + dr)
-            if nxt in seen:
-                continue
-            seen.add(nxt)
-            if nxt not in filled:
-                steps.append(GrowStep(cell, nxt, float(yaw)))
-            queue.append((nxt, dist + 1))
-    return steps
-
-
-def cell_label(cell) -> str:
-    return f"@{cell[0]},{cell[1]}"
-
-
-@dataclass(frozen=True)
-class Grown:
-    step: GrowStep
-    result: SpawnResult
-
-    def placed(self, world: World):
-        """Into `world` as it is now: the parent found by its cell, sources made by the
-        same grow named by theirs; None if the parent is gone or the cell taken."""
-        parent = world.scene_at(self.step.parent_cell)
-        if parent is None or world.scene_at(self.step.cell) is not None:
-            return None
-        ids = {cell_label(s.cell): s.id for s in world.scenes.values() if s.cell is not None}
-        sources = tuple((ids.get(i, i), g, sh) for i, g, sh in self.result.sources)
-        sources = ((parent.id, *sources[0][1:]), *sources[1:]) if sources else ()
-        request = replace(self.result.request, parent=parent.id)
-        return place_spawn(world, replace(self.result, request=request, sources=sources),
-                           grid_neighbours=True)
-
-
-def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str = "sphere",
-                camera_height: float | None = None, settings: RestoreSettings | None = None,
-                progress=None, cancel=None, spawn_progress=None, sources: str = "parent"):
-    """Yield a `Grown` per missing cell within `rings` of `centre`, breadth first.
-
-    Reads only the world's panoramas (as planned at the start), so it runs on a snapshot
-    in a worker; the scenes it made so far feed the next steps, as parents and, with
-    `sources="near"`, as sources fused with every scene within reach.
-    """
-    plan = plan_grow(world, centre, rings)
-    views = {s.cell: fusion.source_view(s) for s in world.scenes.values()
-             if s.cell is not None and s.panorama is not None}
-    off_grid = [fusion.source_view(s) for s in world.scenes.values()
-                if s.cell is None and s.panorama is not None]
-    settings = settings or RestoreSettings()
-    for k, g in enumerate(plan):
-        check_cancel(cancel)
-        parent = world.scene_at(g.parent_cell)
-        source = views.get(g.parent_cell)
-        if source is None or occupant(world, offset(source.position, g.yaw, step), None,
-                                      step) is not None:
-            continue  # someone stands there off-grid (or on a cell skipped for that)
-        depth = source.depth.get() if source.depth is not None else None
-        kind = proxy if proxy != "auto" else ("depth" if depth is not None else "floor")
-        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, kind,
-                               None if kind == "sphere" else camera_height, settings,
-                               cell=g.cell)
-        target = offset(source.position, g.yaw, step)
-        others: tuple[fusion.SourceView, ...] = ()
-        if sources == "near":
-            reach = fusion.reach_for(step)
-            near = [(bearing(v.position, target)[1], i, v) for i, v in enumerate(
-                [v for c, v in views.items() if c != g.parent_cell] + off_grid)]
-            others = tuple(v if proxy in ("auto", "depth") else fusion.without_depth(v)
-                           for d, _, v in sorted(near) if d <= reach)[:fusion.MAX_SOURCES - 1]
-        result = spawn_scene(source.panorama.get(), request, spawn_progress, cancel, depth,
-                             others, source.position)
-        views[g.cell] = fusion.SourceView(  # named by its cell until it is placed
-            cell_label(g.cell), target, ImageRef(result.panorama),
-            ImageRef(result.depth) if result.depth is not None else None)
-        if progress:
-            progress(k + 1, len(plan))
-        yield Grown(g, result)
-
-
-# -- new worlds ------------------------------------------------------------------------------
-def root_scene(world: World, panorama: np.ndarray, title: str, source: str,
-               cell: tuple[int, int] | None = (0, 0), prompt: str | None = None,
-               encoded: tuple[str, bytes] | None = None) -> Scene:
-    """A scene with no parent (a world's first, or an imported panorama), not yet added:
-    the next free id, the given cell or the free cell below the grid. `encoded` is the
-    panorama's own file (images.source_bytes), kept as is by the world file."""
-    pano = images.from_array(panorama)
-    if pano is not panorama:
-        encoded = None  # normalised: the pixels are no longer the file's
-    return Scene(world.new_scene_id(), title, (0.0, 0.0), free_cell(world, cell),
-                 world.prompt if prompt is None else prompt, Lineage(source=source),
-                 ImageRef(pano, encoded=encoded), ImageRef(images.thumbnail(pano)))
-
-
-def world_from_panorama(panorama: np.ndarray, title: str = "Untitled world", prompt: str = "",
-                        source: str = "import", scene_title: str = "Start",
-                        encoded: tuple[str, bytes] | None = None) -> World:
-    world = World(title, prompt)
-    world.add_scene(root_scene(world, panorama, scene_title, source, encoded=encoded))
-    return world
-
-
-def world_from_prompt(prompt: str, model, width: int = 1024, settings: RestoreSettings | None
-                      = None, title: str | None = None, progress=None, cancel=None) -> World:
-    """A new world whose first panorama a Stable Diffusion model generates (txt2img)."""
-    from . import diffusion
-    settings = replace(settings or RestoreSettings(), prompt=prompt)
-    pano = diffusion.txt2img(diffusion.load_pipeline(model), settings, width, progress, cancel)
-    return world_from_panorama(pano, title or prompt[:40], prompt,
-                               f"prompt:seed={settings.seed}")
-
-
-def world_from_image(path, title: str | None = None, prompt: str = "") -> World:
-    path = Path(path)
-    pano = images.load_panorama(path)
-    return world_from_panorama(pano, title or path.stem, prompt, f"import:{path.name}",
-                               scene_title=path.stem, encoded=images.source_bytes(path, pano))
-
-
-def demo_world(width: int = 2048, seed: int = 0, title: str = "Demo world",
-               supersample: int = synth.DEMO_SUPERSAMPLE) -> World:
-    """The built-in world: one scene of the procedural plaza (antialiased), ready to grow."""
-    render = synth.render_demo(0.0, 0.0, width, seed=seed, supersample=supersample)
-    world = world_from_panorama(render.image, title, DEMO_PROMPT, f"demo:seed={seed}", "Plaza")
-    # The renderer knows the true distance of every pixel: the demo world starts with it.
-    world.update_scene("s1", depth=ImageRef(render.depth), depth_origin="exact")
-    return world

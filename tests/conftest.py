@@ -30,8 +30,8 @@ def small_demo_pano():
 @pytest.fixture
 def small_world(small_demo_pano):
     """A three-scene world built through the real spawn path (classical restoration)."""
-    from editor import spawn
-    world = spawn.world_from_panorama(small_demo_pano, "Test world", "a plaza", "test")
+    from editor import spawn, worlds
+    world = worlds.world_from_panorama(small_demo_pano, "Test world", "a plaza", "test")
     for yaw, parent in [(0.0, "s1"), (90.0, "s1")]:
         req = spawn.SpawnRequest(parent, yaw, 0.3)
         spawn.apply_spawn(world, spawn.spawn_scene(world.scene(parent).panorama.get(), req))

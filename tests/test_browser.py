@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from editor import spawn, tours
+from editor import spawn, tours, worlds
 from editor.perspective import perspective_view
 
 playwright = pytest.importorskip("playwright.sync_api")
@@ -27,7 +27,7 @@ TITLE = '<img src=x onerror="alert(1)">North'
 def bundle(tmp_path_factory):
     from editor import synth
     pano = synth.render_demo(0.0, 0.0, 512).image
-    world = spawn.world_from_panorama(pano, "Browser world", "a plaza", "test")
+    world = worlds.world_from_panorama(pano, "Browser world", "a plaza", "test")
     for yaw in (0.0, 90.0):
         spawn.apply_spawn(world, spawn.spawn_scene(pano, spawn.SpawnRequest("s1", yaw, 0.35)))
     world.update_scene("s2", title=TITLE)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import spawn, synth, tours
+from editor import spawn, synth, tours, worlds
 from editor.model import ImageRef
 from editor.perspective import perspective_coords, perspective_view
 from editor.walk import DepthSurface, free_view
@@ -26,7 +26,7 @@ def depth_world():
     """s1 at the origin and s2 north of it, each with its true panorama and depth; s3 east,
     spawned without depth (a scene the viewer draws through the floor proxy)."""
     here, north = synth.render_demo(0.0, 0.0, WIDTH), synth.render_demo(NORTH, 0.0, WIDTH)
-    world = spawn.world_from_panorama(here.image, "Depth world", "", "test")
+    world = worlds.world_from_panorama(here.image, "Depth world", "", "test")
     world.update_scene("s1", depth=ImageRef(here.depth), depth_origin="exact")
     for yaw in (0.0, 90.0):
         spawn.apply_spawn(world, spawn.spawn_scene(here.image,

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from editor import spawn, tours
+from editor import spawn, tours, worlds
 from tests.test_browser import CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")
@@ -19,7 +19,7 @@ QUOTE_ID = 'a"] b'
 def hostile_world():
     from editor import synth
     pano = synth.render_demo(0.0, 0.0, 256).image
-    world = spawn.world_from_panorama(pano, XSS, XSS, "test")
+    world = worlds.world_from_panorama(pano, XSS, XSS, "test")
     world.update_scene("s1", title=XSS)
     for sid, yaw in ((QUOTE_ID, 0.0), ("__proto__", 90.0)):
         result = spawn.spawn_scene(pano, spawn.SpawnRequest("s1", yaw, 0.35, title=XSS))

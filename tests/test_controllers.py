@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("PySide6")
 from PySide6.QtCore import QObject  # noqa: E402
 
-from editor import document, restore, spawn  # noqa: E402
+from editor import document, restore, worlds  # noqa: E402
 from editor.controllers.actions import editor_actions  # noqa: E402
 from editor.controllers.session import WorldSession  # noqa: E402
 from editor.controllers.spawning import SpawnController  # noqa: E402
@@ -35,7 +35,7 @@ def rooms(qtbot, tmp_path, small_demo_pano):
     values = {"v": SpawnValues(90.0, 0.3, "sphere", None,
                                restore.RestoreSettings(backend="classical"), False)}
     spawner = SpawnController(session, jobs, previews, lambda: values["v"], dialogs, parent)
-    session.set_world(spawn.world_from_panorama(small_demo_pano, "Rooms", "a plaza", "test"),
+    session.set_world(worlds.world_from_panorama(small_demo_pano, "Rooms", "a plaza", "test"),
                       modified=True)
     yield session, spawner, jobs, dialogs, values
     jobs.shutdown()
@@ -132,7 +132,7 @@ def test_hotspots_follow_links_and_the_preview_is_labelled(qtbot, tmp_path, smal
     w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
     qtbot.addWidget(w)
     w.show()
-    w.session.set_world(spawn.world_from_panorama(small_demo_pano, "H", "", "test"))
+    w.session.set_world(worlds.world_from_panorama(small_demo_pano, "H", "", "test"))
     w.grid.select("s1")
     assert w.pano.hotspots == []
     w.spawner.spawn("s1", 90.0, 0.3)
@@ -194,7 +194,7 @@ def test_the_world_file_opened_by_the_session_is_locked(qtbot, rooms, tmp_path, 
 
 def test_the_editor_spawns_through_depth_and_previews_its_holes(qtbot, rooms):
     session, spawner, jobs, dialogs, values = rooms
-    session.set_world(spawn.demo_world(256, supersample=1), modified=True)
+    session.set_world(worlds.demo_world(256, supersample=1), modified=True)
     values["v"] = SpawnValues(0.0, 0.4, "auto", 0.3,
                               restore.RestoreSettings(backend="classical"), True)
     spawner.spawn("s1", 0.0, 0.4)
@@ -243,7 +243,7 @@ def test_the_viewer_shows_depth_as_colour_with_a_legend(qtbot, tmp_path):
     qtbot.addWidget(w)
     w.resize(1280, 800)
     w.show()
-    w.session.set_world(spawn.demo_world(256, supersample=1))
+    w.session.set_world(worlds.demo_world(256, supersample=1))
     w.grid.select("s1")
     assert w.actions["depth"].isEnabled() and w.pano.has_depth
     plain = w.pano.render_frame()
@@ -253,7 +253,7 @@ def test_the_viewer_shows_depth_as_colour_with_a_legend(qtbot, tmp_path):
     near, far = w.pano.depth_range
     assert 0.2 < near < far < 50
     w.pano.grab().save(str(tmp_path / "depth.png"))
-    w.session.set_world(spawn.world_from_panorama(w.world.scenes["s1"].panorama.get()))
+    w.session.set_world(worlds.world_from_panorama(w.world.scenes["s1"].panorama.get()))
     w.grid.select("s1")
     assert not w.actions["depth"].isEnabled()
     w.close()
@@ -264,7 +264,7 @@ def test_compare_marks_the_holes_of_a_depth_spawn(qtbot, tmp_path):
     w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
     qtbot.addWidget(w)
     w.show()
-    w.session.set_world(spawn.demo_world(256, supersample=1))
+    w.session.set_world(worlds.demo_world(256, supersample=1))
     w.spawn_panel.backend.setCurrentText("classical")
     w.spawner.spawn("s1", 0.0, 0.4)
     wait_jobs(qtbot, w)

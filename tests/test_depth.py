@@ -88,8 +88,8 @@ def test_holes_are_completed_from_their_far_side():
 
 
 def test_depth_carried_over_two_steps_lines_up_with_the_truth():
-    from editor import spawn
-    world = spawn.demo_world(512, supersample=1)
+    from editor import spawn, worlds
+    world = worlds.demo_world(512, supersample=1)
     assert world.scenes["s1"].depth_origin == "exact"
     for parent, yaw in (("s1", 0.0), ("s2", 0.0)):
         scene = world.scenes[parent]

@@ -299,8 +299,8 @@ def test_inpainting_backend_restores_and_records_its_unet(inpaint_dir):
     assert np.array_equal(out, get_restorer("diffusion").restore(image, stretch, settings,
                                                                  holes=holes))
     assert lineage_settings("diffusion", settings)["unet"] == "inpainting (9 channels)"
-    from editor import spawn
-    world = spawn.world_from_panorama(np.full((128, 256, 3), 90, np.uint8))
+    from editor import spawn, worlds
+    world = worlds.world_from_panorama(np.full((128, 256, 3), 90, np.uint8))
     result = spawn.spawn_scene(world.scene("s1").panorama.get(),
                                spawn.SpawnRequest("s1", 0.0, 0.3, settings=settings))
     scene = spawn.apply_spawn(world, result)

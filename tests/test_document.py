@@ -320,10 +320,10 @@ def test_an_io_error_at_any_step_of_a_save_changes_nothing(tmp_path, small_world
 def test_panoramas_are_stored_compactly_and_imported_files_kept_as_they_are(
         tmp_path, small_world, small_demo_pano):
     import cv2
-    from editor import spawn
+    from editor import spawn, worlds
     jpeg = tmp_path / "imported.jpg"
     cv2.imwrite(str(jpeg), small_demo_pano, [cv2.IMWRITE_JPEG_QUALITY, 80])
-    world = spawn.world_from_image(jpeg)
+    world = worlds.world_from_image(jpeg)
     spawn.apply_spawn(world, spawn.spawn_scene(world.scenes["s1"].panorama.get(),
                                                spawn.SpawnRequest("s1", 90.0, 0.3)))
     path = tmp_path / "w.world"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from editor import gpano, spawn, tours
+from editor import gpano, spawn, tours, worlds
 from editor.tours import unroll_web
 from editor.restore import Cancelled
 
@@ -20,7 +20,7 @@ HOSTILE_TITLE = '</script><script>alert("x")</script> & <b>bold</b>'
 
 @pytest.fixture
 def tour_world(small_demo_pano):
-    world = spawn.world_from_panorama(small_demo_pano, "Tour <world>", "a plaza", "test")
+    world = worlds.world_from_panorama(small_demo_pano, "Tour <world>", "a plaza", "test")
     for yaw in (0.0, 90.0, 180.0):
         spawn.apply_spawn(world, spawn.spawn_scene(small_demo_pano,
                                                    spawn.SpawnRequest("s1", yaw, 0.35)))

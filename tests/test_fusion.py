@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from editor import fusion, spawn, synth
+from editor import fusion, grow, spawn, synth
 from editor.model import ImageRef, Lineage, Scene, World, WorldError
 from editor.restore import RestoreSettings
 
@@ -168,7 +168,7 @@ def test_a_loop_of_four_spawns_ends_consistent_with_its_start():
 
 def test_grow_fuses_each_new_scene_with_the_scenes_around_it():
     world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.4), (1, 0)))
-    grown = list(spawn.grow_scenes(world, "s1", 1, 0.4, "auto", 0.3, CLASSICAL,
+    grown = list(grow.grow_scenes(world, "s1", 1, 0.4, "auto", 0.3, CLASSICAL,
                                    sources="near"))
     assert len(grown) == 3  # N, S, W of s1 (E is s2)
     for g in grown:
@@ -221,7 +221,7 @@ def test_the_live_preview_fuses_like_the_spawn_and_paints_what_nobody_saw():
 
 def test_grow_skips_a_place_an_off_grid_scene_holds():
     world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s9", (0.4, 0.0), None))
-    grown = list(spawn.grow_scenes(world, "s1", 1, 0.4, "auto", 0.3, CLASSICAL))
+    grown = list(grow.grow_scenes(world, "s1", 1, 0.4, "auto", 0.3, CLASSICAL))
     assert sorted(g.step.cell for g in grown) == [(-1, 0), (0, 1), (1, 0)]  # not (0, -1)
 
 

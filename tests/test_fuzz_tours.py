@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from editor import document, spawn, tours
+from editor import document, spawn, tours, worlds
 from editor.tours.bundle import json_for_html
 
 HOSTILE_TEXT = ["", "nan", "inf", "a\x00b.jpg", "x" * 300 + ".jpg", "-1e999", "1e999", "../../x", "/etc/passwd", "C:\\x",
@@ -62,7 +62,7 @@ def sources(tmp_path_factory, small_demo_pano):
     """A valid two-scene tour of each format, and the JSON each one carries."""
     import cv2
     pano = cv2.resize(small_demo_pano, (64, 32), interpolation=cv2.INTER_AREA)
-    world = spawn.world_from_panorama(pano, "Fuzz", "a plaza", "test")
+    world = worlds.world_from_panorama(pano, "Fuzz", "a plaza", "test")
     spawn.apply_spawn(world, spawn.spawn_scene(pano, spawn.SpawnRequest("s1", 90.0, 0.3)))
     root = tmp_path_factory.mktemp("fuzz")
     out = {}

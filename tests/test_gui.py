@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("PySide6")
 from PySide6.QtCore import QPoint, QPointF, Qt  # noqa: E402
 
-from editor import restore, spawn, walk  # noqa: E402
+from editor import restore, spawn, walk, worlds  # noqa: E402
 from editor.app import MainWindow  # noqa: E402
 from editor.document import Document  # noqa: E402
 from editor.jobs import JobManager, JobState  # noqa: E402
@@ -77,7 +77,7 @@ def window(qtbot, tmp_path, small_demo_pano):
     qtbot.addWidget(w)
     w.resize(1200, 800)
     w.show()
-    w.session.set_world(spawn.world_from_panorama(small_demo_pano, "GUI world", "a plaza", "test"),
+    w.session.set_world(worlds.world_from_panorama(small_demo_pano, "GUI world", "a plaza", "test"),
                 modified=True)
     w.dialogs_script = dialogs
     yield w
@@ -226,7 +226,7 @@ def world_of_spawns(pano, result, spawns):
     """s1 at (0, 0), then (parent, yaw, step) spawns: in the cardinal cell if free, else
     off-grid (make_spawned_scene's rule, as in the editor and the CLI)."""
     from dataclasses import replace
-    world = spawn.world_from_panorama(pano, "Layout", "", "test")
+    world = worlds.world_from_panorama(pano, "Layout", "", "test")
     for parent, yaw, step in spawns:
         spawn.apply_spawn(world, replace(result, request=spawn.SpawnRequest(parent, yaw, step)))
     return world
@@ -335,7 +335,7 @@ def test_autosave_and_recovery_after_a_crash(qtbot, tmp_path, small_demo_pano):
     folder = tmp_path / "recovery"
     crashed = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=folder)
     qtbot.addWidget(crashed)
-    crashed.session.set_world(spawn.world_from_panorama(small_demo_pano, "Lost?", "", "test"),
+    crashed.session.set_world(worlds.world_from_panorama(small_demo_pano, "Lost?", "", "test"),
                       modified=True)
     crashed.spawner.spawn("s1", 90.0, 0.3)
     wait_jobs(qtbot, crashed)  # a finished job triggers an autosave
@@ -448,7 +448,7 @@ def test_walking_between_linked_scenes(qtbot, window):
 
 def test_walking_between_scenes_with_depth_goes_through_their_depth(qtbot, window,
                                                                    monkeypatch):
-    window.session.set_world(spawn.demo_world(256, supersample=1), modified=True)
+    window.session.set_world(worlds.demo_world(256, supersample=1), modified=True)
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
     assert window.world.scene("s2").depth_origin == "carried"
@@ -707,7 +707,7 @@ def test_export_in_a_job_and_import_tour(qtbot, window, tmp_path):
 
 def test_file_export_offers_meshes_and_says_when_a_tour_needs_a_server(qtbot, window,
                                                                         tmp_path):
-    window.session.set_world(spawn.demo_world(256, supersample=1), modified=True)
+    window.session.set_world(worlds.demo_world(256, supersample=1), modified=True)
     messages = []
     window.session.message.connect(messages.append)
     window.dialogs_script.paths = [str(tmp_path / "world.glb")]

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from editor import spawn, synth, tours
+from editor import spawn, synth, tours, worlds
 from editor.model import ImageRef
 from editor.restore import Cancelled
 from editor.tours import MeshOptions
@@ -27,10 +27,10 @@ AT = (0.5, 0.25)  # s2's position, north and east of s1
 def world():
     """s1 at the origin and s2 at AT with their exact depth; s3 without depth."""
     first = synth.render_demo(0.0, 0.0, 256)
-    w = spawn.world_from_panorama(first.image, "Mesh world", "", "test", "Plaza")
+    w = worlds.world_from_panorama(first.image, "Mesh world", "", "test", "Plaza")
     w.update_scene("s1", depth=ImageRef(first.depth), depth_origin="exact")
     second = synth.render_demo(*AT, 256)
-    s2 = w.add_scene(spawn.root_scene(w, second.image, HOSTILE_TITLE, "test", cell=(1, 0)))
+    s2 = w.add_scene(worlds.root_scene(w, second.image, HOSTILE_TITLE, "test", cell=(1, 0)))
     w.update_scene(s2.id, position=AT, depth=ImageRef(second.depth), depth_origin="exact")
     spawn.apply_spawn(w, spawn.spawn_scene(first.image, spawn.SpawnRequest("s1", 180.0, 0.35)))
     assert w.camera_height == HEIGHT and w.scenes["s3"].depth is None
@@ -211,7 +211,7 @@ def test_khronos_validator_finds_no_error_or_warning(tmp_path, world):
 
 def test_a_failed_export_leaves_no_folder_it_made(tmp_path, small_demo_pano):
     from editor import tours
-    no_depth = spawn.world_from_panorama(small_demo_pano, "Flat", "", "test")
+    no_depth = worlds.world_from_panorama(small_demo_pano, "Flat", "", "test")
     with pytest.raises(tours.ExportError, match="depth"):
         tours.export_world(no_depth, tmp_path / "new" / "sub" / "x.glb", "glb")
     assert not (tmp_path / "new").exists()

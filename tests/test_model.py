@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from editor import spawn
+from editor import grow, spawn
 from editor.model import (ImageRef, Scene, World, WorldError, bearing, cell_towards,
                           yaw_of_cell_offset)
 from editor.restore import ClassicalRestorer, RestoreSettings, missing_detail
@@ -99,14 +99,14 @@ def test_off_grid_spawn(small_world):
 
 
 def test_plan_grow_is_breadth_first_and_resumable(small_world):
-    plan = spawn.plan_grow(small_world, "s1", 2)
+    plan = grow.plan_grow(small_world, "s1", 2)
     cells = [p.cell for p in plan]
     # 12 cells within 2 moves of the centre, minus the 2 that exist already.
     assert len(cells) == 10 and (0, -1) not in cells and (1, 0) not in cells
     assert all(abs(c[0]) + abs(c[1]) <= 2 for c in cells)
     dists = [abs(c[0]) + abs(c[1]) for c in cells]
     assert dists == sorted(dists)
-    assert spawn.plan_grow(small_world, "s1", 0) == []
+    assert grow.plan_grow(small_world, "s1", 0) == []
 
 
 def test_classical_restore_leaves_well_sampled_pixels_untouched():

@@ -16,8 +16,8 @@ from editor import serve, tours
 
 @pytest.fixture(scope="module")
 def bundles(tmp_path_factory, small_demo_pano):
-    from editor import spawn
-    world = spawn.world_from_panorama(small_demo_pano, "Served", "", "test")
+    from editor import worlds
+    world = worlds.world_from_panorama(small_demo_pano, "Served", "", "test")
     root = tmp_path_factory.mktemp("serve")
     (root / "secret.txt").write_text("outside the bundle")
     folder = tours.export_world(world, root / "tour", "pannellum")

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import spawn, synth
+from editor import synth, worlds
 
 
 def _everything(world, *args):
@@ -31,7 +31,7 @@ def test_culling_changes_no_pixel(monkeypatch, seed, inside):
 def test_the_demo_world_is_antialiased():
     """Its outlines are near the true pixel averages (a 4×4-ray render), unlike 1 ray a pixel."""
     width = 256
-    world = spawn.demo_world(width)
+    world = worlds.demo_world(width)
     pano = world.scenes[world.start].panorama.get().astype(float)
     sharp = synth.render_demo(0, 0, width, supersample=1)
     fine = synth.render_demo(0, 0, width, supersample=4).image.astype(float)

@@ -19,7 +19,7 @@ from pathlib import Path
 from PySide6.QtCore import QObject, QSettings, QTimer, Signal
 from PySide6.QtGui import QUndoStack
 
-from .. import images, placing, spawn
+from .. import images, placing, spawn, worlds
 from ..autosave import Autosaver
 from ..commands import AddSceneCommand
 from ..dialogs import IMAGE_FILTER, WORLD_FILTER
@@ -115,7 +115,7 @@ class WorldSession(QObject):
     def new_demo_world(self, width: int = 2048):
         if not self.maybe_save():
             return None
-        return self.jobs.submit("Render the demo world", lambda p, c: spawn.demo_world(width),
+        return self.jobs.submit("Render the demo world", lambda p, c: worlds.demo_world(width),
                                 kind="world", on_done=self._replace_with_new)
 
     def _replace_with_new(self, world: World) -> None:
@@ -128,7 +128,7 @@ class WorldSession(QObject):
 
     def new_from_image(self, path) -> bool:
         try:
-            self.set_world(spawn.world_from_image(path), modified=True)
+            self.set_world(worlds.world_from_image(path), modified=True)
         except images.ImageLoadError as exc:
             self.dialogs.error("Cannot use this image", str(exc))
             return False
@@ -139,7 +139,7 @@ class WorldSession(QObject):
             return None
 
         def run(progress, cancel):
-            return spawn.world_from_prompt(prompt, folder, width, settings, None, progress,
+            return worlds.world_from_prompt(prompt, folder, width, settings, None, progress,
                                            cancel)
 
         return self.jobs.submit(f"Generate “{prompt[:30]}”", run, kind="world",
@@ -321,7 +321,7 @@ class WorldSession(QObject):
                                            encoded=encoded)
             except spawn.PlaceTaken:
                 pass  # someone stands there off-grid: arrive unlinked below the grid
-        return spawn.root_scene(self.world, pano, title, source,
+        return worlds.root_scene(self.world, pano, title, source,
                                 tuple(cell) if cell is not None else None,
                                 encoded=encoded), []
 

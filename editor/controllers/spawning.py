@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
-from .. import images, spawn
+from .. import grow, images, spawn
 from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
 from ..grid_view import Pending
 from ..jobs import JobManager
@@ -144,7 +144,7 @@ class SpawnController(QObject):
     def grow(self, sid: str, rings: int):
         """Spawn every missing cell within `rings` moves, in one job and one undo step."""
         try:
-            planned = len(spawn.plan_grow(self.world, sid, rings))
+            planned = len(grow.plan_grow(self.world, sid, rings))
         except Exception as exc:  # noqa: BLE001 — e.g. an off-grid centre
             self.dialogs.error("Grow", str(exc))
             return None
@@ -159,7 +159,7 @@ class SpawnController(QObject):
         snapshot, settings = self.world.copy_structure(), self._settings(values)
 
         def run(progress, cancel):
-            return list(spawn.grow_scenes(snapshot, sid, rings, step, proxy, height, settings,
+            return list(grow.grow_scenes(snapshot, sid, rings, step, proxy, height, settings,
                                           progress, cancel, sources=values.sources))
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
