@@ -664,7 +664,7 @@ def cmd_spawn(args) -> int:
             print(printable(f"{job.replaces}: a new version, spawned at its own place (yaw "
                             f"{job.request.yaw:g}°, step {job.request.step:g} from "
                             f"{args.source})"), file=sys.stderr)
-        scene = spawn.apply_spawn(world, job.run())
+        scene = spawn.apply_spawn(world, job.run(), grid_neighbours=True)  # as the editor does
         _saved(document.save_world, world, doc.path, doc)
     finally:
         doc.close()

@@ -41,6 +41,9 @@ def test_spawn_fuses_near_scenes_and_refuses_a_taken_place(tmp_path):
     r = unroll("spawn", w, "--from", "s2", "--yaw", 0, "--step", 0.4, "--backend", "classical",
                "--sources", "parent")
     assert r.returncode == 0 and _info(w)[r.stdout.strip()]["sources"] == []
+    # Into the corner: linked with both grid neighbours (s2 south, s3 west), as in the editor.
+    links = json.loads(unroll("info", w, "--json").stdout)["links"]
+    assert {l["to"] for l in links if l["from"] == r.stdout.strip()} == {"s2", "s3"}
 
 
 def test_add_places_a_known_panorama_on_its_cell_and_reheal_uses_it(tmp_path):
