@@ -170,6 +170,9 @@ def test_web_bundle_ships_depth_and_reads_it_back(tmp_path, tour_world):
     finite = np.isfinite(grid)
     assert (np.isfinite(decoded) == finite).all()
     assert np.abs(decoded[finite] / grid[finite] - 1).max() < 3e-4  # 16-bit log2 steps
+    # A hostile bundle's oversized grid is refused from its header, before decoding.
+    huge = png[:16] + (60000).to_bytes(4, "big") + (30000).to_bytes(4, "big") + png[24:]
+    assert web_depth.decode(huge) is None and web_depth.decode(b"GIF89a" + png) is None
     keep, fill = surface_quads(grid)
     assert ((rgb[:-1, :, 2] == web_depth.KEPT) == keep).all()
     assert ((rgb[:-1, :, 2] == web_depth.FILLED) == fill).all()

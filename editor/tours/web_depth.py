@@ -56,6 +56,13 @@ def encode(depth: np.ndarray, width: int) -> bytes:
 
 def decode(data: bytes) -> np.ndarray | None:
     """The grid's depths (rows × 2·rows float32, inf = sky) from `encode`'s PNG, or None."""
+    # The header first: a grid is never wider than MAX_WIDTH, so a hostile bundle's huge
+    # (well-compressed) PNG is refused before OpenCV allocates it.
+    if data[:8] != b"\x89PNG\r\n\x1a\n" or len(data) < 24:
+        return None
+    width, height = (int.from_bytes(data[k:k + 4], "big") for k in (16, 20))
+    if width > MAX_WIDTH or height > MAX_WIDTH:
+        return None
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None or bgr.shape[1] != 2 * bgr.shape[0]:
         return None
