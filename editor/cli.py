@@ -659,7 +659,8 @@ def cmd_spawn(args) -> int:
         try:
             job = spawn.prepare_spawn(world, request)
         except spawn.PlaceTaken as exc:
-            raise CliError(f"{args.world}: {exc} (--replace)") from None
+            raise CliError(f"{args.world}: {exc}; --replace makes a new version of it") \
+                from None
         if job.replaces:
             print(printable(f"{job.replaces}: a new version, spawned at its own place (yaw "
                             f"{job.request.yaw:g}°, step {job.request.step:g} from "

@@ -201,8 +201,7 @@ def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
             raise WorldError(f"a step of {request.step:g} stays at scene {parent.id!r} itself")
         if not request.replace:
             where = f"cell {there.cell}" if there.cell is not None else "that place"
-            raise PlaceTaken(f"{where} already holds scene {there.id!r} ({there.title}); "
-                             "replace it to make a new version of it")
+            raise PlaceTaken(f"{where} already holds scene {there.id!r} ({there.title})")
         yaw, step = bearing(parent.position, there.position)
         request = replace(request, yaw=round(yaw % 360.0, 3), step=round(step, 4),
                           cell=there.cell)
