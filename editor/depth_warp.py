@@ -47,6 +47,8 @@ from .warp import WarpParameterError, check_step
 JUMP = 0.04          # a log-depth step below this (4 %) is never a cut
 JUMP_RATIO = 4.0     # …above it, one this many times the steps beside it is
 MAX_AREA = 4096      # a triangle whose box holds more output pixels is a tear: cut
+SKY_FROM = 1e12      # distances from here on are sky (also a mix of SKY and a surface's)
+IMAGE_TYPES = (np.uint8, np.uint16, np.int16, np.float32, np.float64)  # what remap takes
 POLE_ROWS = 2        # uncovered rows this close to a pole are the cap, not a hole
 
 
@@ -67,6 +69,8 @@ def check_depth(depth, shape, what: str = "depth") -> np.ndarray:
     if depth.dtype.kind != "f":
         raise WarpParameterError(f"{what} must be floating point, got {depth.dtype}")
     depth = depth.astype(np.float32, copy=False)
+    if (depth >= SKY_FROM).any():  # as good as infinity, and kept apart from surfaces
+        depth = np.where(depth >= SKY_FROM, np.float32(np.inf), depth)
     if np.isnan(depth).any():
         raise WarpParameterError(f"{what} contains NaN")
     if (depth <= 0).any():
@@ -109,7 +113,14 @@ def depth_warp(image: np.ndarray, depth: np.ndarray, yaw_deg: float,
     if not math.isfinite(yaw_deg):
         raise WarpParameterError(f"yaw must be a finite number, got {yaw_deg}")
     h, w = image.shape[:2]
+    if h < 4 or w < 8:
+        raise WarpParameterError(f"a panorama of {w}×{h} is too small to warp (at least 8×4)")
+    if image.dtype.type not in IMAGE_TYPES:
+        raise WarpParameterError(f"images of type {image.dtype} cannot be warped")
     depth = check_depth(depth, image.shape)
+    if step == 0.0:  # no move: the panorama as it is, seen whole
+        return DepthWarp(image.copy(), depth.copy(), np.zeros((h, w), bool),
+                         np.ones((h, w), np.float32))
     mesh = _Mesh.build(depth, yaw_deg, step)
     buf = _ZBuffer(h, w)
     sky = mesh.sky_quads()
@@ -561,7 +572,9 @@ def _compose(image, zbuf, src_x, src_y, stretch) -> DepthWarp:
         out = out[:, :, 0]
     holes = ~covered
     out[holes] = 0
-    depth = np.where(zbuf >= SKY / 2, np.inf, zbuf).astype(np.float32)
+    # A kept quad may join a far surface to the sky; what it interpolates between them is
+    # sky too (no real distance comes anywhere near SKY_FROM).
+    depth = np.where(zbuf >= SKY_FROM, np.inf, zbuf).astype(np.float32)
     depth[holes] = np.nan
     stretch[holes] = 1.0
     return DepthWarp(out, depth, holes, stretch)

@@ -183,3 +183,25 @@ def test_web_bundle_ships_depth_and_reads_it_back(tmp_path, tour_world):
     both = np.isfinite(back) & np.isfinite(depth)
     assert np.median(np.abs(back[both] / depth[both] - 1)) < 0.01
     assert world.scenes["s2"].depth is None
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda s: s.replace("base64,", "base64,A", 1), "not valid base64"),
+    (lambda s: s.replace('UnrollViewer.depth("s1"', 'UnrollViewer.depth("zzz"', 1),
+     "is not the depth of scene 's1'")])
+def test_a_web_bundle_with_a_broken_depth_script_is_refused_in_one_line(tmp_path, tour_world,
+                                                                        edit, needle):
+    """Found by an adversarial run: bad base64 was an internal error; a depth script for
+    another scene imported fine and then left the viewer waiting forever."""
+    from editor import synth
+    from editor.model import ImageRef
+    tour_world.update_scene("s1", depth=ImageRef(synth.render_demo(0.0, 0.0, 256).depth),
+                            depth_origin="exact")
+    out = tours.export_world(tour_world, tmp_path / "tour", "web")
+    script = out / "scenes" / "s1-depth.js"
+    script.write_text(edit(script.read_text()))
+    with pytest.raises(tours.TourImportError, match=needle):
+        tours.import_tour(out)
+    (out / "scenes" / "s1-depth.js").unlink()
+    with pytest.raises(tours.TourImportError, match="the depth file 'scenes/s1-depth.js' is"):
+        tours.import_tour(out)

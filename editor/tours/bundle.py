@@ -384,7 +384,8 @@ def page_info(page: str) -> tuple[str | None, str]:
             clean(desc.group(1)) if desc else "")
 
 
-def inside(root: Path, rel: str, what: str) -> Path:
+def inside(root: Path, rel: str, what: str, kind: str = "panorama") -> Path:
+    """The file `rel` names under `root` (a `kind` of the tour's files), if it is there."""
     if re.match(r"^[a-z][a-z0-9+.-]*://", rel, re.I) or rel.startswith("//"):
         raise TourImportError(f"{what}: {rel!r} is a remote address; Unroll imports offline "
                               "and cannot fetch it")
@@ -398,7 +399,7 @@ def inside(root: Path, rel: str, what: str) -> Path:
         raise TourImportError(f"{what}: {rel!r} points outside the tour's folder")
     problem = file_problem(path)
     if problem:
-        raise TourImportError(f"{what}: the panorama {rel!r} "
+        raise TourImportError(f"{what}: the {kind} {rel!r} "
                               f"{'is missing' if problem == 'no such file' else problem}")
     return path
 

@@ -12,6 +12,7 @@ The depth reads back at the tour's resolution (the grid resized to the panorama)
 from __future__ import annotations
 
 import base64
+import binascii
 import html
 import json
 import re
@@ -121,13 +122,24 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
     writer.write("index.html", page)
 
 
+def _base64(text: str, file: str, what: str) -> bytes:
+    try:
+        return base64.b64decode(text, validate=True)
+    except binascii.Error:
+        raise TourImportError(f"{what}: {file} holds a data URI that is not valid base64") \
+            from None
+
+
 def read_depth(root: Path, sc: WebScene, shape, what: str) -> np.ndarray:
     """A scene's depth from its grid, at the panorama's size (nearest, as depth files are
     resized): the tour's resolution, not the world's."""
     assert sc.depth is not None
-    script = read_text(inside(root, sc.depth.file, what))
+    script = read_text(inside(root, sc.depth.file, what, "depth file"))
+    if not script.lstrip().startswith(f"UnrollViewer.depth({json.dumps(sc.id)},"):
+        raise TourImportError(f"{what}: {sc.depth.file} is not the depth of scene {sc.id!r}"
+                              " (the viewer would wait for it forever)")
     uri = re.search(r'"data:image/png;base64,([A-Za-z0-9+/=]+)"', script)
-    grid = web_depth.decode(base64.b64decode(uri.group(1))) if uri else None
+    grid = web_depth.decode(_base64(uri.group(1), sc.depth.file, what)) if uri else None
     if grid is None:
         raise TourImportError(f"{what}: {sc.depth.file} holds no depth grid")
     return depth_check(grid, shape, f"{what}: scene {sc.id}")
@@ -147,10 +159,12 @@ def read(root: Path, page: str, what: str) -> World:
     for sc in data.scenes:
         level = max(sc.levels, key=lambda lv: lv.width)
         script = read_text(inside(root, level.file, what))
+        if not script.lstrip().startswith(f"UnrollViewer.image({json.dumps(sc.id)},"):
+            raise TourImportError(f"{what}: {level.file} is not an image of scene {sc.id!r}")
         uri = re.search(r'"data:image/jpeg;base64,([A-Za-z0-9+/=]+)"', script)
         if not uri:
             raise TourImportError(f"{what}: {level.file} holds no image")
-        pano, encoded = pano_from_bytes(base64.b64decode(uri.group(1)),
+        pano, encoded = pano_from_bytes(_base64(uri.group(1), level.file, what),
                                         f"{what}: scene {sc.id}")
         if sc.cell is not None and sc.cell in cells:
             raise TourImportError(f"{what}: scenes {cells[sc.cell]!r} and {sc.id!r} are both "
