@@ -37,6 +37,11 @@ class _Answers:
 
 def run_smoke_test(out: str, width: int = 1024) -> int:
     os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    from .qt_check import check
+    problem = check()  # what a fresh system lacks, named, instead of an ImportError
+    if problem:
+        print(problem, file=sys.stderr)
+        return 1
     from PySide6.QtWidgets import QApplication
 
     from .app import MainWindow

@@ -176,3 +176,16 @@ def test_unroll_prints_the_line_instead_of_starting_qt(monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err == ("unroll: Qt's xcb platform plugin cannot load: missing libxcb-cursor.so.0. "
                    "On Debian/Ubuntu: sudo apt-get install libxcb-cursor0\n")
+
+
+def test_the_smoke_test_names_what_a_fresh_system_lacks(monkeypatch, capsys):
+    """Found on a fresh Debian: `unroll --smoke-test` gave an ImportError traceback where
+    `unroll` names the libraries."""
+    if len(qt_check.qt_files("offscreen", {"QT_QPA_PLATFORM": "offscreen"})) < 2:
+        pytest.skip("no PySide6 wheel layout here")
+    monkeypatch.setenv("QT_QPA_PLATFORM", "offscreen")
+    monkeypatch.setattr(qt_check, "_on_ubuntu", lambda: False)
+    monkeypatch.setattr(qt_check, "load_error", lambda s: s if s == "libGL.so.1" else None)
+    assert entry.main(["--smoke-test", "/tmp/never-written.png"]) == 1
+    err = capsys.readouterr().err
+    assert "missing libGL.so.1" in err and err.count("\n") == 1

@@ -138,7 +138,10 @@ def test_cli_prints_the_address_and_stops_on_ctrl_c(bundles):
     env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
     with subprocess.Popen([sys.executable, "-m", "editor", "serve", str(bundles[1]),
                            "--port", "0", "--no-browser"], stdout=subprocess.PIPE,
-                          stderr=subprocess.PIPE, text=True, env=env) as p:
+                          stderr=subprocess.PIPE, text=True, env=env,
+                          # A runner started in the background ignores SIGINT, and so would
+                          # the child (Python then never raises KeyboardInterrupt).
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)) as p:
         try:
             line = p.stdout.readline()
             assert "(Ctrl+C stops)" in line

@@ -25,14 +25,24 @@ if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
             && apt-get install -y -qq $want >/dev/null) \
             || echo "tools/test.sh: could not install $want; browser tests may be skipped" >&2
     fi
+elif [ "$(id -u)" != 0 ]; then
+    echo "tools/test.sh: not root, so no system packages installed (Qt's libraries and the" \
+         "browsers: README, Two commands); tests that need a missing one are skipped" >&2
 fi
 VALIDATOR_DIR="${UNROLL_GLTF_VALIDATOR:-$HOME/.cache/unroll-test/node_modules}"
 if command -v npm >/dev/null 2>&1 && [ ! -d "$VALIDATOR_DIR/gltf-validator" ]; then
     npm install --silent --no-audit --no-fund --prefix "$(dirname "$VALIDATOR_DIR")" \
         gltf-validator@2.0.0-dev.3.10 >/dev/null 2>&1 \
         || echo "tools/test.sh: could not install gltf-validator; its test will be skipped" >&2
+elif ! command -v npm >/dev/null 2>&1; then
+    echo "tools/test.sh: npm not found, so the glTF validator test is skipped" >&2
 fi
 PYTHON="$(command -v python || command -v python3)"  # Debian has only python3 outside a venv
+if ! "$PYTHON" -m pip --version >/dev/null 2>&1; then
+    echo "tools/test.sh: $PYTHON has no pip; make and activate a virtual environment first" \
+         "(README, Two commands: python3 -m venv .venv && . .venv/bin/activate)" >&2
+    exit 1
+fi
 "$PYTHON" -m pip install -q -e '.[test]'
 "$PYTHON" -m mypy  # the core's types (files listed in pyproject.toml)
 QT_QPA_PLATFORM=offscreen "$PYTHON" -m pytest -q "$@"
