@@ -277,3 +277,27 @@ def test_cpu_fallback_draws_full_resolution_bilinear(browser, depth_world, depth
     print(f"CPU fallback: {ours:.3f} grey levels from OpenCV's bilinear view "
           f"(a half-size one: {old:.2f})")
     assert ours < 1.0 and ours < 0.5 * old
+
+
+
+def test_a_lost_webgl_context_is_restored_and_redrawn(browser, depth_tour):
+    page = Page(browser, (depth_tour / "index.html").as_uri())
+    try:
+        page.page.evaluate("UnrollViewer.setView(30, -10, 90)")
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=10000)
+        page.page.wait_for_timeout(200)
+        _, before = canvas_image(page)
+        page.page.evaluate("""() => new Promise(done => {
+            const canvas = document.getElementById('unroll-canvas');
+            window.__lose = canvas.getContext('webgl').getExtension('WEBGL_lose_context');
+            canvas.addEventListener('webglcontextlost', () => setTimeout(done, 50), {once: true});
+            __lose.loseContext(); })""")
+        assert page.page.evaluate("document.body.dataset.ready") is None  # nothing on screen
+        page.page.evaluate("__lose.restoreContext()")  # refused unless the loss was handled
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=10000)
+        state, after = canvas_image(page)
+        assert state["depth"] and after.std() > 10
+        assert mean_error(before, after) < 1, mean_error(before, after)
+        assert not page.errors, page.errors
+    finally:
+        page.close()

@@ -131,6 +131,28 @@
     gl.disable(gl.CULL_FACE);  // the world frame is left-handed: both faces are seen
   }
 
+  /* A lost context (a GPU reset, too many pages with WebGL) takes every GL object with
+   * it: nothing is drawn, and `data-ready` is withdrawn, until it is restored; then the
+   * programs, buffers, textures and meshes are made again from what we keep (the decoded
+   * images and depth grids) and the view is redrawn. */
+  var lost = false;
+  function watchContext() {
+    if (!gl) return;
+    canvas.addEventListener("webglcontextlost", function (e) {
+      e.preventDefault();  // without it the browser never offers the context back
+      lost = true;
+      delete document.body.dataset.ready;
+      if (xr.session) xr.session.end();
+    });
+    canvas.addEventListener("webglcontextrestored", function () {
+      programs = {}; textures = table(); meshes = table(); shared = {};
+      uintIndices = !!gl.getExtension("OES_element_index_uint");  // extensions are per context
+      setup();
+      lost = false;
+      draw();
+    });
+  }
+
   // -- images and depth: the largest level the device can hold as a texture ----------------
   var images = table(), imageWaiting = table();
   var depthUris = table(), grids = table(), depthWaiting = table();
@@ -313,7 +335,7 @@
   }
 
   function draw() {
-    if (!current || !images[current] || xr.session) return;
+    if (!current || !images[current] || xr.session || lost) return;
     fitCanvas();
     var b = G.basis(view.yaw, view.pitch), f = frustum();
     if (gl) {
@@ -809,6 +831,7 @@
   window.UnrollViewer.walkDuration = 900;  // ms
 
   setup();
+  watchContext();
   document.getElementById("unroll-world-title").textContent = world.title;
   buildList();
   offerVR();
