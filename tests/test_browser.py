@@ -120,6 +120,38 @@ def test_deep_link_opens_the_scene_and_keys_turn(browser, bundle):
         page.close()
 
 
+# Counts the panoramas handed to the viewer (each one is decoded once it is).
+COUNT_IMAGES = """
+(() => {
+  let viewer;
+  window.__images = [];
+  Object.defineProperty(window, "UnrollViewer", {configurable: true,
+    get: () => viewer,
+    set: (v) => { const image = v.image;
+                  v.image = function (id) { __images.push(id); return image.apply(this, arguments); };
+                  viewer = v; }});
+})();
+"""
+
+
+def test_the_start_panorama_loads_once(browser, bundle):
+    world, out = bundle
+    assert "<script src=\"scenes/" not in (out / "index.html").read_text()  # the viewer loads them
+    page = Page(browser, (out / "index.html").as_uri(), COUNT_IMAGES)
+    try:
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=5000)
+        page.page.wait_for_timeout(500)  # the neighbours, loaded ahead
+        srcs = page.page.evaluate("[...document.scripts].map(s => s.getAttribute('src'))")
+        scene_scripts = [s for s in srcs if s and s.startswith("scenes/")]
+        assert scene_scripts.count("scenes/s1-512.js") == 1, srcs
+        assert len(scene_scripts) == len(set(scene_scripts)), srcs
+        images = page.page.evaluate("__images")
+        assert images.count("s1") == 1 and sorted(images) == ["s1", "s2", "s3"], images
+        assert not page.errors, page.errors
+    finally:
+        page.close()
+
+
 FIREFOX = shutil.which("firefox-esr") or shutil.which("firefox")
 # A new profile's first start does no first-run work and no networking (there is none
 # here, and a stalled lookup can hold up a run): no welcome, update or privacy pages, no

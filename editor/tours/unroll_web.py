@@ -80,7 +80,6 @@ WEB_PAGE = """<!doctype html>
 <script id="unroll-world" type="application/json">{world}</script>
 <script src="unroll-geometry.js"></script>
 <script src="unroll-viewer.js"></script>
-<script src="{first}"></script>
 </body>
 </html>
 """
@@ -114,11 +113,10 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
     for asset in VIEWER_FILES:
         writer.write(asset, resource(f"web/{asset}").read_bytes())
     data = world_json(world, levels, depths)
-    # The start scene's panorama loads with the page (a level most devices can hold).
-    start_levels = levels[data["start"]]
-    first = next((l for l in start_levels if l["width"] <= 4096), start_levels[-1])["file"]
-    page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data),
-                           first=html.escape(first))
+    # No static <script> for the start panorama: the viewer loads the level the device can
+    # hold, once (a static tag it could not see yet loaded it a second time); the script
+    # it adds still holds the page's load event until the first view is drawn.
+    page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data))
     writer.write("index.html", page)
 
 
