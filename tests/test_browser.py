@@ -78,7 +78,7 @@ def test_panorama_draws_from_file_url_without_network(browser, bundle):
         expected = perspective_view(world.scenes["s1"].panorama.get(), 30.0, 0.0, 90.0, 800, 500)
         band = (slice(200, 300), slice(450, 650))  # clear of the panel and the minimap
         assert np.abs(shot[band].mean(axis=(0, 1)) - expected[band].mean(axis=(0, 1))).max() < 12
-        assert page.page.title().startswith("Start")
+        assert page.page.title() == "\u2068Start\u2069 — \u2068Browser world\u2069"
         assert not page.errors, page.errors
         assert all(u.startswith(("file://", "data:")) for u in page.requests), page.requests
     finally:
@@ -91,7 +91,7 @@ def test_hotspot_walks_to_the_neighbour(browser, bundle):
     try:
         page.page.evaluate("UnrollViewer.setView(0, -25, 90)")
         button = page.page.locator('button.unroll-hotspot[data-scene="s2"]')
-        assert button.get_attribute("aria-label") == f"Go to {TITLE}"
+        assert button.get_attribute("aria-label") == f"Go to \u2068{TITLE}\u2069"
         button.focus()
         page.page.keyboard.press("Enter")  # focusable and keyboard-operable
         page.page.wait_for_function("document.body.dataset.walking === 'true'", timeout=3000)
@@ -115,6 +115,33 @@ def test_deep_link_opens_the_scene_and_keys_turn(browser, bundle):
         assert page.page.evaluate("UnrollViewer.state().yaw") > yaw
         items = page.page.locator("#unroll-list button")
         assert items.first.text_content() == "Start"  # the start scene first
+        assert not page.errors, page.errors
+    finally:
+        page.close()
+
+
+
+def test_choosing_a_scene_during_a_walk_is_not_overridden(browser, bundle):
+    """Any navigation gives up a walk under way: the walk's end does not show its target
+    over the scene chosen since (from the list, then by a deep link)."""
+    world, out = bundle
+    page = Page(browser, (out / "index.html").as_uri())
+    try:
+        for choose in ("document.querySelector('#unroll-list button[data-scene=\"s3\"]').click()",
+                       "location.hash = '#scene=s3'"):
+            page.page.evaluate("location.hash = '#scene=s1'")
+            page.page.wait_for_function("document.body.dataset.scene === 's1' && "
+                                        "document.body.dataset.ready === '1'", timeout=5000)
+            page.page.evaluate("UnrollViewer.walkDuration = 1500; UnrollViewer.setView(0, -25, 90)")
+            page.page.locator('button.unroll-hotspot[data-scene="s2"]').click()
+            page.page.wait_for_function("document.body.dataset.walking === 'true'", timeout=3000)
+            page.page.evaluate(choose)
+            page.page.wait_for_function("document.body.dataset.scene === 's3'", timeout=5000)
+            page.page.wait_for_timeout(2000)  # past the walk's end
+            state = page.page.evaluate("UnrollViewer.state()")
+            assert state["scene"] == "s3" and not state["walking"], state
+            assert page.page.evaluate("document.body.dataset.ready") == "1"
+            assert "#scene=s3" in page.page.url
         assert not page.errors, page.errors
     finally:
         page.close()
@@ -151,6 +178,31 @@ def test_the_start_panorama_loads_once(browser, bundle):
     finally:
         page.close()
 
+
+RLO = "\u202eEvil"  # a right-to-left override in a title
+
+
+def test_titles_are_bidi_isolated_where_composed(browser, small_demo_pano, tmp_path):
+    world = worlds.world_from_panorama(small_demo_pano, RLO, "", "test")
+    spawn.apply_spawn(world, spawn.spawn_scene(small_demo_pano,
+                                               spawn.SpawnRequest("s1", 0.0, 0.35)))
+    world.update_scene("s2", title=RLO)
+    out = tours.export_world(world, tmp_path / "tour", "web")
+    (out / "scenes" / "s2-256.js").unlink()
+    page = Page(browser, (out / "index.html").as_uri())
+    try:
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=5000)
+        assert page.page.title() == "\u2068Start\u2069 — \u2068" + RLO + "\u2069"
+        button = page.page.locator('button.unroll-hotspot[data-scene="s2"]')
+        assert button.get_attribute("aria-label") == "Go to \u2068" + RLO + "\u2069"
+        page.page.evaluate("document.querySelector('#unroll-list button[data-scene=\"s2\"]').click()")
+        status = page.page.locator("#unroll-status")
+        page.page.wait_for_function("document.getElementById('unroll-status').textContent")
+        assert status.text_content() == ("The panorama of \u2068" + RLO
+                                         + "\u2069 could not be loaded.")
+        assert [e for e in page.errors if "ERR_FILE_NOT_FOUND" not in e] == [], page.errors
+    finally:
+        page.close()
 
 FIREFOX = shutil.which("firefox-esr") or shutil.which("firefox")
 # A new profile's first start does no first-run work and no networking (there is none

@@ -279,6 +279,72 @@ def test_cpu_fallback_draws_full_resolution_bilinear(browser, depth_world, depth
     assert ours < 1.0 and ours < 0.5 * old
 
 
+def missing_file_errors(page):
+    """Console errors other than the browser's own for the file a test deleted."""
+    return [e for e in page.errors if "ERR_FILE_NOT_FOUND" not in e]
+
+
+@pytest.fixture
+def broken_tour(depth_tour, tmp_path):
+    """A copy of the depth tour, from which a test deletes files."""
+    import shutil
+    return shutil.copytree(depth_tour, tmp_path / "tour")
+
+
+def test_a_missing_depth_is_drawn_through_the_proxy(browser, broken_tour):
+    (broken_tour / "scenes" / "s1-depth.js").unlink()
+    page = Page(browser, (broken_tour / "index.html").as_uri())
+    try:
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=10000)
+        state, image = canvas_image(page)
+        assert state["scene"] == "s1" and not state["depth"]  # drawn, as a scene without
+        assert image.std() > 10
+        # A walk from it goes through the proxy, as from any scene without depth.
+        page.page.evaluate("UnrollViewer.walkDuration = 300; UnrollViewer.setView(0, -25, 90)")
+        page.page.locator('button.unroll-hotspot[data-scene="s2"]').click()
+        page.page.wait_for_function("document.body.dataset.scene === 's2' && "
+                                    "document.body.dataset.ready === '1'", timeout=10000)
+        assert page.page.evaluate("UnrollViewer.state().depth")  # s2's own depth is there
+        assert not missing_file_errors(page), page.errors
+        assert offline(page), page.requests
+    finally:
+        page.close()
+
+
+def test_a_missing_panorama_says_so(browser, broken_tour):
+    (broken_tour / "scenes" / f"s2-{WIDTH}.js").unlink()
+    page = Page(browser, (broken_tour / "index.html").as_uri())
+    status = "document.getElementById('unroll-status').textContent"
+    try:
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=10000)
+        assert page.page.evaluate(status) == ""
+        page.page.evaluate("UnrollViewer.setView(0, -25, 90)")
+        page.page.locator('button.unroll-hotspot[data-scene="s2"]').click()
+        page.page.wait_for_function(status, timeout=5000)
+        assert page.page.evaluate(status) == "The panorama of \u2068Start → N\u2069 could not be loaded."
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=5000)
+        state = page.page.evaluate("UnrollViewer.state()")
+        assert state["scene"] == "s1" and not state["walking"]  # still where it was
+        page.page.evaluate("location.hash = '#scene=s3'")  # and it goes on working
+        page.page.wait_for_function("document.body.dataset.scene === 's3'", timeout=5000)
+        assert page.page.evaluate(status) == ""
+        assert not missing_file_errors(page), page.errors
+    finally:
+        page.close()
+
+
+def test_a_missing_start_panorama_says_so(browser, broken_tour):
+    (broken_tour / "scenes" / f"s1-{WIDTH}.js").unlink()
+    page = Page(browser, (broken_tour / "index.html").as_uri())
+    try:
+        page.page.wait_for_function("document.getElementById('unroll-status').textContent",
+                                    timeout=5000)
+        assert "could not be loaded" in page.page.locator("#unroll-status").text_content()
+        assert page.page.evaluate("document.body.dataset.ready") is None  # nothing drawn
+        assert not missing_file_errors(page), page.errors
+    finally:
+        page.close()
+
 
 def test_a_lost_webgl_context_is_restored_and_redrawn(browser, depth_tour):
     page = Page(browser, (depth_tour / "index.html").as_uri())
@@ -298,6 +364,30 @@ def test_a_lost_webgl_context_is_restored_and_redrawn(browser, depth_tour):
         state, after = canvas_image(page)
         assert state["depth"] and after.std() > 10
         assert mean_error(before, after) < 1, mean_error(before, after)
+        assert not page.errors, page.errors
+    finally:
+        page.close()
+
+
+def test_a_far_free_viewpoint_is_pulled_back(browser, depth_tour):
+    """`at` is bounded, as stepping is: the eye at most 0.3 from the viewpoint, in the
+    direction asked for, and stepping keeps it there."""
+    link = "#scene=s1&at=1e308,1e308&yaw=45&pitch=-10&hfov=90"
+    page = Page(browser, (depth_tour / "index.html").as_uri() + link)
+    try:
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=10000)
+        state, image = canvas_image(page)
+        assert state["eye"] == pytest.approx([0.3 / 2 ** 0.5] * 2)
+        assert image.std() > 10  # a view, not a black (NaN) frame
+        page.page.locator("#unroll-canvas").focus()
+        page.page.keyboard.press("w")  # further out along the view: held at the bound
+        page.page.wait_for_timeout(100)
+        eye = page.page.evaluate("UnrollViewer.state().eye")
+        assert np.hypot(*eye) == pytest.approx(0.3)
+        page.page.keyboard.press("s")
+        page.page.wait_for_timeout(100)
+        eye = page.page.evaluate("UnrollViewer.state().eye")
+        assert np.hypot(*eye) == pytest.approx(0.28)
         assert not page.errors, page.errors
     finally:
         page.close()

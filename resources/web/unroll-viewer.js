@@ -31,7 +31,10 @@
   var HEIGHT = world.camera_height || 0;
   var FIRST_PITCH = -15;     // the first view looks a little down, at the floor's hotspots
   var STEP = 0.02;           // one key press moves the eye this far inside a scene…
-  var STEP_LIMIT = 0.3;      // …up to this far from the viewpoint (world units)
+  // …up to this far from the viewpoint (world units), as is a link's `at`: farther, one
+  // panorama's depth shows more stretched disocclusion than scene, and the neighbours
+  // (a grid step, 0.35, away) see that place better.
+  var STEP_LIMIT = 0.3;
   var PROXY_ROWS = 64;       // the floor proxy's grid (its error is far below a pixel)
   var NEAR = 0.01, FAR = 1e5, SKY = 1000;
   var XR_EYE = 1.6;          // metres from the floor to the eye in VR: sets the world's scale
@@ -165,11 +168,12 @@
   }
 
   /* A document image: while the page loads, it holds the load event until decoded. */
-  function decodeImage(uri, done) {
+  function decodeImage(uri, done, failed) {
     var img = document.createElement("img");
     img.hidden = true;
     img.alt = "";
     img.onload = function () { img.remove(); done(img); };
+    img.onerror = function () { img.remove(); failed(); };
     document.body.appendChild(img);
     img.src = uri;
   }
@@ -179,19 +183,27 @@
     delete waiting[id];
   }
 
+  // Whatever waits for a scene's image or depth hears `true`, or `false` when it failed.
+  var decoding = table(), noDepth = table();
+
   window.UnrollViewer = {
     image: function (id, width, uri) {
+      decoding[id] = true;
       decodeImage(uri, function (img) {
+        delete decoding[id];
         if (images[id] && images[id].width >= img.width) return;
         images[id] = img;
-        flush(imageWaiting, id, img);
-      });
+        flush(imageWaiting, id, true);
+      }, function () { delete decoding[id]; flush(imageWaiting, id, false); });
     },
     depth: function (id, uri) {
       depthUris[id] = uri;
       if (depthWaiting[id]) decodeDepth(id);
     }
   };
+
+  /* A depth that cannot be had leaves the scene drawn through the floor proxy. */
+  function depthFailed(id) { noDepth[id] = true; flush(depthWaiting, id, false); }
 
   function decodeDepth(id) {
     decodeImage(depthUris[id], function (img) {
@@ -200,30 +212,44 @@
       var g = c.getContext("2d", {willReadFrequently: true});
       g.drawImage(img, 0, 0);
       grids[id] = G.depthGrid(g.getImageData(0, 0, c.width, c.height).data, c.width, c.height);
-      flush(depthWaiting, id, grids[id]);
-    });
+      flush(depthWaiting, id, true);
+    }, function () { depthFailed(id); });
   }
 
-  function addScript(file) {
-    // Compared as text, not put into a selector: ids and file names are data.
-    var present = Array.prototype.some.call(document.scripts, function (el) {
-      return el.getAttribute("src") === file;
-    });
-    if (present) return;
-    var s = document.createElement("script");
+  /* Scripts by URL: index.html has no static tag for any of them, so this registry is the
+   * only loader and each file is fetched (and its image decoded) once. A script that fails
+   * to load, or runs without delivering what it was loaded for (`arrived`), calls `failed`
+   * and is forgotten, so a later attempt fetches it again. From file:// a missing file
+   * fails at once; the timeout is for a server that never answers. */
+  var scripts = table(), LOAD_TIMEOUT = 60000;  // ms
+  function addScript(file, arrived, failed) {
+    if (scripts[file]) { scripts[file].failed.push(failed); return; }
+    var s = document.createElement("script"), entry = scripts[file] = {el: s, failed: [failed]};
+    function fail() {
+      if (scripts[file] !== entry) return;
+      delete scripts[file];
+      s.remove();
+      entry.failed.forEach(function (f) { f(); });
+    }
+    var timer = setTimeout(fail, LOAD_TIMEOUT);
+    s.onerror = function () { clearTimeout(timer); fail(); };
+    s.onload = function () { clearTimeout(timer); if (!arrived()) fail(); };
     s.src = file;
     document.head.appendChild(s);
   }
 
   function loadImage(id, done) {
-    if (images[id]) { done(); return; }
+    if (images[id]) { done(true); return; }
     var first = !imageWaiting[id];
     (imageWaiting[id] = imageWaiting[id] || []).push(done);
-    if (first) addScript(level(scenes[id]).file);
+    if (first) {
+      addScript(level(scenes[id]).file, function () { return !!(images[id] || decoding[id]); },
+                function () { flush(imageWaiting, id, false); });
+    }
   }
 
-  /* The depth grid, when the scene has one and the mesh can be drawn. */
-  function hasDepth(id) { return !!(gl && uintIndices && scenes[id].depth); }
+  /* The depth grid, when the scene has one, it could be loaded and the mesh can be drawn. */
+  function hasDepth(id) { return !!(gl && uintIndices && scenes[id].depth && !noDepth[id]); }
 
   function loadDepth(id, done) {
     if (!hasDepth(id) || grids[id]) { done(); return; }
@@ -231,10 +257,18 @@
     (depthWaiting[id] = depthWaiting[id] || []).push(done);
     if (!first) return;
     if (depthUris[id]) decodeDepth(id);
-    else addScript(scenes[id].depth.file);
+    else addScript(scenes[id].depth.file, function () { return depthUris[id] !== undefined; },
+                   function () { depthFailed(id); });
   }
 
-  function load(id, done) { loadImage(id, function () { loadDepth(id, done); }); }
+  /* `done(true)` once the scene can be drawn (its depth loaded, or given up for the proxy),
+   * `done(false)` when its panorama cannot be had. */
+  function load(id, done) {
+    loadImage(id, function (ok) {
+      if (ok) loadDepth(id, function () { done(true); });
+      else done(false);
+    });
+  }
 
   /* GPU resources of what is on screen only: the current scene and a walk's target. */
   function keepOnly(id) {
@@ -450,7 +484,7 @@
       btn.className = "unroll-hotspot";
       btn.type = "button";
       btn.dataset.scene = l.to;
-      btn.setAttribute("aria-label", "Go to " + scenes[l.to].title);
+      btn.setAttribute("aria-label", "Go to " + isolate(scenes[l.to].title));
       btn.title = scenes[l.to].title;
       var label = document.createElement("span");
       label.textContent = scenes[l.to].title;
@@ -477,18 +511,47 @@
   }
 
   // -- scenes ----------------------------------------------------------------------------
-  /* Show scene `id`; `at` (optional) is the eye's offset from its viewpoint. */
+  /* World text composed with other text (the page title, labels, messages) is isolated,
+   * so a title's own direction (an RTL override, say) cannot spill into ours. */
+  function isolate(text) { return "\u2068" + text + "\u2069"; }
+
+  function say(text) { document.getElementById("unroll-status").textContent = text; }
+
+  /* Each navigation takes a ticket; a load that finishes after a newer one began is
+   * dropped, so the last thing asked for is what is shown. */
+  var navigation = 0;
+
+  function stopWalk() {
+    walking = null;
+    delete document.body.dataset.walking;
+  }
+
+  /* What is said when a scene's panorama cannot be had: the view stays where it was (the
+   * link back to it in the address, `data-ready` again once it is redrawn). */
+  function unavailable(id) {
+    say("The panorama of " + isolate(scenes[id].title) + " could not be loaded.");
+    if (!current) return;
+    if (sceneInHash() !== current) history.replaceState(null, "", "#scene=" + encodeURIComponent(current));
+    draw();
+  }
+
+  /* Show scene `id`; `at` (optional) is the eye's offset from its viewpoint. Any walk
+   * under way is given up: what was chosen last wins. */
   function show(id, at) {
     if (!scenes[id]) id = world.start;
-    var scene = scenes[id];
+    var scene = scenes[id], ticket = ++navigation;
+    if (walking) stopWalk();
     delete document.body.dataset.ready;
-    load(id, function () {
+    load(id, function (ok) {
+      if (ticket !== navigation) return;
+      if (!ok) { unavailable(id); return; }
       current = id;
-      eye = at && gl ? clampStep(at, Infinity) : [0, 0];
+      eye = at && gl ? clampStep(at, STEP_LIMIT) : [0, 0];
+      say("");
       document.body.dataset.scene = id;
       document.getElementById("unroll-scene-title").textContent = scene.title;
       document.getElementById("unroll-prompt").textContent = scene.prompt || "";
-      document.title = scene.title + " — " + world.title;
+      document.title = isolate(scene.title) + " — " + isolate(world.title);
       if (sceneInHash() !== id) history.replaceState(null, "", "#scene=" + encodeURIComponent(id));
       Array.prototype.forEach.call(document.querySelectorAll("#unroll-list button"), function (b) {
         b.setAttribute("aria-current", b.dataset.scene === id ? "true" : "false");
@@ -506,18 +569,22 @@
    * a proxy (a unit sphere) it must stay inside it, as in the editor. */
   function walkTo(link) {
     if (walking) return;
-    load(link.to, function () {
+    var ticket = ++navigation;
+    load(link.to, function (ok) {
+      if (ticket !== navigation) return;
+      if (!ok) { unavailable(link.to); return; }
       var depths = hasDepth(current) && hasDepth(link.to);
       var dist = depths ? link.distance : Math.min(link.distance, 0.9), a = link.yaw * DEG;
       walking = {target: link.to, d: [dist * Math.cos(a), dist * Math.sin(a)], from: eye.slice(),
                  t0: performance.now(), s: 0, mix: 0, eyeA: eye.slice(), eyeB: [0, 0]};
       advanceWalk(walking.t0);
       document.body.dataset.walking = "true";
-      (function step() {
-        if (!walking) return;
+      var w = walking;
+      (function step() {  // this walk's frames only: a new one runs its own
+        if (walking !== w) return;
         advanceWalk(performance.now());
         draw();
-        if (walking) requestAnimationFrame(step);
+        if (walking === w) requestAnimationFrame(step);
       })();
     });
   }
@@ -533,24 +600,28 @@
       w.eyeB[k] = w.eyeA[k] - w.d[k];
     }
     if (t < 1) return;
-    walking = null;
-    delete document.body.dataset.walking;
+    stopWalk();
     show(w.target);
   }
 
   // -- stepping inside a scene ---------------------------------------------------------------
+  /* `at` pulled back to within `limit` of the viewpoint, in its direction. Scaled first,
+   * so that offsets too large for Float32 (or for hypot) come back finite. */
   function clampStep(at, limit) {
-    var r = Math.hypot(at[0], at[1]), k = r > limit ? limit / r : 1;
-    return [at[0] * k, at[1] * k];
+    var m = Math.max(Math.abs(at[0]), Math.abs(at[1]));
+    if (!(m > 0)) return [0, 0];
+    var u = [at[0] / m, at[1] / m], r = Math.hypot(u[0], u[1]);
+    if (m * r <= limit) return [at[0], at[1]];
+    return [u[0] / r * limit, u[1] / r * limit];
   }
 
   /* Move the eye `forward` and `rightward` of where the view looks (parallax through the
    * depth; a scene without depth has the floor proxy's). */
   function stepEye(forward, rightward) {
     if (!gl || walking || !current) return;
-    var y = view.yaw * DEG, limit = Math.max(STEP_LIMIT, Math.hypot(eye[0], eye[1]));
+    var y = view.yaw * DEG;
     eye = clampStep([eye[0] + forward * Math.cos(y) - rightward * Math.sin(y),
-                     eye[1] + forward * Math.sin(y) + rightward * Math.cos(y)], limit);
+                     eye[1] + forward * Math.sin(y) + rightward * Math.cos(y)], STEP_LIMIT);
     redraw();
   }
 
@@ -641,7 +712,7 @@
       session.requestAnimationFrame(frameInVR);
     }).catch(function (e) {
       if (session) session.end();
-      document.getElementById("unroll-status").textContent = "VR could not start: " + e.message;
+      say("VR could not start: " + isolate(e.message));
     });
   }
 
