@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from editor import fusion, grow, spawn, synth
 from editor.model import ImageRef, Lineage, Scene, World, WorldError
@@ -231,3 +233,40 @@ def test_a_proxy_the_user_chose_is_every_source_s_geometry():
                                  depth_sources=False)
     result = spawn.prepare_spawn(world, request).run()
     assert [g for _, g, _ in result.sources] == ["floor", "floor"] and result.depth is None
+
+
+@st.composite
+def reprojections(draw):
+    """2–4 random reprojections of one 8×16 view: any mix of depth and proxy sources,
+    holes, stretch from 0 to 4, depths from near to the sky."""
+    shape = (8, 16)
+    count = draw(st.integers(2, 4))
+    views = []
+    for k in range(count):
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        holes = rng.random(shape) < draw(st.floats(0, 1))
+        depth = None
+        if draw(st.booleans()):
+            depth = np.exp(rng.uniform(-2, 6, shape)).astype(np.float32)
+            depth[rng.random(shape) < 0.2] = np.inf
+            depth[holes] = np.nan
+        views.append(fusion.Reprojection(
+            f"s{k}", "depth" if depth is not None else "floor", draw(st.floats(0, 0.95)),
+            rng.integers(0, 256, shape + (3,), dtype=np.uint8),
+            rng.uniform(0, 4, shape).astype(np.float32), holes, depth))
+    return views
+
+
+@given(reprojections())
+def test_fusion_invariants(views):
+    fused = fusion.fuse(views, 1 / 16)
+    assert fused.image.shape == views[0].image.shape and fused.image.dtype == np.uint8
+    assert np.array_equal(fused.holes, np.logical_and.reduce([v.holes for v in views]))
+    assert np.isfinite(fused.stretch).all() and (fused.stretch[fused.holes] == 1 / 16).all()
+    shares = [s for _, _, s in fused.shares]
+    assert all(0 <= s <= 1 for s in shares)
+    assert sum(shares) == pytest.approx(1 - fused.holes.mean(), abs=1e-3)
+    if fused.depth is not None:
+        assert not np.isnan(fused.depth).any() and (fused.depth > 0).all()
+    else:
+        assert all(v.depth is None for v in views)
