@@ -270,3 +270,17 @@ def test_fusion_invariants(views):
         assert not np.isnan(fused.depth).any() and (fused.depth > 0).all()
     else:
         assert all(v.depth is None for v in views)
+
+
+@given(st.integers(-50, 50), st.integers(-50, 50))
+def test_a_cell_s_place_falls_on_that_cell(col, row):
+    from editor import placing
+    world = World("Grid", "")
+    for sid, position, cell in (("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.4), (1, 0))):
+        world.add_scene(Scene(sid, sid, position, cell, "", Lineage(source="test"),
+                              ImageRef(np.zeros((4, 8, 3), np.uint8))))
+    world.connect("s1", "s2")  # the grid step: 0.4
+    at = placing.cell_position(world, (col, row))
+    assert at == pytest.approx((-0.4 * row, 0.4 * col))
+    assert placing.cell_at(world, at) == (col, row)
+    assert placing.cell_at(world, (at[0] + 0.2, at[1])) is None  # half a step off: off-grid
