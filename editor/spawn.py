@@ -153,17 +153,16 @@ class PlaceTaken(WorldError):
 
 def occupant(world: World, position, cell, step: float,
              exclude: tuple[str, ...] = ()) -> Scene | None:
-    """The scene already at a spawn's target: in its grid cell, or standing within a
-    tenth of a step of its position (off-grid)."""
-    if cell is not None:
-        there = world.scene_at(cell)
-        if there is not None and there.id not in exclude:
-            return there
+    """The scene already at a spawn's target: the one standing within a tenth of a step
+    of its position (the nearest; on the grid or off), else the one in its grid cell."""
     near = max(0.1 * step, 0.01)
     found = [(bearing(s.position, position)[1], s.id) for s in world.scenes.values()
              if s.id not in exclude]
     found = [f for f in found if f[0] < near]
-    return world.scene(min(found)[1]) if found else None
+    if found:
+        return world.scene(min(found)[1])
+    there = world.scene_at(cell) if cell is not None else None
+    return there if there is not None and there.id not in exclude else None
 
 
 def reheal_request(world: World, scene_id: str, settings: RestoreSettings,

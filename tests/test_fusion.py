@@ -284,3 +284,16 @@ def test_a_cell_s_place_falls_on_that_cell(col, row):
     assert at == pytest.approx((-0.4 * row, 0.4 * col))
     assert placing.cell_at(world, at) == (col, row)
     assert placing.cell_at(world, (at[0] + 0.2, at[1])) is None  # half a step off: off-grid
+
+
+def test_reheal_of_an_off_grid_scene_makes_a_version_of_that_scene():
+    """An off-grid scene due east of its parent, whose east cell holds another scene: the
+    new version is the off-grid one's (found by its place, not by the cell)."""
+    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.8), (1, 0)),
+                        ("s3", (0.0, 0.4), None))
+    request = spawn.reheal_request(world, "s3", CLASSICAL)
+    job = spawn.prepare_spawn(world, request)
+    assert job.replaces == "s3" and "s3" not in [o.id for o in job.others]
+    old = world.scene("s2").panorama
+    spawn.apply_spawn(world, job.run())
+    assert world.scene("s2").panorama is old and world.scene("s3").cell is None
