@@ -195,12 +195,17 @@ FAKE_XR = """
 })();
 """
 
-# Aim the fake controller along `dir` (WebXR's frame) and select.
-SELECT_ALONG = """dir => {
+# Hold the fake controller at `at` (metres, WebXR's frame) and aim it along `dir`.
+AIM = """([dir, at]) => {
   const n = Math.hypot(...dir), z = dir.map(v => -v / n);
   const x = [-z[2], 0, z[0]].map(v => v / Math.hypot(z[2], z[0]));  // (0, 1, 0) × z
   const y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
-  __xr.pointer.matrix = new Float32Array([...x, 0, ...y, 0, ...z, 0, 0, 0, 0, 1]);
+  __xr.pointer.matrix = new Float32Array([...x, 0, ...y, 0, ...z, 0, ...at, 1]);
+}"""
+
+# Aim the fake controller along `dir` from the eye and select.
+SELECT_ALONG = """dir => {
+  (""" + AIM + """)([dir, [0, 0, 0]]);
   const e = new Event("select");
   e.inputSource = __xr.pointer; e.frame = __xr.frame;
   __xr.session.dispatchEvent(e);
@@ -224,6 +229,30 @@ def test_vr_draws_both_eyes_and_select_on_a_hotspot_walks(browser, depth_tour):
         left, right = image[:, :VIEW[0] // 2], image[:, VIEW[0] // 2:]
         assert left.std() > 10 and right.std() > 10  # both eyes drawn
         assert 0.3 < mean_error(left, right) < 25  # the same scene, seen from two eyes
+        # The controller's ray, from the right hand: 3 m long, pale, when it points at nothing;
+        # amber, ending on s2's disc, when it points there.
+        hand = np.array([0.2, -0.4, -0.3])
+        s2 = np.array([0.0, -1.6, -NORTH * 1.6 / 0.3])  # the eye 1.6 m above the floor
+        for aim, lit, colour in [((0.5, -0.2, -1.0), None, (255, 242, 217)),
+                                 (tuple(s2 - hand), "s2", (26, 140, 255))]:  # BGR
+            page.page.evaluate(AIM, [list(aim), list(hand)])
+            rays = page.page.evaluate("UnrollViewer.state().xr.rays")
+            page.page.wait_for_function(f"UnrollViewer.state().xr.rays >= {rays + 4}")
+            state, image = canvas_image(page)
+            assert state["xr"]["pointing"] == lit
+            direction = np.array(aim) / np.linalg.norm(aim)
+            far = s2 if lit else hand + 3 * direction
+            hits = []
+            for side, x in (("left", -0.032), ("right", 0.032)):  # both eyes
+                eye = image[:, :VIEW[0] // 2] if side == "left" else image[:, VIEW[0] // 2:]
+                ray = np.all(np.abs(eye.astype(int) - colour) <= 3, axis=2)
+                for s in (0.3, 0.5, 0.7):  # points along the ray, in this eye
+                    p = hand + s * (far - hand) - (x, 0, 0)
+                    u = (p[0] / -p[2] + 1) / 2 * VIEW[0] / 2
+                    v = (1 - p[1] / (-p[2] * 1.25)) / 2 * VIEW[1]
+                    hits.append(ray[int(v) - 3:int(v) + 4, int(u) - 3:int(u) + 4].any())
+                assert 20 < ray.sum() < 2000  # a thin line, not a fill
+            assert all(hits), hits
         # s2 stands 0.35 north, on the floor 0.3 below the eye; VR's −z is north here.
         page.page.evaluate(SELECT_ALONG, [0.0, -0.3, -0.6])  # well off it: nothing
         page.page.wait_for_timeout(100)

@@ -39,6 +39,7 @@
   var NEAR = 0.01, FAR = 1e5, SKY = 1000;
   var XR_EYE = 1.6;          // metres from the floor to the eye in VR: sets the world's scale
   var HOTSPOT_RADIUS = 0.05; // world units, the hotspot discs drawn in VR and hit by pointing
+  var RAY_LENGTH = 3;        // metres: a controller's ray in VR when it points at no hotspot
 
   var VS = [
     "attribute vec3 p;",
@@ -76,6 +77,9 @@
     "  vec3 fill = mix(vec3(0.25, 0.61, 1.0), vec3(1.0, 0.75, 0.16), lit);",
     "  gl_FragColor = vec4(r > 0.75 ? vec3(1.0) : fill, 1.0);",
     "}"].join("\n");
+  var RAY_VS = "attribute vec3 p; uniform mat4 mvp; void main() { gl_Position = mvp * vec4(p, 1.0); }";
+  var RAY_FS = ["precision mediump float;", "uniform vec3 colour;",
+                "void main() { gl_FragColor = vec4(colour, 1.0); }"].join("\n");
 
   var canvas = document.getElementById("unroll-canvas");
   var attributes = {preserveDrawingBuffer: true, xrCompatible: true};
@@ -127,6 +131,8 @@
     if (!gl) return;  // drawn by draw2d instead
     programs.surface = program(VS, FS, ["mvp", "shift", "scale", "pano"]);
     programs.marker = program(MARKER_VS, MARKER_FS, ["mvp", "centre", "radius", "lit"]);
+    programs.ray = program(RAY_VS, RAY_FS, ["mvp", "colour"]);
+    shared.ray = gl.createBuffer();  // the controllers' rays, refilled every VR frame
     shared.sky = upload(G.sphereMesh(32));
     shared.proxy = upload(G.surfaceMesh(G.proxyGrid(PROXY_ROWS, HEIGHT)));
     shared.disc = upload({positions: new Float32Array([-1, -1, 0, 1, -1, 0, -1, 1, 0, 1, 1, 0]),
@@ -679,7 +685,8 @@
   });
 
   // -- VR (WebXR): the scene per eye, through its mesh; point at a hotspot and select ---------
-  var xr = {session: null, space: null, layer: null, yaw: 0, views: 0, frames: 0, lit: null};
+  var xr = {session: null, space: null, layer: null, yaw: 0, views: 0, frames: 0, lit: null,
+            rays: [], drawnRays: 0};
   var vrButton = document.getElementById("unroll-vr");
 
   function offerVR() {
@@ -725,7 +732,7 @@
     var pose = frame.getViewerPose(xr.space);
     if (!pose) return;
     if (walking) advanceWalk(now);
-    xr.lit = walking ? null : pointedAt(frame);
+    pointRays(frame);
     gl.bindFramebuffer(gl.FRAMEBUFFER, xr.layer.framebuffer);
     gl.enable(gl.SCISSOR_TEST);  // each eye clears its own half only
     var toXR = G.toXR(metres(), xr.yaw);
@@ -736,6 +743,7 @@
       var camera = G.multiply(v.projectionMatrix, G.multiply(v.transform.inverse.matrix, toXR));
       drawWorld(camera);
       if (!walking) drawMarkers(camera);
+      drawRays(camera);
       xr.views++;
     });
     gl.disable(gl.SCISSOR_TEST);
@@ -759,15 +767,38 @@
     });
   }
 
-  /* The link whose hotspot a controller's ray passes within HOTSPOT_RADIUS of, nearest
-   * first; the ray in the current scene's frame. */
+  /* Each controller's ray as a line, drawn after the scene and the discs with the depth
+   * test on (hidden only behind nearer surfaces): amber on the disc it ends at, else pale. */
+  function drawRays(camera) {
+    var r = programs.ray, n = 0;
+    gl.useProgram(r.prog);
+    gl.enableVertexAttribArray(r.p);
+    gl.uniformMatrix4fv(r.uni.mvp, false, G.multiply(camera, G.translation(-eye[0], -eye[1], 0)));
+    gl.bindBuffer(gl.ARRAY_BUFFER, shared.ray);
+    gl.vertexAttribPointer(r.p, 3, gl.FLOAT, false, 0, 0);
+    xr.rays.forEach(function (ray, i) {
+      if (ray.mode === "gaze" || ray.mode === "screen") return;  // no line from the eye itself
+      if (ray.link) gl.uniform3f(r.uni.colour, 1.0, 0.55, 0.1);
+      else gl.uniform3f(r.uni.colour, 0.85, 0.95, 1.0);
+      gl.drawArrays(gl.LINES, 2 * i, 2);
+      n++;
+    });
+    xr.drawnRays += n;
+  }
+
+  /* The hotspot a controller's ray passes within HOTSPOT_RADIUS of, nearest first, and how
+   * far along the ray it ends there (where it meets the disc's floor, or past its nearest
+   * approach); the ray in the current scene's frame. */
   function hotspotOnRay(origin, dir) {
-    var best = null, bestT = Infinity;
+    var best = null;
     buttons.forEach(function (hs) {
       var q = [hs.at[0] - origin[0], hs.at[1] - origin[1], hs.at[2] - origin[2]];
       var t = q[0] * dir[0] + q[1] * dir[1] + q[2] * dir[2];
       var miss = Math.hypot(q[0] - t * dir[0], q[1] - t * dir[1], q[2] - t * dir[2]);
-      if (t > 0 && miss < HOTSPOT_RADIUS && t < bestT) { best = hs.link; bestT = t; }
+      if (t > 0 && miss < HOTSPOT_RADIUS && (!best || t < best.t)) {
+        var end = dir[2] < 0 ? Math.min(q[2] / dir[2], t + HOTSPOT_RADIUS) : t;
+        best = {link: hs.link, t: t, end: end};
+      }
     });
     return best;
   }
@@ -782,18 +813,28 @@
     return {origin: [o[0] + eye[0], o[1] + eye[1], o[2]], dir: [d[0] / n, d[1] / n, d[2] / n]};
   }
 
-  function pointedAt(frame) {
-    var hit = null;
+  /* This frame's rays (xr.rays, uploaded as lines for drawRays) and the hotspot lit: the
+   * first one pointed at. No hotspot is hit while walking. */
+  function pointRays(frame) {
+    var ends = [];
+    xr.rays = [];
+    xr.lit = null;
     Array.prototype.forEach.call(xr.session.inputSources || [], function (source) {
       var ray = rayOf(frame, source);
-      hit = hit || (ray && hotspotOnRay(ray.origin, ray.dir));
+      if (!ray) return;
+      var hit = walking ? null : hotspotOnRay(ray.origin, ray.dir);
+      var t = hit ? hit.end : RAY_LENGTH / metres(), o = ray.origin, d = ray.dir;
+      xr.lit = xr.lit || (hit && hit.link);
+      xr.rays.push({mode: source.targetRayMode, link: hit && hit.link});
+      ends.push(o[0], o[1], o[2], o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]);
     });
-    return hit;
+    gl.bindBuffer(gl.ARRAY_BUFFER, shared.ray);
+    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(ends), gl.DYNAMIC_DRAW);
   }
 
   function selectInVR(e) {
-    var ray = rayOf(e.frame, e.inputSource), link = ray && hotspotOnRay(ray.origin, ray.dir);
-    if (link) walkTo(link);
+    var ray = rayOf(e.frame, e.inputSource), hit = ray && hotspotOnRay(ray.origin, ray.dir);
+    if (hit) walkTo(hit.link);
   }
 
   // -- input -------------------------------------------------------------------------------
@@ -895,7 +936,8 @@
     return {scene: current, yaw: view.yaw, pitch: view.pitch, hfov: view.hfov, eye: eye.slice(),
             walking: !!walking, maxTexture: maxTexture, webgl: !!gl, depth: !!grids[current],
             frames: stats.frames, walkFrames: stats.walkFrames, drawn: stats.drawn,
-            xr: {active: !!xr.session, frames: xr.frames, views: xr.views}};
+            xr: {active: !!xr.session, frames: xr.frames, views: xr.views, rays: xr.drawnRays,
+                 pointing: xr.lit ? xr.lit.to : null}};
   };
   window.UnrollViewer.setView = setView;
   window.UnrollViewer.step = stepEye;
