@@ -15,8 +15,10 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDial, QDoubleSpinBox, QFor
                                QSpinBox, QVBoxLayout, QWidget)
 from superqt import QLabeledDoubleSlider
 
+from .fusion import SOURCE_MODES
 from .model import Scene, World
 from .restore import RestoreSettings, backend_names, settings_used
+from .spawn import PROXIES
 
 
 @dataclass(frozen=True)
@@ -30,7 +32,7 @@ class SpawnValues:
     camera_height: float | None
     settings: RestoreSettings
     preview: bool
-    sources: str = "near"   # fusion.SOURCE_MODES
+    sources: str = "near"   # one of SOURCE_MODES
 
 
 def _labeled_slider(lo, hi, value, decimals=2):
@@ -75,7 +77,7 @@ class SpawnPanel(QGroupBox):
         self.step.setToolTip("Fraction of the sphere radius")
         form.addRow("Step", self.step)
         self.proxy = QComboBox()
-        self.proxy.addItems(["auto", "sphere", "floor", "depth"])
+        self.proxy.addItems(list(PROXIES))
         self.proxy.setToolTip("auto: the scene's depth when it has one, else the floor; "
                               "sphere: the paper's model; floor: sphere with a flat floor; "
                               "depth: the scene's own depth (holes where the move reveals "
@@ -91,7 +93,7 @@ class SpawnPanel(QGroupBox):
         prow.addWidget(self.height)
         form.addRow("Proxy", prow)
         self.sources = QComboBox()
-        self.sources.addItems(["near", "parent"])
+        self.sources.addItems(list(SOURCE_MODES))
         self.sources.setToolTip("near: the new scene is fused from every scene within two "
                                 "steps that saw the place; parent: from this scene alone")
         form.addRow("Sources", self.sources)
