@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ class CliError(Exception):
 
 
 def _known_errors():
+    from .depth import DepthFileError
     from .document import WorldFileError
     from .equirect import PanoramaFormatError
     from .images import ImageLoadError
@@ -32,7 +34,7 @@ def _known_errors():
     from .tours import ExportError, TourImportError
     from .warp import WarpParameterError
     return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError, ExportError,
-            RestoreError, WarpParameterError, TourImportError, ServeError)
+            RestoreError, WarpParameterError, TourImportError, ServeError, DepthFileError)
 
 
 def printable(text: str) -> str:
@@ -390,10 +392,7 @@ def _warp_with_depth(args) -> int:
         if path and Path(path).suffix.lower() not in depth.SUFFIXES:
             raise CliError(f"{path}: depth is written as .npy or .exr")
     pano = images.load_panorama(args.src)
-    try:
-        d = depth.load_depth(args.depth, pano.shape)
-    except depth.DepthFileError as exc:
-        raise CliError(str(exc)) from None
+    d = depth.load_depth(args.depth, pano.shape)
     out = depth_warp(pano, d, args.yaw, args.step)
     _write_image(args.out, out.image)
     if args.stretch:
@@ -460,10 +459,7 @@ def _give_depth(world, args) -> None:
     scene = world.scenes[world.start]
     pano = scene.panorama.get()
     if args.depth:
-        try:
-            d, origin = depth.load_depth(args.depth, pano.shape), "exact"
-        except depth.DepthFileError as exc:
-            raise CliError(str(exc)) from None
+        d, origin = depth.load_depth(args.depth, pano.shape), "exact"
     elif args.depth_model:
         from .depth_model import estimate_depth, load_depth_model
         model = load_depth_model(args.depth_model)
@@ -635,20 +631,28 @@ def cmd_models(args) -> int:
     return 0
 
 
-def _open_to_change(args):
-    """Open a world for a read–modify–write, holding its writer lock throughout."""
+@contextmanager
+def _opened(args, change: bool = True):
+    """The world of `args.world` and its document for a read–modify–write, its writer lock
+    held throughout (with `change=False`, only read), closed however the work ends."""
     from . import document
-    world, doc = document.open_world(args.world, lock=True, program=f"unroll {args.command}")
-    if doc.read_only:
+    if not change:
+        world, doc = document.open_world(args.world)
+    else:
+        world, doc = document.open_world(args.world, lock=True,
+                                         program=f"unroll {args.command}")
+        if doc.read_only:
+            doc.close()
+            raise CliError(f"{args.world}: cannot be changed here (read-only file or folder)")
+    try:
+        yield world, doc
+    finally:
         doc.close()
-        raise CliError(f"{args.world}: cannot be changed here (read-only file or folder)")
-    return world, doc
 
 
 def cmd_spawn(args) -> int:
     from . import document, spawn
-    world, doc = _open_to_change(args)
-    try:
+    with _opened(args) as (world, doc):
         parent = world.scene(args.source)
         step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world,
                                                 parent)
@@ -667,8 +671,6 @@ def cmd_spawn(args) -> int:
                             f"{args.source})"), file=sys.stderr)
         scene = spawn.apply_spawn(world, job.run(), grid_neighbours=True)  # as the editor does
         _saved(document.save_world, world, doc.path, doc)
-    finally:
-        doc.close()
     print(scene.id)
     return 0
 
@@ -676,12 +678,8 @@ def cmd_spawn(args) -> int:
 def cmd_add(args) -> int:
     from . import depth, document, images, placing, spawn
     pano = images.load_panorama(args.image)
-    try:
-        known_depth = depth.load_depth(args.depth, pano.shape) if args.depth else None
-    except depth.DepthFileError as exc:
-        raise CliError(str(exc)) from None
-    world, doc = _open_to_change(args)
-    try:
+    known_depth = depth.load_depth(args.depth, pano.shape) if args.depth else None
+    with _opened(args) as (world, doc):
         try:
             scene, pairs = placing.place_known(
                 world, pano, args.at, args.title or Path(args.image).stem,
@@ -691,16 +689,13 @@ def cmd_add(args) -> int:
             raise CliError(f"{args.world}: {exc}") from None
         spawn.add_placed(world, scene, pairs)
         _saved(document.save_world, world, doc.path, doc)
-    finally:
-        doc.close()
     print(scene.id)
     return 0
 
 
 def cmd_reheal(args) -> int:
     from . import document, fusion, images, spawn
-    world, doc = _open_to_change(args) if not args.out else document.open_world(args.world)
-    try:
+    with _opened(args, change=not args.out) as (world, doc):
         request = spawn.reheal_request(world, args.id, _spawn_settings(args, world),
                                        args.proxy, args.camera_height)
         result = spawn.prepare_spawn(world, request).run()
@@ -710,8 +705,6 @@ def cmd_reheal(args) -> int:
         else:
             spawn.apply_spawn(world, result)
             _saved(document.save_world, world, doc.path, doc)
-    finally:
-        doc.close()
     print(printable(f"{args.id}: new version from {shares or request.parent}"
                     + (f" written to {args.out}" if args.out else "")))
     return 0
@@ -723,8 +716,7 @@ def cmd_grow(args) -> int:
     from . import document, grow, spawn
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
-    world, doc = _open_to_change(args)
-    try:
+    with _opened(args) as (world, doc):
         step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
         centre = args.source or world.start
         if centre is None:
@@ -749,31 +741,24 @@ def cmd_grow(args) -> int:
             bar.update()
             bar.set_postfix_str(scene.id)
         bar.close()
-    finally:
-        doc.close()
     skipped = f" ({total - made} place(s) held by off-grid scenes)" if made < total else ""
     print(f"{made} new scene(s){skipped}; the world has {len(world.scenes)}")
     return 0
 
 
 def cmd_export(args) -> int:
-    from . import document, tours
+    from . import tours
     fmt = args.format or {".glb": "glb", ".ply": "ply"}.get(Path(args.out).suffix.lower(), "web")
     options = _mesh_options(args, fmt)
     if args.max_width is not None and args.max_width < 64:
         raise CliError("--max-width must be at least 64")
-    world, doc = document.open_world(args.world)
-    try:
+    with _opened(args, change=False) as (world, _):
         progress = _TerminalProgress("exporting", "scene")
         try:
             out = tours.export_world(world, args.out, fmt, args.zip, args.max_width,
                                      progress, overwrite=args.force, mesh_options=options)
-        except tours.ExportError as exc:
-            raise CliError(str(exc)) from None
         finally:
             progress.close()
-    finally:
-        doc.close()
     _export_notes(world, fmt, out, args.proxies)
     print(out)
     return 0
