@@ -766,9 +766,9 @@ def cmd_export(args) -> int:
 
 def _mesh_options(args, fmt: str):
     """The 3-D export's options; each only with the format it is for."""
-    from .tours import MeshOptions
+    from .tours import MODEL_FORMATS, MeshOptions
     for flag, formats in (("max_triangles", ("glb",)), ("max_points", ("ply",)),
-                          ("proxies", ("glb", "ply"))):
+                          ("proxies", MODEL_FORMATS)):
         if getattr(args, flag) not in (None, False) and fmt not in formats:
             raise CliError(f"--{flag.replace('_', '-')} is for --format "
                            f"{' or '.join(formats)}")

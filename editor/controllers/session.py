@@ -238,7 +238,8 @@ class WorldSession(QObject):
 
     # -- import and export -------------------------------------------------------------------
     def export_dialog(self, fmt: str, as_zip: bool = False) -> None:
-        if fmt in ("glb", "ply"):
+        from ..tours import MODEL_FORMATS
+        if fmt in MODEL_FORMATS:
             kind = "glTF binary (*.glb)" if fmt == "glb" else "PLY points (*.ply)"
             path = self.dialogs.save_path(f"Export {fmt}", kind, f"{self.world.title}.{fmt}")
         else:
@@ -249,7 +250,7 @@ class WorldSession(QObject):
 
     def export(self, out: Path, fmt: str = "web", as_zip: bool = False):
         """Export in a job (scene by scene, with progress, cancellable)."""
-        from ..tours import export_world
+        from ..tours import NEEDS_SERVER, export_world
         if not self.world.scenes:
             self.dialogs.error("Export", "The world has no scenes.")
             return None
@@ -258,9 +259,8 @@ class WorldSession(QObject):
         def run(progress, cancel):
             return export_world(snapshot, out, fmt, as_zip, None, progress, cancel)
 
-        # Pannellum and Marzipano load their images by XHR, which file:// forbids.
         served = (f" — open it through a web server, e.g. `unroll serve {Path(out).name}`"
-                  if fmt in ("pannellum", "marzipano") else "")
+                  if fmt in NEEDS_SERVER else "")
         return self.jobs.submit(f"Export {fmt}{' .zip' if as_zip else ''} to {Path(out).name}",
                                 run, kind="export",
                                 on_done=lambda path: self.message.emit(f"Exported {path}{served}"))
