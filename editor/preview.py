@@ -15,8 +15,8 @@ import numpy as np
 
 from . import fusion
 from .depth_warp import depth_warp
-from .model import ImageRef, World, offset
-from .spawn import SpawnRequest, prepare_spawn
+from .model import ImageRef, World
+from .spawn import SpawnRequest, fuse_sources, prepare_spawn
 from .warp import warp_panorama
 
 HOLE_COLOUR = (255, 0, 255)  # BGR magenta
@@ -39,27 +39,23 @@ def _shrunk(view: fusion.SourceView, width: int) -> fusion.SourceView:
 
 
 def preview_job(world: World, request: SpawnRequest, width: int):
-    """What the preview needs, gathered in the owner's thread: a callable for a worker.
-    A taken place previews as its new version would look (the spawn itself asks)."""
+    """What the preview needs, gathered in the owner's thread (references only; pixels are
+    decoded and shrunk in the worker): a callable for a worker. A taken place previews as
+    its new version would look (the spawn itself asks)."""
     job = prepare_spawn(world, replace(request, replace=True))
-    parent = _shrunk(fusion.SourceView(request.parent, job.origin, job.panorama, job.depth),
-                     width)
-    others = tuple(job.others)
+    parent = fusion.SourceView(request.parent, job.origin, job.panorama, job.depth)
 
     def run(progress=None, cancel=None) -> np.ndarray:
-        req = job.request
-        if others:
-            target = offset(job.origin, req.yaw, req.step)
-            views = [fusion.reproject(v, target, parent.panorama.shape, req.proxy,
-                                      req.camera_height)
-                     for v in (parent, *(_shrunk(o, width) for o in others))]
-            fused = fusion.fuse(views, 1 / 16)
+        req, small = job.request, _shrunk(parent, width)
+        if job.others:
+            fused = fuse_sources(small, tuple(_shrunk(o, width) for o in job.others), req,
+                                 cancel)
             image, holes = fused.image.copy(), fused.holes
-        elif parent.depth is not None:
-            out = depth_warp(parent.panorama.get(), parent.depth.get(), req.yaw, req.step)
+        elif small.depth is not None:
+            out = depth_warp(small.panorama.get(), small.depth.get(), req.yaw, req.step)
             image, holes = out.image.copy(), out.holes
         else:
-            return warp_panorama(parent.panorama.get(), req.yaw, req.step, req.proxy,
+            return warp_panorama(small.panorama.get(), req.yaw, req.step, req.proxy,
                                  req.camera_height if req.proxy == "floor" else None)
         image[holes] = HOLE_COLOUR
         return image

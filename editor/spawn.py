@@ -78,7 +78,9 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
     carried = holes = None
     shares: tuple = ()
     if others:
-        fused = _fused(parent_panorama, parent_depth, request, others, origin, cancel)
+        depth = ImageRef(parent_depth) if request.proxy == "depth" else None
+        parent = fusion.SourceView(request.parent, origin, ImageRef(parent_panorama), depth)
+        fused = fuse_sources(parent, others, request, cancel)
         distorted, stretch, holes, carried = fused.image, fused.stretch, fused.holes, fused.depth
         shares = fused.shares
         if not holes.any() and carried is None:
@@ -116,14 +118,16 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
                        recorded=lineage_settings(backend, request.settings))
 
 
-def _fused(parent_panorama, parent_depth, request: SpawnRequest, others, origin, cancel):
-    target = offset(origin, request.yaw, request.step)
-    depth = ImageRef(parent_depth) if request.proxy == "depth" else None
-    parent = fusion.SourceView(request.parent, origin, ImageRef(parent_panorama), depth)
+def fuse_sources(parent: fusion.SourceView, others, request: SpawnRequest,
+                 cancel=None) -> fusion.Fused:
+    """The parent (its depth only when the request goes through it) and every other
+    source reprojected to the request's target at the parent's size, and fused."""
+    target = offset(parent.position, request.yaw, request.step)
+    shape = parent.panorama.get().shape
     views = []
     for source in (parent, *others):
         check_cancel(cancel)
-        views.append(fusion.reproject(source, target, parent_panorama.shape, request.proxy,
+        views.append(fusion.reproject(source, target, shape, request.proxy,
                                       request.camera_height))
     return fusion.fuse(views, HOLE_STRETCH)
 
