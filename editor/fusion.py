@@ -81,20 +81,21 @@ def source_view(scene: Scene) -> SourceView:
 
 def sources_near(world: World, position, parent: str, reach: float,
                  exclude: tuple[str, ...] = (), with_depth: bool = True) -> list[SourceView]:
-    """The scenes other than the parent with a panorama within `reach` of `position`,
-    nearest first (at most MAX_SOURCES − 1: the parent is the first source).
+    """The scenes other than the parent (and `exclude`) with a panorama, as `nearest`
+    picks them."""
+    return nearest([source_view(s) for s in world.scenes.values()
+                    if s.id not in exclude and s.id != parent and s.panorama is not None],
+                   position, reach, with_depth)
+
+
+def nearest(views, position, reach: float, with_depth: bool = True) -> list[SourceView]:
+    """Of `views`, those within `reach` of `position` (and of the warps' range), nearest
+    first (ties by id), at most MAX_SOURCES − 1 (the parent is the first source);
     `with_depth=False` drops their depth (the user asked for a proxy)."""
     reach = min(reach, MAX_DISTANCE)
-    found = []
-    for scene in world.scenes.values():
-        if scene.id in exclude or scene.id == parent or scene.panorama is None:
-            continue
-        distance = bearing(scene.position, position)[1]
-        if distance <= reach:
-            found.append((distance, scene.id))
-    found.sort()
-    views = [source_view(world.scene(sid)) for _, sid in found[:MAX_SOURCES - 1]]
-    return views if with_depth else [without_depth(v) for v in views]
+    found = sorted((bearing(v.position, position)[1], v.id, k) for k, v in enumerate(views))
+    chosen = [views[k] for d, _, k in found if d <= reach][:MAX_SOURCES - 1]
+    return chosen if with_depth else [without_depth(v) for v in chosen]
 
 
 def without_depth(view: SourceView) -> SourceView:

@@ -10,7 +10,7 @@ from collections import deque
 from dataclasses import dataclass, replace
 
 from . import fusion
-from .model import CARDINALS, ImageRef, World, WorldError, bearing, offset
+from .model import CARDINALS, ImageRef, World, WorldError, offset
 from .restore import RestoreSettings, check_cancel
 from .spawn import SpawnRequest, SpawnResult, occupant, place_spawn, spawn_scene
 
@@ -93,22 +93,21 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
         check_cancel(cancel)
         parent = world.scene_at(g.parent_cell)
         source = views.get(g.parent_cell)
-        if source is None or occupant(world, offset(source.position, g.yaw, step), None,
-                                      step) is not None:
-            continue  # someone stands there off-grid (or on a cell skipped for that)
+        if source is None:
+            continue  # its parent's cell was skipped (below)
+        target = offset(source.position, g.yaw, step)
+        if occupant(world, target, None, step) is not None:
+            continue  # someone stands there off-grid
         depth = source.depth.get() if source.depth is not None else None
         kind = proxy if proxy != "auto" else ("depth" if depth is not None else "floor")
         request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, kind,
                                None if kind == "sphere" else camera_height, settings,
                                cell=g.cell)
-        target = offset(source.position, g.yaw, step)
         others: tuple[fusion.SourceView, ...] = ()
         if sources == "near":
-            reach = fusion.reach_for(step)
-            near = [(bearing(v.position, target)[1], i, v) for i, v in enumerate(
-                [v for c, v in views.items() if c != g.parent_cell] + off_grid)]
-            others = tuple(v if proxy in ("auto", "depth") else fusion.without_depth(v)
-                           for d, _, v in sorted(near) if d <= reach)[:fusion.MAX_SOURCES - 1]
+            others = tuple(fusion.nearest(
+                [v for c, v in views.items() if c != g.parent_cell] + off_grid, target,
+                fusion.reach_for(step), with_depth=proxy in ("auto", "depth")))
         result = spawn_scene(source.panorama.get(), request, spawn_progress, cancel, depth,
                              others, source.position)
         views[g.cell] = fusion.SourceView(  # named by its cell until it is placed
