@@ -256,6 +256,12 @@ def free_cell(world: "World", near: tuple[int, int] | None = None) -> tuple[int,
 CARDINALS = {0: (0, -1), 90: (1, 0), 180: (0, 1), 270: (-1, 0)}
 
 
+def scenes_around(world: "World", cell: tuple[int, int]) -> list["Scene"]:
+    """The scenes in the four cells next to `cell` (north, east, south, west)."""
+    found = (world.scene_at((cell[0] + dc, cell[1] + dr)) for dc, dr in CARDINALS.values())
+    return [s for s in found if s is not None]
+
+
 def cell_towards(cell: tuple[int, int] | None, yaw_deg: float, tolerance: float = 1.0):
     """The neighbouring cell in a cardinal direction, or None if yaw is not cardinal."""
     if cell is None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import (CARDINALS, MAX_CELL, ImageRef, Scene, World, bearing, check_place,
+from .model import (MAX_CELL, ImageRef, Scene, World, bearing, check_place, scenes_around,
                     grid_step)
 from .spawn import PlaceTaken, occupant
 from .worlds import root_scene
@@ -20,7 +20,8 @@ SNAP = 0.1  # of a grid step: how near a position must be to a cell's place
 
 
 def cell_at(world: World, position) -> tuple[int, int] | None:
-    """The grid cell whose place `position` is, or None (off the grid's places)."""
+    """The grid cell whose place `position` is, or None (off the grid's places, or beyond
+    the grid's range)."""
     anchors = _on_grid(world)
     if not anchors:
         return (0, 0)
@@ -30,7 +31,8 @@ def cell_at(world: World, position) -> tuple[int, int] | None:
     dcol, drow = east / step, -north / step
     if abs(dcol - round(dcol)) > SNAP or abs(drow - round(drow)) > SNAP:
         return None
-    return (cell[0] + round(dcol), cell[1] + round(drow))
+    found = (cell[0] + round(dcol), cell[1] + round(drow))
+    return found if max(abs(found[0]), abs(found[1])) <= MAX_CELL else None
 
 
 def _on_grid(world: World) -> list[tuple[tuple[int, int], tuple[float, float]]]:
@@ -56,13 +58,11 @@ def place_known(world: World, panorama: np.ndarray, position, title: str, source
     """The scene and its (a, b) links for a known panorama at `position`, not yet added.
     PlaceTaken (naming the scene) when a scene already stands there."""
     position = check_place(position, None)[0]
-    cell = cell_at(world, position)
-    if cell is not None and max(abs(cell[0]), abs(cell[1])) > MAX_CELL:
-        cell = None  # beyond the grid's range: off-grid
-    holder = world.scene_at(cell) if cell is not None else None
-    if holder is not None and bearing(holder.position, position)[1] > SNAP * grid_step(world):
-        cell = None  # the cell's scene was moved there: this one stays off-grid
     step = grid_step(world)
+    cell = cell_at(world, position)
+    holder = world.scene_at(cell) if cell is not None else None
+    if holder is not None and bearing(holder.position, position)[1] > SNAP * step:
+        cell = None  # the cell's scene was moved there: this one stays off-grid
     there = occupant(world, position, cell, step)
     if there is not None:
         raise PlaceTaken(f"scene {there.id!r} ({there.title}) already stands at "
@@ -76,9 +76,7 @@ def place_known(world: World, panorama: np.ndarray, position, title: str, source
 
 def _links(world: World, scene: Scene, step: float) -> list[tuple[str, str]]:
     if scene.cell is not None:
-        others = [world.scene_at((scene.cell[0] + dc, scene.cell[1] + dr))
-                  for dc, dr in CARDINALS.values()]
-        near = [o.id for o in others if o is not None]
+        near = [o.id for o in scenes_around(world, scene.cell)]
     else:
         found = sorted((bearing(s.position, scene.position)[1], s.id)
                        for s in world.scenes.values())

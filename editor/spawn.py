@@ -24,7 +24,7 @@ import numpy as np
 from . import fusion, images, warp
 from .depth import complete_holes
 from .depth_warp import depth_warp
-from .model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, bearing,
+from .model import (ImageRef, Lineage, Scene, World, WorldError, bearing, scenes_around,
                     cell_towards, offset)
 from .restore import (RestoreSettings, check_cancel, get_restorer, lineage_settings,
                       resolve_backend, settings_used)
@@ -290,9 +290,8 @@ def links_for(world: World, scene: Scene, parent: str, grid_neighbours: bool = F
     """The (a, b) pairs to link a new scene with: its parent, and optionally grid neighbours."""
     pairs = [(parent, scene.id), (scene.id, parent)]
     if grid_neighbours and scene.cell is not None:
-        for dc, dr in CARDINALS.values():
-            other = world.scene_at((scene.cell[0] + dc, scene.cell[1] + dr))
-            if other is not None and other.id not in (parent, scene.id):
+        for other in scenes_around(world, scene.cell):
+            if other.id not in (parent, scene.id):
                 pairs += [(scene.id, other.id), (other.id, scene.id)]
     return pairs
 
