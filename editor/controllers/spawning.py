@@ -26,6 +26,12 @@ from ..warp import WarpParameterError
 PREVIEW_WIDTH = 1024
 
 
+def _sentence(exc: Exception) -> str:
+    """An error's one-line message as a sentence for a dialog."""
+    text = str(exc)
+    return f"{text[:1].upper()}{text[1:]}."
+
+
 class SpawnController(QObject):
     previewReady = Signal(str, object)   # scene id, the distorted panorama
     previewEnded = Signal()              # show the scene itself again
@@ -102,12 +108,12 @@ class SpawnController(QObject):
             try:
                 return spawn.prepare_spawn(self.world, request)
             except spawn.PlaceTaken as exc:
-                if not self.dialogs.confirm("Spawn", f"{str(exc)[:1].upper()}{str(exc)[1:]}."
-                                            "\n\nMake a new version of that scene?"):
+                if not self.dialogs.confirm("Spawn", f"{_sentence(exc)}\n\n"
+                                            "Make a new version of that scene?"):
                     return None
                 return spawn.prepare_spawn(self.world, replace(request, replace=True))
         except WorldError as exc:
-            self.dialogs.error("Spawn", f"{str(exc)[:1].upper()}{str(exc)[1:]}.")
+            self.dialogs.error("Spawn", _sentence(exc))
             return None
 
     def _spawned(self, result: spawn.SpawnResult) -> None:
@@ -214,7 +220,7 @@ class SpawnController(QObject):
                                            values.proxy, values.camera_height)
             job = spawn.prepare_spawn(self.world, request)
         except (WorldError, WarpParameterError) as exc:
-            self.dialogs.error("Re-heal from neighbours", f"{exc}.")
+            self.dialogs.error("Re-heal from neighbours", _sentence(exc))
             return None
 
         def keep(result):
