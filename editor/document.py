@@ -187,11 +187,23 @@ def _text(value, what) -> str:
 
 
 def _connect(path: Path, mode: str) -> sqlite3.Connection:
-    uri = f"file:{path.resolve().as_posix()}?mode={mode}"
+    # as_uri percent-encodes the path: a raw `#`, `?` or `%` in a `file:` URI would end the
+    # name early or be decoded, and so open (or create) another file.
+    uri = f"{path.resolve().as_uri()}?mode={mode}"
     conn = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False,
                            timeout=10)
     conn.execute("PRAGMA synchronous = FULL")  # a per-connection setting; writes nothing
+    # SQL stored in a file (a CHECK, DEFAULT or index expression) may call only harmless
+    # functions; triggers and views are refused outright when the file is read.
+    conn.execute("PRAGMA trusted_schema = OFF")
     return conn
+
+
+def _foreign_code(conn: sqlite3.Connection) -> list[str]:
+    """The triggers and views in a file: Unroll writes none, and a trigger would run on our
+    next save (deleting scenes, say), so a world holding one is refused, not opened."""
+    return [f"{kind} {name!r}" for kind, name in conn.execute(
+        "SELECT type, name FROM sqlite_master WHERE type IN ('trigger', 'view') ORDER BY name")]
 
 
 def file_version(path) -> int | None:
@@ -305,6 +317,10 @@ class Document:
         if app_id != APPLICATION_ID:
             raise WorldFileError(self.path, "not an Unroll world (an SQLite file of another kind)"
                                  if app_id or self._has_tables() else "not an Unroll world")
+        if foreign := _foreign_code(conn):
+            raise WorldFileError(self.path, "holds SQL that Unroll did not write ("
+                                 + ", ".join(foreign[:3]) + (", …" if len(foreign) > 3 else "")
+                                 + "); it is not opened, so that code never runs")
         if version > SCHEMA_VERSION:
             raise WorldFileError(self.path, f"made by a newer Unroll (file format {version}, "
                                  f"this version reads up to {SCHEMA_VERSION})")
