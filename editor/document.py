@@ -681,6 +681,8 @@ def _decode_blob(path: Path, scene_id: str, kind: str, data, expected) -> np.nda
         raise damaged  # TEXT or a number where the encoded image belongs
     if not data.startswith((b"\x89PNG\r\n\x1a\n", b"\xff\xd8")) and data[8:12] != b"WEBP":
         raise damaged  # only our own formats ever reach a decoder
+    if problem := images.blob_problem(data):
+        raise WorldFileError(path, f"scene {scene_id}: its {kind} image is damaged ({problem})")
     try:  # OpenCV's decoder refuses sizes past the pixel limit before allocating
         array = MAP_DECODERS.get(kind, images.decode)(data)
     except cv2.error:

@@ -10,10 +10,12 @@ to exactly 2:1. Anything else that is not 2:1 is refused.
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
 from . import PIXEL_LIMIT  # sets OpenCV's decoder limit before cv2 is imported
+from .image_data import missing_data
 from .paths import file_problem
 
 import cv2
@@ -67,8 +69,9 @@ def check_size(path, width: int, height: int, max_pixels: int = PIXEL_LIMIT) -> 
 
 def load_panorama(path: str | os.PathLike, max_pixels: int = PIXEL_LIMIT) -> np.ndarray:
     """Read a file as an 8-bit BGR H×2H panorama, or raise ImageLoadError."""
-    width, height, _ = probe(path)
+    width, height, fmt = probe(path)
     needs_resize = check_size(path, width, height, max_pixels)
+    check_data(path, fmt, width, height)
     array = _decode(path)
     if needs_resize:
         h = round((array.shape[1] / 2 + array.shape[0]) / 2)
@@ -109,10 +112,21 @@ def _to_bgr8(im: Image.Image) -> np.ndarray:
 
 def load_tile(path: str | os.PathLike, max_pixels: int = PIXEL_LIMIT) -> np.ndarray:
     """Read any image file (no aspect rule) as 8-bit BGR, with the same size checks."""
-    width, height, _ = probe(path)
+    width, height, fmt = probe(path)
     if width * height > max_pixels:
         raise ImageLoadError(f"{path}: the image is {width}×{height}, above the limit")
+    check_data(path, fmt, width, height)
     return _decode(path)
+
+
+def check_data(path, fmt: str, width: int, height: int) -> None:
+    """Refuse a file too short for the size its header declares, before decoding it."""
+    try:
+        problem = missing_data(path, fmt, width, height)
+    except OSError as exc:
+        raise ImageLoadError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if problem:
+        raise ImageLoadError(f"{path}: {problem}")
 
 
 def _decode(path) -> np.ndarray:
@@ -164,6 +178,17 @@ def encode_jpeg(image: np.ndarray, quality: int = 85) -> bytes:
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buf.tobytes()
+
+
+def blob_problem(data: bytes) -> str | None:
+    """Why encoded image bytes cannot be the image their header declares (None if they can),
+    decided before a decoder allocates that size."""
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            fmt, (width, height) = im.format or "?", im.size
+    except (OSError, ValueError, SyntaxError) as exc:
+        return f"not an image ({exc})"
+    return missing_data(data, fmt, width, height)
 
 
 def decode(data: bytes) -> np.ndarray | None:

@@ -99,3 +99,75 @@ def test_schema_functions_are_not_trusted(tmp_path, small_world):
     conn = document._connect(w, "rw")
     assert conn.execute("PRAGMA trusted_schema").fetchone()[0] == 0
     conn.close()
+
+
+# -- 5: an image's header cannot make Unroll allocate what its data does not hold ------------
+def _png(width, height, rows, colour=2, interlace=0):
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+    raw = b"".join(b"\0" + b"\x10" * (3 * width) for _ in range(rows))
+    return (b"\x89PNG\r\n\x1a\n"
+            + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, colour, 0, 0, interlace))
+            + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
+
+
+def test_a_png_holding_two_of_its_rows_is_refused_before_decoding(tmp_path):
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(_png(16384, 8192, 2))
+    assert bomb.stat().st_size < 300
+    code = ("import resource, sys\nfrom editor import images\n"
+            "try:\n    images.load_panorama(sys.argv[1])\n"
+            "except images.ImageLoadError as e:\n    print(e)\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    r = subprocess.run([sys.executable, "-c", code, str(bomb)], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=60)
+    message, peak_kb = r.stdout.strip().splitlines()
+    assert "truncated" in message and str(bomb) in message
+    assert int(peak_kb) < 400_000  # the declared image alone would be 400 MB
+    r = unroll("new", tmp_path / "w.world", "--image", bomb)
+    one_line_error(r, str(bomb), "truncated")
+    assert not (tmp_path / "w.world").exists()
+
+
+def test_a_world_blob_that_holds_less_than_its_header_is_damaged(tmp_path, small_world):
+    w = tmp_path / "w.world"
+    document.save_world(small_world, w)
+    conn = sqlite3.connect(w)
+    conn.execute("UPDATE images SET data = ? WHERE scene = 's1' AND kind = 'panorama'",
+                 (_png(512, 256, 2),))
+    conn.execute("UPDATE scenes SET width = 512, height = 256 WHERE id = 's1'")
+    conn.commit()
+    conn.close()
+    world, doc = document.open_world(w)
+    with pytest.raises(document.WorldFileError, match="truncated"):
+        world.scene("s1").panorama.get()
+    doc.close()
+
+
+@pytest.mark.parametrize("fmt, options", [("PNG", {}), ("PNG", {"interlace": 1}),
+                                          ("JPEG", {}), ("JPEG", {"progressive": True}),
+                                          ("WEBP", {}), ("TIFF", {"compression": "tiff_lzw"})])
+@pytest.mark.parametrize("mode", ["RGB", "L", "P", "RGBA", "I;16"])
+def test_whole_images_pass_and_cut_ones_do_not(tmp_path, fmt, options, mode):
+    import numpy as np
+    from PIL import Image
+    from editor import image_data, images
+    if (fmt, mode) in {("JPEG", "P"), ("JPEG", "I;16"), ("JPEG", "RGBA"), ("WEBP", "P"),
+                       ("WEBP", "I;16")}:
+        pytest.skip(f"{fmt} has no {mode}")
+    rng = np.random.default_rng(1)
+    rgb = Image.fromarray(rng.integers(0, 256, (96, 192, 3), dtype=np.uint8))
+    image = rgb.convert("L").convert(mode) if mode == "I;16" else rgb.convert(mode)
+    path = tmp_path / f"p.{fmt.lower()}"
+    image.save(path, fmt, **options)
+    assert image_data.missing_data(path, fmt, 192, 96) is None
+    assert images.load_panorama(path).shape == (96, 192, 3)
+    if fmt == "PNG":  # cut inside the pixel data, then re-close the file with an IEND
+        data = path.read_bytes()
+        idat = data.index(b"IDAT")
+        cut = data[:idat + 200]
+        assert image_data.missing_data(cut, "PNG", 192, 96) is not None
