@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .outputs import replacing
 from .paths import file_problem
 
 ORIGINS = ("exact", "estimated", "carried", "proxy")
@@ -90,15 +91,18 @@ def check(depth, shape, what: str) -> np.ndarray:
 def save_depth(path, depth: np.ndarray) -> None:
     """Write `depth` as .npy (float32) or .exr."""
     path = Path(path)
-    if path.suffix.lower() == ".npy":
-        np.save(path, depth.astype(np.float32))
-    elif path.suffix.lower() == ".exr":
-        import OpenEXR
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        with OpenEXR.File(header, {"Z": depth.astype(np.float32)}) as f:
-            f.write(str(path))
-    else:
+    suffix = path.suffix.lower()
+    if suffix not in (".npy", ".exr"):
         raise DepthFileError(f"{path}: depth must be written as .npy or .exr")
+    with replacing(path) as tmp:
+        if suffix == ".npy":
+            with open(tmp, "wb") as f:  # a file object: np.save would add ".npy" to a name
+                np.save(f, depth.astype(np.float32))
+        else:
+            import OpenEXR
+            header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+            with OpenEXR.File(header, {"Z": depth.astype(np.float32)}) as exr:
+                exr.write(str(tmp))
 
 
 def encode(depth: np.ndarray) -> bytes:

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from . import depth, images
+from .outputs import check_output
 from .world_lock import LockFileError, LockHeld, WorldLock, lock_timeout
 from .model import (IMAGE_KINDS, MAX_CELL, ImageRef, Lineage, Link, Scene, World,
                     check_scene_id)
@@ -608,6 +609,7 @@ class Document:
         Images this document loads lazily are in the copy under the same keys, so
         their loaders keep working against the new file.
         """
+        check_output(path)  # a new file: never a FIFO, device or link replaced by one
         with self._lock:
             new_lock = _take_lock(Path(path), self.program, 0) if self.locking else None
             with _released_on_failure(new_lock):
@@ -630,7 +632,7 @@ class Document:
         With `back_refs` False (autosave copies) the world's images stay in memory
         rather than being re-pointed at the new file.
         """
-        path = Path(path)
+        path = check_output(path)
         held = _take_lock(path, program, timeout) if lock else None
         with _released_on_failure(held):
             doc = cls._create(world, path, progress, back_refs)

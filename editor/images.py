@@ -16,6 +16,7 @@ from pathlib import Path
 
 from . import PIXEL_LIMIT  # sets OpenCV's decoder limit before cv2 is imported
 from .image_data import missing_data
+from .outputs import check_output, write_bytes
 from .paths import file_problem
 
 import cv2
@@ -239,16 +240,8 @@ def save_image(path: str | os.PathLike, image: np.ndarray) -> None:
     path = Path(path)
     check_writable_suffix(path)
     suffix = path.suffix.lower() or ".png"
+    check_output(path)  # before the encoding's work
     ok, buf = cv2.imencode(suffix, image)
     if not ok:
         raise ValueError(f"{path}: cannot encode an image as {suffix}")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(buf.tobytes())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_bytes(path, buf.tobytes())

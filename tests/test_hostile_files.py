@@ -14,10 +14,10 @@ from editor import document
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def unroll(*args, cwd=None, **kwargs):
+def unroll(*args, cwd=None, timeout=300, **kwargs):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=300, **kwargs)
+                          text=True, cwd=cwd, env=env, timeout=timeout, **kwargs)
 
 
 def one_line_error(r, *needles):
@@ -171,3 +171,73 @@ def test_whole_images_pass_and_cut_ones_do_not(tmp_path, fmt, options, mode):
         idat = data.index(b"IDAT")
         cut = data[:idat + 200]
         assert image_data.missing_data(cut, "PNG", 192, 96) is not None
+
+
+# -- 6: outputs are regular files --------------------------------------------------------------
+def _specials(tmp_path):
+    """A FIFO, a symbolic link to a file outside the folder, and (as root) a device node."""
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    outside = tmp_path.parent / f"{tmp_path.name}-outside"
+    outside.write_bytes(b"keep me")
+    link = tmp_path / "link"
+    link.symlink_to(outside)
+    made = {"fifo": fifo, "link": link}
+    if os.geteuid() == 0:
+        dev = tmp_path / "full"
+        os.mknod(dev, 0o666 | 0o020000, os.makedev(1, 7))  # a char device like /dev/full
+        made["device"] = dev
+    return made, outside
+
+
+def _same_kind(path, kind):
+    import stat
+    mode = os.lstat(path).st_mode
+    return {"fifo": stat.S_ISFIFO, "link": stat.S_ISLNK, "device": stat.S_ISCHR}[kind](mode)
+
+
+@pytest.mark.parametrize("suffix, make_args", [
+    (".npy", lambda w, out: ("scene", w, "s1", "--depth", out)),
+    (".exr", lambda w, out: ("scene", w, "s1", "--depth", out)),
+    (".png", lambda w, out: ("scene", w, "s1", "--panorama", out)),
+    (".jpg", lambda w, out: ("scene", w, "s1", "--panorama", out)),
+    (".glb", lambda w, out: ("export", w, out, "--format", "glb", "--force")),
+    (".ply", lambda w, out: ("export", w, out, "--format", "ply", "--force")),
+    (".zip", lambda w, out: ("export", w, out, "--format", "web", "--zip", "--force")),
+    (".world", lambda w, out: ("new", out, "--demo", "--width", 64)),
+])
+def test_outputs_that_are_not_regular_files_are_refused_and_kept(tmp_path, demo_depth_world,
+                                                                 suffix, make_args):
+    folder = tmp_path / "out"
+    folder.mkdir()
+    made, outside = _specials(folder)
+    for kind, special in made.items():
+        out = special.with_name(special.name + suffix)
+        special.rename(out)
+        r = unroll(*make_args(demo_depth_world, out), timeout=60)
+        line = one_line_error(r, str(out))
+        assert _same_kind(out, kind), (kind, line)
+        out.rename(special)
+    assert outside.read_bytes() == b"keep me"
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in made.values())
+
+
+@pytest.fixture
+def demo_depth_world(tmp_path):
+    w = tmp_path / "demo.world"
+    r = unroll("new", w, "--demo", "--width", 128)
+    assert r.returncode == 0, r.stderr
+    return w
+
+
+def test_an_output_that_becomes_a_link_while_written_is_not_followed(tmp_path):
+    from editor import outputs
+    target = tmp_path / "x.png"
+    outside = tmp_path.parent / f"{tmp_path.name}-victim"
+    outside.write_bytes(b"keep me")
+    with pytest.raises(outputs.OutputError, match="symbolic link"):
+        with outputs.replacing(target) as tmp:
+            tmp.write_bytes(b"new")
+            target.symlink_to(outside)
+    assert outside.read_bytes() == b"keep me" and target.is_symlink()
+    assert [p.name for p in tmp_path.iterdir()] == ["x.png"]

@@ -20,10 +20,11 @@ from ..model import World
 from ..restore import check_cancel
 from . import marzipano, mesh_export, pannellum, unroll_web
 from .. import __version__
+from ..outputs import output_problem, write_bytes
 from ..paths import file_problem
 from .bundle import (MARKER, Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
                      is_bundle, load_panorama_file, page_info, read_text, remove_stale_temps,
-                     safe_extract, write_file)
+                     safe_extract)
 from .jsobject import parse_js_object
 from .mesh_export import MeshOptions
 
@@ -105,6 +106,8 @@ def _target(out: Path, suffix: str | None, overwrite: bool, replaceable, what: s
         out = out.with_name(out.name + suffix)
     if out.is_symlink():
         raise ExportError(f"{out}: is a symbolic link; export to the folder it points to")
+    if suffix and (problem := output_problem(out)):  # before reading it: a FIFO would hang
+        raise ExportError(f"{out}: {problem}")
     if out.exists() and not overwrite:
         raise ExportError(f"{out}: already exists")
     if out.exists() and out.is_dir() != (suffix is None):
@@ -124,7 +127,7 @@ def _export_model(world: World, out: Path, fmt: str, max_width: int | None, prog
     data = mesh_export.WRITERS[fmt](world, options, progress, cancel)
     with _folders_made_for(out):
         try:
-            write_file(out, data)
+            write_bytes(out, data)
         except OSError as exc:
             raise ExportError(f"{out}: writing failed ({exc.strerror or exc}); nothing was "
                               "written") from None

@@ -35,6 +35,7 @@ import numpy as np
 from .. import PIXEL_LIMIT, gpano, images
 from ..model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, check_scene_id,
                      offset)
+from ..outputs import temp_prefix
 from ..paths import file_problem
 from ..restore import check_cancel
 
@@ -133,12 +134,6 @@ def json_for_html(data) -> str:
 MARKER = "unroll-bundle.json"  # in every bundle: what --force may replace
 
 
-def temp_prefix(target: Path) -> str:
-    """Temporary names beside `target` carry our pid, so a later run can tell the leftovers
-    of a killed export (whose process is gone) from a running one's."""
-    return f".{target.name}.tmp-{os.getpid()}-"
-
-
 def remove_stale_temps(target: Path) -> list[Path]:
     """Delete what killed exports to `target` left beside it (their process is gone)."""
     removed: list[Path] = []
@@ -204,23 +199,6 @@ class FolderWriter:
 
     def abort(self) -> None:
         shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def write_file(target: Path, data: bytes) -> None:
-    """`data` as the file `target`, through a temporary file beside it that is fsynced and
-    renamed over it: a failed write leaves the old file, or none."""
-    fd, name = tempfile.mkstemp(prefix=temp_prefix(target), dir=target.parent)
-    tmp = Path(name)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 class ZipWriter:
