@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .model import MAX_POSITION
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
                "models", "export", "import", "depth", "scene", "serve")
@@ -320,9 +321,23 @@ def _bug_report(argv) -> str:
     return str(path)
 
 
+def _is_utf8(text: str) -> bool:
+    """False for an argument whose bytes were not UTF-8 (Python keeps them as surrogates):
+    such text cannot be stored in a world or shown."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+# Text that is stored in a world or looked up in one (paths may be any bytes: not these).
+TEXT_ARGUMENTS = {"title", "prompt", "negative_prompt", "from", "id"}
+
 # Numeric options, checked before any work starts: (lowest, highest), None = unbounded.
 # (--step and --camera-height are the geometry's own checks: warp.check_step, Proxy.make.)
-RANGES = {"yaw": (None, None), "x": (-1e6, 1e6), "y": (-1e6, 1e6),
+RANGES = {"yaw": (None, None), "x": (-MAX_POSITION, MAX_POSITION),
+          "y": (-MAX_POSITION, MAX_POSITION),
           "strength": (0.0, 1.0), "guidance": (0.0, 100.0),
           "steps": (1, 1000), "rings": (0, 100), "seed": (0, 2**63 - 1),
           "max_triangles": (1, 10**9), "max_points": (1, 10**9), "port": (0, 65535)}
@@ -334,6 +349,13 @@ def check_arguments(args) -> None:
         for v in value if isinstance(value, list) else [value]:
             if isinstance(v, float) and not math.isfinite(v):
                 raise CliError(f"--{name.replace('_', '-')} must be a finite number, got {v}")
+        if name in TEXT_ARGUMENTS and isinstance(value, str) and not _is_utf8(value):
+            flag = name if name == "id" else "--" + name.replace("_", "-")
+            raise CliError(f"{flag} is not valid UTF-8 text ({printable(value)})")
+    if getattr(args, "camera_height", None) is not None:
+        from .warp import camera_height_problem
+        if problem := camera_height_problem(args.camera_height):
+            raise CliError(f"--camera-height: {problem}")
     for name, (lo, hi) in RANGES.items():
         value = getattr(args, name, None)
         if value is None:
@@ -543,8 +565,6 @@ def cmd_depth(args) -> int:
     from .depth_model import estimate_depth, load_depth_model
     if Path(args.out).suffix.lower() not in depth.SUFFIXES:
         raise CliError(f"{args.out}: depth is written as .npy or .exr")
-    if not 0 < args.camera_height < 10:
-        raise CliError(f"--camera-height must be above 0 (sphere radii), got {args.camera_height}")
     pano = images.load_panorama(args.src)
     model = load_depth_model(args.model)
     print(f"depth model {model.describe()}", file=sys.stderr)

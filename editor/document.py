@@ -31,9 +31,10 @@ import numpy as np
 
 from . import depth, images
 from .outputs import check_output
+from .warp import DEFAULT_CAMERA_HEIGHT, camera_height_problem
 from .world_lock import LockFileError, LockHeld, WorldLock, lock_timeout
-from .model import (IMAGE_KINDS, MAX_CELL, ImageRef, Lineage, Link, Scene, World,
-                    check_scene_id)
+from .model import (IMAGE_KINDS, MAX_CELL, ImageRef, Lineage, Link, Scene, World, WorldError,
+                    check_place, check_scene_id)
 
 SCHEMA_VERSION = 2
 APPLICATION_ID = 0x556E526C  # "UnRl" in the SQLite header, so `file` and we can tell
@@ -330,9 +331,9 @@ class Document:
         readers = {1: lambda: self._read_rows(False), 2: lambda: self._read_rows(True)}
         meta, scenes, links = readers[version]()
         self._schema_version = version
-        height = _finite(float(meta.get("camera_height", 0.3)), "camera height")
-        if not 0 < height < 1:
-            raise ValueError(f"camera height {height} is not between 0 and 1")
+        height = _finite(float(meta.get("camera_height", DEFAULT_CAMERA_HEIGHT)), "camera height")
+        if problem := camera_height_problem(height):
+            raise ValueError(problem)
         world = World(_text(meta.get("title", "Untitled world"), "title"),
                       _text(meta.get("prompt", ""), "prompt"), height)
         world.lossless = meta.get("lossless") == "1"
@@ -378,8 +379,12 @@ class Document:
             if origin is not None and origin not in depth.ORIGINS:
                 raise ValueError(f"scene {sid}: depth origin {origin!r} is not one of "
                                  f"{', '.join(depth.ORIGINS)}")
+            try:  # the model's own limits on places, as for every other way in
+                position, cell = check_place((_finite(x, "x"), _finite(y, "y")), cell)
+            except WorldError as exc:
+                raise ValueError(f"scene {sid}: {exc}") from None
             scenes.append(SceneRecord(sid, _text(title, "title"), _text(prompt, "prompt"),
-                                      (_finite(x, "x"), _finite(y, "y")), cell,
+                                      position, cell,
                                       (_size(w, "width"), _size(h, "height")),
                                       _lineage(lineage, sid), origin))
         links = []

@@ -337,10 +337,10 @@ class World:
 
     def set_camera_height(self, height: float) -> None:
         """The floor proxy's default camera height for this world (0 < h < 1)."""
-        height = float(height)
-        if not 0.0 < height < 1.0:
-            raise WorldError(f"camera height must be in (0, 1), got {height}")
-        self.camera_height = height
+        from .warp import camera_height_problem
+        if problem := camera_height_problem(height):
+            raise WorldError(problem)
+        self.camera_height = float(height)
         self._emit(kind="world_changed", field="camera_height")
 
     def set_lossless(self, lossless: bool) -> None:

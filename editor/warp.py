@@ -32,6 +32,22 @@ from .perspective import perspective_view, view_directions  # noqa: F401  (publi
 
 PROXIES = ("sphere", "floor")
 DEFAULT_CAMERA_HEIGHT = 0.3
+# The eye's height over the floor, in sphere radii. Nearer 0 the floor is seen edge-on and
+# its scale (1 / height) overflows; at 1 it touches the sphere's bottom. One range for every
+# way in: the CLI, world files, the editor and the geometry.
+CAMERA_HEIGHT_RANGE = (0.001, 0.999)
+
+
+def camera_height_problem(height) -> str | None:
+    """Why `height` cannot be a camera height (None when it can)."""
+    lo, hi = CAMERA_HEIGHT_RANGE
+    try:
+        h = float(height)
+    except (TypeError, ValueError):
+        return f"camera height must be a number, got {height!r}"
+    if not (math.isfinite(h) and lo <= h <= hi):
+        return f"camera height must be between {lo:g} and {hi:g} sphere radii, got {height}"
+    return None
 
 
 class WarpParameterError(ValueError):
@@ -51,10 +67,10 @@ class Proxy:
             raise WarpParameterError(f"proxy must be one of {', '.join(PROXIES)}, got {kind!r}")
         if kind == "sphere":
             return cls("sphere", None)
-        h = DEFAULT_CAMERA_HEIGHT if camera_height is None else float(camera_height)
-        if not (0.0 < h < 1.0) or not math.isfinite(h):
-            raise WarpParameterError(f"camera height must be in (0, 1), got {camera_height}")
-        return cls("floor", h)
+        h = DEFAULT_CAMERA_HEIGHT if camera_height is None else camera_height
+        if problem := camera_height_problem(h):
+            raise WarpParameterError(problem)
+        return cls("floor", float(h))
 
 
 def check_step(step: float) -> float:

@@ -241,3 +241,63 @@ def test_an_output_that_becomes_a_link_while_written_is_not_followed(tmp_path):
             target.symlink_to(outside)
     assert outside.read_bytes() == b"keep me" and target.is_symlink()
     assert [p.name for p in tmp_path.iterdir()] == ["x.png"]
+
+
+# -- 8 (arguments) and 10 (one limit on every way in) ------------------------------------------
+@pytest.mark.parametrize("args, needle", [
+    (["new", "{w}", "--demo", "--width", "64", "--camera-height", "1e-300"], "--camera-height"),
+    (["spawn", "{w0}", "--from", "s1", "--yaw", "0", "--step", "0.3", "--proxy", "floor",
+      "--camera-height", "1e-300"], "--camera-height"),
+    (["depth", "{pano}", "{out}", "--model", "m.onnx", "--camera-height", "1e-300"],
+     "--camera-height"),
+    (["new", "{w}", "--demo", "--width", "64", "--title", b"\xff\xfe".decode(
+        "utf-8", "surrogateescape")], "--title is not valid UTF-8"),
+])
+def test_bad_arguments_are_one_line(tmp_path, args, needle):
+    import numpy as np
+    from editor import images
+    w0 = tmp_path / "w0.world"
+    assert unroll("new", w0, "--demo", "--width", 64).returncode == 0
+    images.save_image(tmp_path / "p.png", np.zeros((32, 64, 3), np.uint8))
+    names = {"w": tmp_path / "w.world", "w0": w0, "pano": tmp_path / "p.png",
+             "out": tmp_path / "d.npy"}
+    argv = [a.format(**names) for a in args]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "editor", *argv], capture_output=True, env=env,
+                       timeout=120)  # bytes: the argument is not UTF-8
+    assert r.returncode == 1, r.stderr
+    lines = r.stderr.decode("utf-8", "replace").strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], lines
+    assert not (tmp_path / "w.world").exists() and not (tmp_path / "d.npy").exists()
+
+
+def test_a_non_utf8_path_is_still_a_file_name(tmp_path):
+    w = os.fsencode(tmp_path) + b"/caf\xe9.world"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable.encode(), b"-m", b"editor", b"new", w, b"--demo",
+                        b"--width", b"64"], capture_output=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert os.path.exists(w)
+
+
+@pytest.mark.parametrize("column, value", [("x", 1e308), ("y", -2e6)])
+def test_a_world_file_place_beyond_the_cli_limit_is_damage(tmp_path, small_world, column, value):
+    w = tmp_path / "w.world"
+    document.save_world(small_world, w)
+    conn = sqlite3.connect(w)
+    conn.execute(f"UPDATE scenes SET {column} = ? WHERE id = 's2'", (value,))
+    conn.commit()
+    conn.close()
+    with pytest.raises(document.WorldFileError, match="s2.*within"):
+        document.open_world(w)
+
+
+def test_a_world_file_camera_height_is_the_cli_range(tmp_path, small_world):
+    w = tmp_path / "w.world"
+    document.save_world(small_world, w)
+    conn = sqlite3.connect(w)
+    conn.execute("UPDATE meta SET value = '1e-300' WHERE key = 'camera_height'")
+    conn.commit()
+    conn.close()
+    with pytest.raises(document.WorldFileError, match="camera height"):
+        document.open_world(w)

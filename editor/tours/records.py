@@ -14,9 +14,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from .. import PIXEL_LIMIT
 from ..document import MAX_CELL, MAX_TEXT
+from ..model import MAX_POSITION
 from .bundle import TourImportError
-
-MAX_POSITION = 1e6
 MAX_SCENES = 10_000
 MAX_HOTSPOTS = 1_000
 
