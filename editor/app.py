@@ -408,7 +408,18 @@ class MainWindow(QMainWindow):
                 self.document.close()  # releases the world's lock; the recovery file stays
         else:
             self.session.shutdown()
-        QApplication.instance().quit()
+        # A modal dialog runs an event loop of its own that quit() does not end: close
+        # each (innermost first), then end every loop; run_editor ends before its own.
+        while (modal := QApplication.activeModalWidget()) is not None:
+            modal.close()
+            if QApplication.activeModalWidget() is modal:
+                break  # one that refuses to close: exit() below still ends its loop
+        QApplication.instance().exit(0)
+
+    @property
+    def quitting(self) -> bool:
+        """True once the window was closed or SIGTERM received: no more questions."""
+        return self._closed
 
 
 def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
@@ -427,12 +438,14 @@ def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
     if not window.session.offer_recovery():
         if path and Path(path).suffix.lower() in IMAGE_SUFFIXES:
             if not window.session.new_from_image(path):  # `unroll pano.jpg`
-                return 1
+                return 0 if window.quitting else 1
         elif path:
             if not window.session.open(path):
-                return 1
+                return 0 if window.quitting else 1
         else:
             window.session.new_demo_world()
+    if window.quitting:  # SIGTERM while a dialog of the start was open
+        return 0
     return app.exec()
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from PySide6.QtWidgets import QFileDialog, QInputDialog, QMessageBox
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp")
@@ -10,48 +12,72 @@ WORLD_FILTER = "Unroll worlds (*.world)"
 MODEL_FILTER = "ONNX models (*.onnx)"
 
 
+def _unless_quitting(answer):
+    """Once the window is quitting (SIGTERM), ask nothing: give `answer` at once, so no new
+    modal loop keeps the program from ending."""
+    def wrap(method):
+        @functools.wraps(method)
+        def ask(self, *args, **kwargs):
+            if getattr(self.parent, "quitting", False):
+                return answer
+            return method(self, *args, **kwargs)
+        return ask
+    return wrap
+
+
 class Dialogs:
     """Message boxes and file dialogs, parented to the window."""
 
     def __init__(self, parent):
         self.parent = parent
 
+    @_unless_quitting(None)
     def error(self, title: str, text: str) -> None:
         QMessageBox.warning(self.parent, title, text)
 
+    @_unless_quitting(False)
     def confirm(self, title: str, text: str) -> bool:
         return QMessageBox.question(self.parent, title, text) == QMessageBox.Yes
 
+    @_unless_quitting("cancel")
     def save_discard_cancel(self, text: str) -> str:
         box = QMessageBox.question(self.parent, "Unsaved changes", text,
                                    QMessageBox.Save | QMessageBox.Discard | QMessageBox.Cancel)
         return {QMessageBox.Save: "save", QMessageBox.Discard: "discard"}.get(box, "cancel")
 
+    @_unless_quitting(None)
     def open_path(self, title: str, filter: str) -> str | None:
         path, _ = QFileDialog.getOpenFileName(self.parent, title, "", filter)
         return path or None
 
+    @_unless_quitting([])
     def open_paths(self, title: str, filter: str) -> list[str]:
         paths, _ = QFileDialog.getOpenFileNames(self.parent, title, "", filter)
         return paths
 
+    @_unless_quitting(None)
     def folder(self, title: str) -> str | None:
         return QFileDialog.getExistingDirectory(self.parent, title) or None
 
+    @_unless_quitting(None)
     def save_path(self, title: str, filter: str, suggestion: str = "") -> str | None:
         path, _ = QFileDialog.getSaveFileName(self.parent, title, suggestion, filter)
         return path or None
 
+    @_unless_quitting(None)
     def text(self, title: str, label: str, value: str) -> str | None:
         text, ok = QInputDialog.getText(self.parent, title, label, text=value)
         return text if ok else None
 
+    @_unless_quitting(None)
     def integer(self, title: str, label: str, value: int, lo: int, hi: int) -> int | None:
         number, ok = QInputDialog.getInt(self.parent, title, label, value, lo, hi)
         return number if ok else None
 
+    @_unless_quitting(None)
     def information(self, title: str, text: str) -> None:
         QMessageBox.information(self.parent, title, text)
 
+    @_unless_quitting(None)
     def about(self, title: str, text: str) -> None:
         QMessageBox.about(self.parent, title, text)

@@ -295,3 +295,32 @@ def test_sigterm_quits_cleanly_and_leaves_no_recovery_for_untouched_work(tmp_pat
     _, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
     assert not list(recovery.glob("*.world"))  # nothing to recover at the next start
+
+
+def test_sigterm_ends_the_editor_while_a_modal_dialog_is_open(tmp_path):
+    """Opening a file that is not a world shows an error box (a modal loop of its own,
+    before the main loop starts); SIGTERM must still end the program."""
+    import signal
+    import time
+    not_a_world = tmp_path / "notes.world"
+    not_a_world.write_text("hello")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), QT_QPA_PLATFORM="offscreen",
+               UNROLL_RECOVERY_DIR=str(tmp_path / "recovery"))
+    code = ("import sys, threading\nfrom PySide6.QtWidgets import QMessageBox\n"
+            "real = QMessageBox.warning\n"
+            "def warning(*a, **k):\n    print('dialog', flush=True)\n"
+            "    return real(*a, **k)\n"
+            "QMessageBox.warning = warning\n"
+            "from editor.app import run_editor\nsys.exit(run_editor(sys.argv[1]))")
+    p = subprocess.Popen([sys.executable, "-c", code, str(not_a_world)], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "dialog"
+    time.sleep(0.5)  # inside the dialog's own event loop
+    p.send_signal(signal.SIGTERM)
+    try:
+        _, err = p.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.communicate()
+        raise AssertionError("SIGTERM did not end the editor while a dialog was open")
+    assert p.returncode == 0, err
