@@ -266,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(argv: list[str]) -> int:
+    from . import interrupts
+    interrupts.install()  # Ctrl+C also stops a model run that is inside onnxruntime
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

@@ -37,6 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from . import interrupts
 from .paths import resource
 from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
 
@@ -201,15 +202,16 @@ def load_model(path: Path | str | None = None) -> LoadedModel:
 
 @contextlib.contextmanager
 def terminate_on(cancel, run_options):
-    """Set `run_options.terminate` as soon as `cancel()` turns true (polled every 20 ms)."""
-    if cancel is None:
+    """Set `run_options.terminate` as soon as `cancel()` turns true or Ctrl+C is pressed
+    (polled every 20 ms)."""
+    if cancel is None and not interrupts.watching():
         yield
         return
     stop = threading.Event()
 
     def watch():
         while not stop.wait(0.02):
-            if cancel():
+            if interrupts.interrupted() or (cancel is not None and cancel()):
                 run_options.terminate = True
                 return
     t = threading.Thread(target=watch, daemon=True, name="onnx-cancel")
@@ -228,6 +230,7 @@ def _run(model: LoadedModel, feeds: dict, cancel):
         try:
             return model.session.run([model.output_name], feeds, opts)[0]
         except Exception as exc:  # noqa: BLE001
+            interrupts.check_interrupt()
             if cancel is not None and cancel():
                 raise Cancelled() from None
             raise RestoreError(f"{model.path.name}: inference failed ({exc})") from None
