@@ -322,5 +322,5 @@ def test_sigterm_ends_the_editor_while_a_modal_dialog_is_open(tmp_path):
     except subprocess.TimeoutExpired:
         p.kill()
         p.communicate()
-        raise AssertionError("SIGTERM did not end the editor while a dialog was open")
+        raise AssertionError("SIGTERM did not end the editor while a dialog was open") from None
     assert p.returncode == 0, err
