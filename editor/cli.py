@@ -12,6 +12,7 @@ from typing import Any
 
 from . import __version__
 from .model import MAX_POSITION
+from .terminal import printable
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
                "models", "export", "import", "depth", "scene", "serve")
@@ -36,13 +37,6 @@ def _known_errors():
     from .warp import WarpParameterError
     return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError, ExportError,
             RestoreError, WarpParameterError, TourImportError, ServeError, DepthFileError)
-
-
-def printable(text: str) -> str:
-    """One line with no terminal control: control characters from the data (ids, titles,
-    a lock file's note) are shown as escapes, never sent to the terminal."""
-    import unicodedata
-    return "".join(c if unicodedata.category(c)[0] != "C" else repr(c)[1:-1] for c in text)
 
 
 def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
