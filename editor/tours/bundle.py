@@ -59,6 +59,13 @@ def member_limit_problem(info: zipfile.ZipInfo) -> str | None:
     return None
 
 
+def entries_problem(infos: list) -> str | None:
+    """Why a zip holds too many members to unpack (or serve), or None: over MAX_ENTRIES."""
+    if len(infos) > MAX_ENTRIES:
+        return f"{len(infos)} entries, more than {MAX_ENTRIES}"
+    return None
+
+
 class ExportError(Exception):
     """An export that cannot be done; nothing was written."""
 
@@ -272,8 +279,9 @@ def safe_extract(archive: Path, dest: Path) -> None:
         raise TourImportError(f"{archive}: not a readable zip archive ({exc})") from None
     with zf:
         infos = zf.infolist()
-        if len(infos) > MAX_ENTRIES:
-            raise TourImportError(f"{archive}: {len(infos)} entries, more than {MAX_ENTRIES}")
+        problem = entries_problem(infos)
+        if problem:
+            raise TourImportError(f"{archive}: {problem}")
         seen: set[str] = set()
         total = 0
         for info in infos:
