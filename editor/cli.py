@@ -816,6 +816,8 @@ def cmd_serve(args) -> int:
     server = make_server(args.bundle, args.port)
     try:
         print(f"serving {printable(str(args.bundle))} at {server.url} (Ctrl+C stops)", flush=True)
+        if server.site.note():
+            print(printable(f"note: {server.site.note()}"), file=sys.stderr)
         if not args.no_browser:
             # On a thread: a browser slow to start (or a text one that keeps the
             # terminal) must not keep the server from answering it.

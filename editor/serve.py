@@ -8,32 +8,44 @@ dot), or holds a backslash or NUL is refused; a folder's path is resolved with s
 links followed and must stay inside the folder; a zip is read member by member, never
 extracted. Folders answer with their index.html, never with a listing. Every refusal is
 a plain 404, which tells nothing about what exists outside.
+
+A zip is opened, and its member list checked, once; a member is read through and checked
+(its size, its CRC) before its first 200, so a damaged one is a 500, never a 200 with a
+cut or missing body.
 """
 
 from __future__ import annotations
 
+import copy
 import io
 import mimetypes
-import shutil
+import os
 import stat
 import sys
 import urllib.parse
 import zipfile
+import zlib
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any, Union
 
-from .tours.bundle import member_limit_problem
+from .tours.bundle import SUPPORTED_COMPRESSION, entries_problem, member_limit_problem
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 TYPES = {".js": "text/javascript", ".mjs": "text/javascript", ".json": "application/json",
          ".glb": "model/gltf-binary", ".webp": "image/webp"}
+CHUNK = 1 << 20
 
 
 class ServeError(Exception):
     """A bundle that cannot be served, or a port that cannot be had: one line."""
+
+
+class DamagedError(Exception):
+    """A file of the bundle that does not read as it says (a zip member's CRC or size, a
+    file changed while it was sent): one line naming it."""
 
 
 def request_names(target: str) -> list[str] | None:
@@ -82,27 +94,44 @@ class FolderSite:
         return found[1] if found and found[0] == "file" else None
 
     def open(self, path: Path):
-        return open(path, "rb"), path.stat().st_size
+        stream = open(path, "rb")
+        return stream, os.fstat(stream.fileno()).st_size
+
+    def note(self) -> str | None:
+        return None
+
+    def close(self) -> None:
+        pass
 
 
 class ZipSite:
     """A zipped bundle, read in place: only its own members, by their exact names (the
-    top folder's when everything lies in one)."""
+    top folder's when everything lies in one). The archive is opened and its member list
+    checked once (the import's caps on entries, sizes and compression); every request
+    reads from that one handle (zipfile lets threads read members of it at once)."""
 
     def __init__(self, archive: Path):
         self.archive = archive
         try:
-            with zipfile.ZipFile(archive) as zf:
-                infos = zf.infolist()
+            self.zip = zipfile.ZipFile(archive)
         except (OSError, zipfile.BadZipFile) as exc:
             raise ServeError(f"{archive}: not a readable zip archive ({exc})") from None
+        infos = self.zip.infolist()
+        problem = entries_problem(infos)
+        if problem:
+            self.zip.close()
+            raise ServeError(f"{archive}: {problem}")
+        # Members left out from the start (a 404), with why: for `note` to say once.
+        self.refused = {i.filename: p for i in infos if (p := _unservable(i))}
         self.members = {i.filename.rstrip("/"): i for i in infos
-                        if not stat.S_ISLNK(i.external_attr >> 16) and not i.flag_bits & 0x1}
+                        if i.filename not in self.refused}
         tops = {name.split("/", 1)[0] for name in self.members}
         self.prefix = ""
         if "index.html" not in self.members and len(tops) == 1:
             self.prefix = f"{tops.pop()}/"
         self.folders = {name.rsplit("/", 1)[0] for name in self.members if "/" in name}
+        self.checked: set[str] = set()  # members read through once and found whole
+        self.damaged: dict[str, str] = {}
 
     def find(self, names: list[str]) -> Found | None:
         name = self.prefix + "/".join(names)
@@ -119,39 +148,93 @@ class ZipSite:
         return name if info is not None and not info.is_dir() else None
 
     def open(self, name: str):
-        """A stream of the member (a handle per request, so threads never share one),
-        within the import's limits: no member so large or so compressed that serving it
-        is a zip bomb; zipfile stops at the declared size and checks the CRC."""
+        """A checked stream of the member and its size, or DamagedError: the first request
+        reads it through (bounded by its declared size), so a damaged member is known
+        before any 200 is sent; later ones stream it, checked again as it goes."""
+        if name in self.damaged:
+            raise DamagedError(self.damaged[name])
         info = self.members[name]
-        if member_limit_problem(info):
-            raise OSError(f"{name}: over the size or compression limits")
-        zf = zipfile.ZipFile(self.archive)
-        try:
-            return _ClosingStream(zf.open(info), zf), info.file_size
-        except BaseException:
-            zf.close()
-            raise
+        if name not in self.checked:
+            try:
+                with CheckedMember(self.zip, info, self.archive) as whole:
+                    while whole.read(CHUNK):
+                        pass
+            except DamagedError as exc:
+                self.damaged[name] = str(exc)
+                raise
+            self.checked.add(name)
+        return CheckedMember(self.zip, info, self.archive), info.file_size
+
+    def note(self) -> str | None:
+        """One line on the members left out, or None."""
+        if not self.refused:
+            return None
+        some = "; ".join(f"{name!r} {why}" for name, why in list(self.refused.items())[:3])
+        more = f"; and {len(self.refused) - 3} more" if len(self.refused) > 3 else ""
+        return f"{self.archive}: {len(self.refused)} member(s) not served: {some}{more}"
+
+    def close(self) -> None:
+        self.zip.close()
 
 
-class _ClosingStream(io.RawIOBase):
-    """A zip member's stream that closes its archive with it."""
+def _unservable(info: zipfile.ZipInfo) -> str | None:
+    """Why a member is left out of a served zip, or None."""
+    if stat.S_ISLNK(info.external_attr >> 16):
+        return "is a symbolic link"
+    if info.flag_bits & 0x1:
+        return "is encrypted"
+    if info.compress_type not in SUPPORTED_COMPRESSION:
+        return f"uses compression method {info.compress_type}"
+    return member_limit_problem(info)
 
-    def __init__(self, member, archive: zipfile.ZipFile):
+
+class CheckedMember(io.RawIOBase):
+    """A zip member's bytes, checked against its central directory as they come: no more
+    and no fewer than its declared size, and its CRC at the end; else DamagedError.
+
+    zipfile would stop at the declared size, silently cutting a member that holds more, and
+    check the CRC over the cut bytes only; so it is asked for one byte more than declared
+    (getting it means the member lies) and its CRC is checked here."""
+
+    def __init__(self, archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path):
         super().__init__()
-        self.member, self.archive = member, archive
+        self.info, self.where = info, f"{path}: member {info.filename!r}"
+        self.count, self.crc = 0, 0
+        probe = copy.copy(info)
+        probe.file_size = info.file_size + 1
+        probe.CRC = None  # type: ignore[assignment]  # checked here, over all that comes out
+        try:
+            self.member = archive.open(probe)
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, RuntimeError,
+                NotImplementedError, ValueError) as exc:
+            raise DamagedError(f"{self.where} cannot be read ({exc})") from None
 
     def readable(self) -> bool:
         return True
 
     def readinto(self, buffer) -> int:
-        data = self.member.read(len(buffer))
+        if not len(buffer):
+            return 0  # not the end: nothing was asked for
+        try:
+            data = self.member.read(len(buffer))
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+            raise DamagedError(f"{self.where} cannot be read ({exc})") from None
+        self.count += len(data)
+        size = self.info.file_size
+        if self.count > size:
+            raise DamagedError(f"{self.where} holds more than its declared {size} bytes")
+        self.crc = zlib.crc32(data, self.crc)
+        if not data and self.count < size:
+            raise DamagedError(f"{self.where} ends after {self.count} of its declared {size} "
+                               "bytes")
+        if not data and self.crc != self.info.CRC:
+            raise DamagedError(f"{self.where} fails its CRC check (damaged)")
         buffer[:len(data)] = data
         return len(data)
 
     def close(self) -> None:
-        if not self.closed:
+        if not self.closed and hasattr(self, "member"):
             self.member.close()
-            self.archive.close()
         super().close()
 
 
@@ -170,6 +253,7 @@ def site_for(bundle: Path) -> Site:
         raise ServeError(f"{bundle}: not a bundle (a folder, or a .zip)")
     top = site.find([])
     if top is None or site.index(top[1]) is None:
+        site.close()
         raise ServeError(f"{bundle}: no index.html at its top; not a tour bundle")
     return site
 
@@ -177,6 +261,7 @@ def site_for(bundle: Path) -> Site:
 class BundleHandler(BaseHTTPRequestHandler):
     server: "BundleServer"
     server_version = "Unroll"
+    problem = ""  # what went wrong with this request, for its log line
 
     def do_GET(self) -> None:
         self.answer(body=True)
@@ -189,6 +274,7 @@ class BundleHandler(BaseHTTPRequestHandler):
         if not self.host_is_ours():
             self.send_error(HTTPStatus.NOT_FOUND)
             return
+        self.problem = ""
         names = request_names(self.path)
         found = site.find(names) if names is not None else None
         if found is not None and found[0] == "folder":
@@ -206,7 +292,11 @@ class BundleHandler(BaseHTTPRequestHandler):
             return
         try:
             stream, size = site.open(found[1])
-        except (OSError, zipfile.BadZipFile, RuntimeError, NotImplementedError):
+        except DamagedError as exc:
+            self.problem = str(exc)
+            self.send_error(HTTPStatus.INTERNAL_SERVER_ERROR, "Damaged in the bundle")
+            return
+        except OSError:  # gone since the listing, or unreadable
             self.send_error(HTTPStatus.NOT_FOUND)
             return
         self.send(stream, size, str(found[1]), body)
@@ -222,6 +312,9 @@ class BundleHandler(BaseHTTPRequestHandler):
                                 f"localhost:{port}"}
 
     def send(self, stream, size: int, name: str, body: bool) -> None:
+        """A 200 with exactly `size` bytes of `stream` (the shared way out): a stream that
+        turns out shorter or longer, or damaged, ends the connection early with a log line,
+        never with a traceback; so does a browser that goes away or stalls."""
         try:
             self.send_response(HTTPStatus.OK)
             suffix = Path(name).suffix.lower()
@@ -229,13 +322,25 @@ class BundleHandler(BaseHTTPRequestHandler):
                 "application/octet-stream"
             self.send_header("Content-Type", kind)
             self.send_header("Content-Length", str(size))
-            self.send_header("Cache-Control", "no-cache")  # a re-export shows at once
+            self.send_header("Cache-Control", "no-cache")  # a re-exported folder shows at once
             self.send_header("X-Content-Type-Options", "nosniff")
             self.end_headers()
-            if body:
-                shutil.copyfileobj(stream, self.wfile, 1 << 20)
-        except (BrokenPipeError, ConnectionResetError):
-            pass  # the browser went away mid-file
+            left = size if body else 0
+            while left:
+                chunk = stream.read(min(CHUNK, left))
+                if not chunk:
+                    raise DamagedError(f"{name}: ends after {size - left} of its {size} bytes "
+                                       "(changed while being sent?)")
+                self.wfile.write(chunk)
+                left -= len(chunk)
+            if body and stream.read(1):
+                raise DamagedError(f"{name}: longer than its {size} bytes (changed while "
+                                   "being sent?)")
+        except DamagedError as exc:
+            self.close_connection = True
+            self.log_message("%s", exc)
+        except OSError:
+            self.close_connection = True  # the browser went away
         finally:
             stream.close()
 
@@ -244,7 +349,8 @@ class BundleHandler(BaseHTTPRequestHandler):
 
     def log_request(self, code="-", size="-") -> None:
         if isinstance(code, int) and code >= 400:  # quiet while all is well
-            super().log_request(code, size)
+            self.log_message('"%s" %s%s', self.requestline, str(int(code)),
+                             f": {self.problem}" if self.problem else "")
 
     def log_message(self, format, *args) -> None:
         sys.stderr.write(f"{self.address_string()} {format % args}\n")
@@ -256,6 +362,10 @@ class BundleServer(ThreadingHTTPServer):
     def __init__(self, site: Site, port: int):
         self.site = site
         super().__init__((HOST, port), BundleHandler)
+
+    def server_close(self) -> None:
+        super().server_close()
+        self.site.close()
 
     @property
     def url(self) -> str:
@@ -273,6 +383,7 @@ def make_server(bundle, port: int | None = None) -> BundleServer:
         except OSError as exc:
             problem = exc
     assert problem is not None
+    site.close()
     raise ServeError(f"cannot listen on {HOST} port {DEFAULT_PORT if port is None else port} "
                      f"({problem.strerror or problem}); "
                      "choose another with --port (0: any free port)")

@@ -177,6 +177,9 @@ def test_a_zip_bomb_member_is_not_served_and_big_members_stream(tmp_path):
         zf.writestr("big.bin", os.urandom(3 << 20))    # 3 MiB that do not compress
     server = running(archive)
     try:
+        note = server.site.note()
+        assert note.startswith(f"{archive}: 1 member(s) not served: 'bomb.bin' compresses ")
+        assert note.endswith(":1 (a zip bomb?)")
         assert get(server, "/bomb.bin")[0] == 404
         status, body, _ = get(server, "/big.bin")
         assert status == 200 and len(body) == 3 << 20
@@ -185,3 +188,77 @@ def test_a_zip_bomb_member_is_not_served_and_big_members_stream(tmp_path):
     finally:
         server.shutdown()
         server.server_close()
+
+
+# -- hostile archives -------------------------------------------------------------------------
+def test_a_zip_with_too_many_entries_is_refused_at_start(tmp_path, monkeypatch):
+    import zipfile
+    from editor.tours import bundle
+    monkeypatch.setattr(bundle, "MAX_ENTRIES", 10)
+    archive = tmp_path / "many.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.writestr("index.html", "<html>tour</html>")
+        for i in range(10):
+            zf.writestr(f"f/{i}.txt", "")
+    with pytest.raises(serve.ServeError, match=r"many\.zip: 11 entries, more than 10"):
+        serve.make_server(archive, 0)
+
+
+def test_the_member_list_is_read_once(bundles, monkeypatch):
+    import zipfile
+    reads = []
+    real = zipfile.ZipFile._RealGetContents
+    monkeypatch.setattr(zipfile.ZipFile, "_RealGetContents",
+                        lambda zf: reads.append(1) or real(zf))
+    s = running(bundles[2])
+    try:
+        for _ in range(3):
+            assert get(s, "/images/s1.jpg")[0] == 200
+        assert len(reads) == 1
+    finally:
+        s.shutdown()
+        s.server_close()
+
+
+def lying_zip(path, how, compression):
+    """A zip whose member `m.bin` (5000 bytes) is damaged `how`: a bad CRC, or data longer or
+    shorter than its central directory says (with a CRC that matches what zipfile yields)."""
+    import struct
+    import zipfile
+    import zlib
+    data = os.urandom(5000)
+    with zipfile.ZipFile(path, "w", compression) as zf:
+        zf.writestr("index.html", "<html>tour</html>")
+        zf.writestr("m.bin", data)
+    raw = bytearray(path.read_bytes())
+    entry = next(i for i in range(len(raw)) if raw[i:i + 4] == b"PK\x01\x02"
+                 and raw[i + 46:i + 51] == b"m.bin")  # its central directory entry
+    size, crc = {"bad crc": (5000, zlib.crc32(data) ^ 1),
+                 "longer": (4000, zlib.crc32(data[:4000])),
+                 "shorter": (6000, zlib.crc32(data))}[how]
+    struct.pack_into("<I", raw, entry + 16, crc)
+    struct.pack_into("<I", raw, entry + 24, size)
+    path.write_bytes(bytes(raw))
+    return data
+
+
+@pytest.mark.parametrize("how,problem", [("bad crc", "CRC"), ("longer", "more than"),
+                                         ("shorter", "ends after")])
+@pytest.mark.parametrize("compression", [0, 8], ids=["stored", "deflated"])
+def test_a_damaged_member_is_an_error_not_a_partial_200(tmp_path, capsys, how, problem,
+                                                        compression):
+    data = lying_zip(tmp_path / "lies.zip", how, compression)
+    s = running(tmp_path / "lies.zip")
+    try:
+        for method in ("GET", "HEAD", "GET"):  # and again: a damaged member stays one
+            status, body, _ = get(s, "/m.bin", method)
+            assert status == 500, (method, status)
+            assert data[:100] not in body
+        assert get(s, "/index.html")[0] == 200
+    finally:
+        s.shutdown()
+        s.server_close()
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if "m.bin" in line]
+    assert lines and all("lies.zip" in line and problem in line for line in lines), err
