@@ -9,9 +9,11 @@ links followed and must stay inside the folder; a zip is read member by member, 
 extracted. Folders answer with their index.html, never with a listing. Every refusal is
 a plain 404, which tells nothing about what exists outside.
 
-A zip is opened, and its member list checked, once; a member is read through and checked
-(its size, its CRC) before its first 200, so a damaged one is a 500, never a 200 with a
-cut or missing body.
+Each connection may stay silent IDLE_TIMEOUT seconds, and at most
+MAX_CONNECTIONS are served at a time; the next ones wait in the listen queue, holding none
+of our file descriptors. A zip is opened, and its member list checked, once; a member is
+read through and checked (its size, its CRC) before its first 200, so a damaged one is a
+500, never a 200 with a cut or missing body.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import mimetypes
 import os
 import stat
 import sys
+import threading
 import urllib.parse
 import zipfile
 import zlib
@@ -36,6 +39,12 @@ HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 TYPES = {".js": "text/javascript", ".mjs": "text/javascript", ".json": "application/json",
          ".glb": "model/gltf-binary", ".webp": "image/webp"}
+# A browser sends its request at once and reads what it asked for; a connection silent this
+# long (seconds) is a stalled or hostile client, and is dropped.
+IDLE_TIMEOUT = 10.0
+# Connections served at a time: a browser opens 6 per host, so this is a few tabs; each holds
+# a socket and an open file, well inside a small descriptor limit (macOS's default is 256).
+MAX_CONNECTIONS = 24
 CHUNK = 1 << 20
 
 
@@ -263,6 +272,10 @@ class BundleHandler(BaseHTTPRequestHandler):
     server_version = "Unroll"
     problem = ""  # what went wrong with this request, for its log line
 
+    def setup(self) -> None:
+        super().setup()
+        self.connection.settimeout(IDLE_TIMEOUT)  # on every read and write of it
+
     def do_GET(self) -> None:
         self.answer(body=True)
 
@@ -340,7 +353,7 @@ class BundleHandler(BaseHTTPRequestHandler):
             self.close_connection = True
             self.log_message("%s", exc)
         except OSError:
-            self.close_connection = True  # the browser went away
+            self.close_connection = True  # the browser went away, or stalled past IDLE_TIMEOUT
         finally:
             stream.close()
 
@@ -358,10 +371,29 @@ class BundleHandler(BaseHTTPRequestHandler):
 
 class BundleServer(ThreadingHTTPServer):
     daemon_threads = True  # Ctrl+C does not wait for a browser's open connections
+    request_queue_size = 128  # where connections past MAX_CONNECTIONS wait, in the kernel
 
     def __init__(self, site: Site, port: int):
         self.site = site
+        self.places = threading.BoundedSemaphore(MAX_CONNECTIONS)
         super().__init__((HOST, port), BundleHandler)
+
+    def get_request(self):
+        # Full: accept nothing, so the next connection waits in the listen queue, not in a
+        # descriptor of ours; the wait is short so that serve_forever still sees shutdown().
+        if not self.places.acquire(timeout=0.2):
+            raise OSError("all places taken")  # serve_forever's loop simply tries again
+        try:
+            return super().get_request()
+        except BaseException:
+            self.places.release()
+            raise
+
+    def shutdown_request(self, request) -> None:  # once per accepted connection
+        try:
+            super().shutdown_request(request)
+        finally:
+            self.places.release()
 
     def server_close(self) -> None:
         super().server_close()

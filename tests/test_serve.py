@@ -190,6 +190,70 @@ def test_a_zip_bomb_member_is_not_served_and_big_members_stream(tmp_path):
         server.server_close()
 
 
+# -- load -------------------------------------------------------------------------------------
+def raw_request(sock, port):
+    sock.sendall(f"GET /index.html HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode())
+
+
+def test_idle_connections_are_dropped(bundles, monkeypatch):
+    monkeypatch.setattr(serve, "IDLE_TIMEOUT", 0.5, raising=False)
+    s = running(bundles[1])
+    try:
+        with socket.create_connection(s.server_address, timeout=10) as idle:
+            assert idle.recv(100) == b""  # closed by the server, not by our 10 s
+    finally:
+        s.shutdown()
+        s.server_close()
+
+
+def test_connections_past_the_cap_wait_for_a_free_one(bundles, monkeypatch):
+    monkeypatch.setattr(serve, "MAX_CONNECTIONS", 2, raising=False)
+    s = running(bundles[1])
+    port = s.server_address[1]
+    try:
+        idle = [socket.create_connection(s.server_address, timeout=10) for _ in range(2)]
+        with socket.create_connection(s.server_address, timeout=0.5) as third:
+            raw_request(third, port)
+            with pytest.raises(TimeoutError):
+                third.recv(100)  # both places are taken
+            idle[0].close()
+            third.settimeout(10)
+            assert third.recv(100).startswith(b"HTTP/1.0 200")
+        idle[1].close()
+    finally:
+        s.shutdown()
+        s.server_close()
+
+
+def test_idle_connections_do_not_starve_a_small_descriptor_limit(bundles):
+    """70 idle connections to a server with 64 file descriptors: a browser is still answered."""
+    import resource
+    import time
+    code = ("import sys; from editor import serve; serve.IDLE_TIMEOUT = 1; "
+            "s = serve.make_server(sys.argv[1], 0); print(s.server_address[1], flush=True); "
+            "s.serve_forever()")
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    limit = lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (64, 64))  # noqa: E731
+    with subprocess.Popen([sys.executable, "-c", code, str(bundles[1])], env=env,
+                          stdout=subprocess.PIPE, text=True, preexec_fn=limit) as p:
+        try:
+            port = int(p.stdout.readline())
+            idle = []
+            for _ in range(70):
+                try:
+                    idle.append(socket.create_connection(("127.0.0.1", port), timeout=1))
+                except OSError:
+                    pass  # the listen queue is full: that is the starvation
+            start = time.monotonic()
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30) as r:
+                assert r.status == 200
+            assert time.monotonic() - start < 20
+            for sock in idle:
+                sock.close()
+        finally:
+            p.kill()
+
+
 # -- hostile archives -------------------------------------------------------------------------
 def test_a_zip_with_too_many_entries_is_refused_at_start(tmp_path, monkeypatch):
     import zipfile
