@@ -33,6 +33,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any, Union
 
+from .terminal import printable
 from .tours.bundle import SUPPORTED_COMPRESSION, entries_problem, member_limit_problem
 
 HOST = "127.0.0.1"
@@ -366,7 +367,8 @@ class BundleHandler(BaseHTTPRequestHandler):
                              f": {self.problem}" if self.problem else "")
 
     def log_message(self, format, *args) -> None:
-        sys.stderr.write(f"{self.address_string()} {format % args}\n")
+        # What a client sent (its request line) may hold ESC, BEL or NUL: never raw.
+        sys.stderr.write(printable(f"{self.address_string()} {format % args}") + "\n")
 
 
 class BundleServer(ThreadingHTTPServer):

@@ -254,6 +254,15 @@ def test_idle_connections_do_not_starve_a_small_descriptor_limit(bundles):
             p.kill()
 
 
+def test_the_request_log_sends_no_terminal_control(server, capsys):
+    with socket.create_connection(server.server_address, timeout=10) as sock:
+        sock.sendall(b"GET /\x1b[2J\x1b]0;owned\x07\x00x HTTP/1.0\r\n\r\n")
+        assert sock.recv(100).startswith(b"HTTP/1.0 404")
+    err = capsys.readouterr().err
+    assert "404" in err and "\\x1b[2J" in err and err.count("\n") == 1
+    assert not any(c in err for c in "\x1b\x07\x00")
+
+
 # -- hostile archives -------------------------------------------------------------------------
 def test_a_zip_with_too_many_entries_is_refused_at_start(tmp_path, monkeypatch):
     import zipfile
