@@ -9,7 +9,9 @@ links followed and must stay inside the folder; a zip is read member by member, 
 extracted. Folders answer with their index.html, never with a listing. Every refusal is
 a plain 404, which tells nothing about what exists outside.
 
-Each connection may stay silent IDLE_TIMEOUT seconds, and at most
+Only the bundle's own pages may read it: a request must name this server as its Host (DNS
+rebinding), and one that a browser marks as coming from a page of another origin is a 403
+(see `foreign_page`). Each connection may stay silent IDLE_TIMEOUT seconds, and at most
 MAX_CONNECTIONS are served at a time; the next ones wait in the listen queue, holding none
 of our file descriptors. A zip is opened, and its member list checked, once; a member is
 read through and checked (its size, its CRC) before its first 200, so a damaged one is a
@@ -288,7 +290,11 @@ class BundleHandler(BaseHTTPRequestHandler):
         if not self.host_is_ours():
             self.send_error(HTTPStatus.NOT_FOUND)
             return
-        self.problem = ""
+        self.problem = self.foreign_page() or ""
+        if self.problem:
+            self.send_error(HTTPStatus.FORBIDDEN, "Only the tour's own pages may read it",
+                            f"Open {self.server.url} in the browser's address bar")
+            return
         names = request_names(self.path)
         found = site.find(names) if names is not None else None
         if found is not None and found[0] == "folder":
@@ -325,6 +331,33 @@ class BundleHandler(BaseHTTPRequestHandler):
         return host.lower() in {"127.0.0.1", "localhost", f"127.0.0.1:{port}",
                                 f"localhost:{port}"}
 
+    def foreign_page(self) -> str | None:
+        """Why the request comes from a page that is not the bundle's own, or None.
+
+        A page of any site may include our files (a script tag runs a scene's data.js and
+        hands over its panoramas and depth), and its browser says so: Sec-Fetch-Site is
+        "cross-site", or "same-site", which for 127.0.0.1 means another port, that is
+        another program's page; an Origin or Referer names another origin. Allowed: our own
+        pages ("same-origin") and the address bar, a bookmark, `webbrowser.open` ("none",
+        or no header at all, as from curl and older browsers)."""
+        fetch_site = self.headers.get("Sec-Fetch-Site")
+        if fetch_site is not None and fetch_site.lower() not in ("same-origin", "none"):
+            return f"from another site's page (Sec-Fetch-Site: {fetch_site[:100]})"
+        for header in ("Origin", "Referer"):
+            value = self.headers.get(header)
+            if value is not None and not self.is_our_origin(value):
+                return f"from another origin's page ({header}: {value[:100]})"
+        return None
+
+    def is_our_origin(self, url: str) -> bool:
+        try:
+            parts = urllib.parse.urlsplit(url)
+            port = parts.port or 80
+        except ValueError:  # a port that is no number, or out of range
+            return False
+        return parts.scheme == "http" and parts.hostname in ("127.0.0.1", "localhost") \
+            and port == self.server.server_address[1]
+
     def send(self, stream, size: int, name: str, body: bool) -> None:
         """A 200 with exactly `size` bytes of `stream` (the shared way out): a stream that
         turns out shorter or longer, or damaged, ends the connection early with a log line,
@@ -338,6 +371,8 @@ class BundleHandler(BaseHTTPRequestHandler):
             self.send_header("Content-Length", str(size))
             self.send_header("Cache-Control", "no-cache")  # a re-exported folder shows at once
             self.send_header("X-Content-Type-Options", "nosniff")
+            # For browsers without Sec-Fetch-Site: they too refuse our files to other pages.
+            self.send_header("Cross-Origin-Resource-Policy", "same-origin")
             self.end_headers()
             left = size if body else 0
             while left:

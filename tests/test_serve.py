@@ -40,12 +40,14 @@ def server(request, bundles):
     server.server_close()
 
 
-def get(server, target, method="GET", host="127.0.0.1"):
+def get(server, target, method="GET", host="127.0.0.1", headers=()):
     """Status and body of a request sent exactly as written (no client-side clean-up)."""
     conn = http.client.HTTPConnection(*server.server_address, timeout=10)
     try:
         conn.putrequest(method, target, skip_host=True, skip_accept_encoding=True)
         conn.putheader("Host", host)
+        for name, value in headers:
+            conn.putheader(name, value)
         conn.endheaders()
         response = conn.getresponse()
         return response.status, response.read(), response
@@ -188,6 +190,55 @@ def test_a_zip_bomb_member_is_not_served_and_big_members_stream(tmp_path):
     finally:
         server.shutdown()
         server.server_close()
+
+
+# -- pages of other sites ---------------------------------------------------------------------
+SCENE_FILES = ["/", "/index.html", "/tour.json", "/images/s1.jpg", "/images"]
+
+
+def foreign_headers(port):
+    """What a browser sends when a page of another origin includes a file of ours."""
+    return [[("Sec-Fetch-Site", "cross-site")],
+            [("Sec-Fetch-Site", "same-site")],  # another port of 127.0.0.1: another program
+            [("Sec-Fetch-Site", "CROSS-SITE")],
+            [("Origin", "http://evil.example")],
+            [("Origin", "null")],  # a sandboxed frame, a file:// page
+            [("Origin", f"http://127.0.0.1:{port + 1}")],
+            [("Origin", f"https://127.0.0.1:{port}")],
+            [("Referer", "http://evil.example/page.html")],
+            [("Referer", f"http://127.0.0.1.evil.example:{port}/")],
+            [("Referer", "not a URL at all:99999")],
+            [("Sec-Fetch-Site", "same-origin"), ("Referer", "http://evil.example/")]]
+
+
+def test_pages_of_other_sites_get_no_scene_data(server):
+    port = server.server_address[1]
+    for headers in foreign_headers(port):
+        for target in SCENE_FILES:
+            for method in ("GET", "HEAD"):
+                status, body, response = get(server, target, method, f"127.0.0.1:{port}",
+                                             headers)
+                assert status == 403, (headers, target, method, status)
+                assert b"Served" not in body and b"\xff\xd8" not in body
+                assert response.getheader("Location") is None
+
+
+def test_our_own_pages_and_direct_navigation_are_answered(server):
+    port = server.server_address[1]
+    for headers in [[], [("Sec-Fetch-Site", "none")], [("Sec-Fetch-Site", "same-origin")],
+                    [("Origin", f"http://127.0.0.1:{port}")],
+                    [("Origin", f"http://localhost:{port}")],
+                    [("Sec-Fetch-Site", "same-origin"),
+                     ("Referer", f"http://127.0.0.1:{port}/index.html")],
+                    [("Referer", f"http://LOCALHOST:{port}/images/")]]:
+        status, body, response = get(server, "/images/s1.jpg", host=f"127.0.0.1:{port}",
+                                     headers=headers)
+        assert status == 200 and body[:2] == b"\xff\xd8", headers
+        # Browsers without Sec-Fetch-Site still keep another origin's page from using it.
+        assert response.getheader("Cross-Origin-Resource-Policy") == "same-origin"
+    # DNS rebinding is still refused, whatever the page claims.
+    assert get(server, "/index.html", host="evil.example",
+               headers=[("Sec-Fetch-Site", "same-origin")])[0] == 404
 
 
 # -- load -------------------------------------------------------------------------------------
