@@ -42,13 +42,27 @@ HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 TYPES = {".js": "text/javascript", ".mjs": "text/javascript", ".json": "application/json",
          ".glb": "model/gltf-binary", ".webp": "image/webp"}
+CHUNK = 1 << 20
 # A browser sends its request at once and reads what it asked for; a connection silent this
 # long (seconds) is a stalled or hostile client, and is dropped.
 IDLE_TIMEOUT = 10.0
-# Connections served at a time: a browser opens 6 per host, so this is a few tabs; each holds
-# a socket and an open file, well inside a small descriptor limit (macOS's default is 256).
-MAX_CONNECTIONS = 24
-CHUNK = 1 << 20
+
+
+def connection_cap() -> int:
+    """How many connections to serve at a time: each holds a socket and an open file, so
+    half the descriptors this process may open, less a few for itself (24 under a limit of
+    64; 120 under macOS's usual 256), at most 256 threads."""
+    try:
+        import resource
+        soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    except (ImportError, OSError, ValueError):  # Windows: no such limit
+        return 24
+    if soft == resource.RLIM_INFINITY:
+        return 256
+    return max(4, min(256, (soft - 16) // 2))
+
+
+MAX_CONNECTIONS = connection_cap()
 
 
 class ServeError(Exception):

@@ -276,6 +276,14 @@ def test_connections_past_the_cap_wait_for_a_free_one(bundles, monkeypatch):
         s.server_close()
 
 
+def test_the_cap_follows_the_descriptor_limit(monkeypatch):
+    import resource
+    for soft, cap in [(64, 24), (256, 120), (20, 4), (1 << 20, 256),
+                      (resource.RLIM_INFINITY, 256)]:
+        monkeypatch.setattr(resource, "getrlimit", lambda _, soft=soft: (soft, soft))
+        assert serve.connection_cap() == cap, soft
+
+
 def test_idle_connections_do_not_starve_a_small_descriptor_limit(bundles):
     """70 idle connections to a server with 64 file descriptors: a browser is still answered."""
     import resource
