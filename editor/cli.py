@@ -12,6 +12,7 @@ from typing import Any
 
 from . import __version__
 from .model import MAX_POSITION
+from .terminal import printable
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
                "models", "export", "import", "depth", "scene", "serve")
@@ -36,13 +37,6 @@ def _known_errors():
     from .warp import WarpParameterError
     return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError, ExportError,
             RestoreError, WarpParameterError, TourImportError, ServeError, DepthFileError)
-
-
-def printable(text: str) -> str:
-    """One line with no terminal control: control characters from the data (ids, titles,
-    a lock file's note) are shown as escapes, never sent to the terminal."""
-    import unicodedata
-    return "".join(c if unicodedata.category(c)[0] != "C" else repr(c)[1:-1] for c in text)
 
 
 def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
@@ -824,6 +818,8 @@ def cmd_serve(args) -> int:
     server = make_server(args.bundle, args.port)
     try:
         print(f"serving {printable(str(args.bundle))} at {server.url} (Ctrl+C stops)", flush=True)
+        if server.site.note():
+            print(printable(f"note: {server.site.note()}"), file=sys.stderr)
         if not args.no_browser:
             # On a thread: a browser slow to start (or a text one that keeps the
             # terminal) must not keep the server from answering it.
