@@ -3,7 +3,8 @@
 #  - Debian's chromium and firefox-esr for the web-bundle tests, when apt-get is there and
 #    they are missing (without them those tests are skipped, everything else still runs);
 #  - the project with its test extra (pytest, pytest-qt, hypothesis, onnx, mypy, playwright —
-#    used only to drive the system chromium; it downloads no browser);
+#    used only to drive the system chromium; it downloads no browser —, build and twine for
+#    the packaging test, which builds the wheel and installs it into a fresh environment);
 #  - the Khronos glTF validator (npm: gltf-validator) in ~/.cache/unroll-test, when npm is
 #    there and it is missing (without it the GLB validation test is skipped);
 #  - mypy on the core modules, then the tests.
