@@ -35,7 +35,8 @@ import numpy as np
 
 from .restore import (RestoreError, RestoreSettings, check_cancel, missing_detail,
                       register_backend)
-from .restore_onnx import _run, make_session, LoadedModel
+from .onnx_session import make_session
+from .restore_onnx import _run, LoadedModel
 
 VAE_SCALE = 0.18215
 MAX_TOKENS = 77
@@ -290,20 +291,6 @@ def validate_folder(folder: Path) -> list[str]:
     return problems
 
 
-def _check_external_data(model_path: Path) -> None:
-    """Refuse external-data locations outside the model's folder (path traversal)."""
-    import onnx
-    proto = onnx.load(str(model_path), load_external_data=False)
-    base = model_path.parent.resolve()
-    for init in proto.graph.initializer:
-        for entry in init.external_data:
-            if entry.key == "location":
-                target = (base / entry.value).resolve()
-                if base not in target.parents and target != base:
-                    raise ModelFolderError(f"{model_path}: external data {entry.value!r} "
-                                           "points outside the model folder")
-
-
 @lru_cache(maxsize=2)
 def _load(folder: str, stamp: float) -> Pipeline:
     root = Path(folder)
@@ -314,11 +301,7 @@ def _load(folder: str, stamp: float) -> Pipeline:
     parts = {}
     for part in PARTS:
         f = root / part / "model.onnx"
-        if f.is_file():
-            try:
-                _check_external_data(f)
-            except ImportError:
-                pass  # without the onnx package, onnxruntime's own checks apply
+        if f.is_file():  # make_session checks its external data
             parts[part] = _part(make_session(f), f)
     cfg_path = root / "scheduler" / "scheduler_config.json"
     configured = "default"

@@ -19,7 +19,8 @@ Inference runs in tiles (row bands, overlapping, padded with the panorama's own
 other side so the seam is seamless), skips tiles where nothing was lost, checks
 `cancel()` between tiles and, inside a tile, aborts the run through
 `RunOptions.terminate`. Execution provider: CUDA, DirectML or CoreML when
-onnxruntime offers them, else CPU; `describe()` tells the user which.
+onnxruntime offers them, else CPU; `describe()` tells the user which. Sessions come from
+`onnx_session.make_session` (external data checked).
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import threading
 from dataclasses import dataclass
 from functools import lru_cache
@@ -37,6 +37,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .onnx_session import ModelContractError as ModelContractError  # re-exported
+from .onnx_session import available_providers as available_providers  # re-exported
+from .onnx_session import make_session
 from .paths import resource
 from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
 
@@ -49,15 +52,9 @@ SHIPPED_MODEL = resource("restorer.onnx")
 # a depth move leaves (+5.8 dB), a little worse without holes (-0.4 dB), so the shipped
 # backend uses it only when there are holes.
 SHIPPED_HOLES_MODEL = resource("restorer-holes.onnx")
-PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider",
-                       "CoreMLExecutionProvider")
 TILE_ROWS = 256
 OVERLAP = 16
 LAMA_SIZE = 512
-
-
-class ModelContractError(RestoreError):
-    """A model file that fits none of the contracts, or fails its checksum."""
 
 
 def encode_input(bgr: np.ndarray, stretch: np.ndarray, holes: np.ndarray | None = None,
@@ -78,41 +75,6 @@ def composite_weight(stretch: np.ndarray, holes: np.ndarray | None = None) -> np
     if holes is not None:
         weight[np.asarray(holes, bool)] = 1.0
     return weight
-
-
-# -- sessions --------------------------------------------------------------------------------
-def available_providers() -> list[str]:
-    import onnxruntime as ort
-    have = set(ort.get_available_providers())
-    return [p for p in PREFERRED_PROVIDERS if p in have] + ["CPUExecutionProvider"]
-
-
-def _session_options():
-    import onnxruntime as ort
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = os.cpu_count() or 2
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no idle spinning
-    return so
-
-
-def make_session(path: Path):
-    """An InferenceSession on the best provider, falling back to CPU. By path, no custom ops."""
-    import onnxruntime as ort
-    path = Path(path)
-    if not path.is_file():
-        raise ModelContractError(f"{path}: no such model file")
-    providers = available_providers()
-    try:
-        return ort.InferenceSession(str(path), _session_options(), providers=providers)
-    except Exception as exc:  # noqa: BLE001 — a GPU provider can fail at creation
-        if providers == ["CPUExecutionProvider"]:
-            raise ModelContractError(f"{path}: onnxruntime cannot load it ({exc})") from None
-    try:
-        return ort.InferenceSession(str(path), _session_options(),
-                                    providers=["CPUExecutionProvider"])
-    except Exception as exc:  # noqa: BLE001
-        raise ModelContractError(f"{path}: onnxruntime cannot load it ({exc})") from None
 
 
 def verify_checksum(path: Path) -> dict | None:
