@@ -6,17 +6,22 @@ Files: `.npy` (float32 H×W) and `.exr` (through the OpenEXR project's own Pytho
 bindings — the OpenCV wheels are built without OpenEXR — as Blender writes a depth pass: the
 channel named Z or …Depth…, else the only or first one). A depth of another 2:1 size is resized to the panorama's
 (nearest, so silhouettes stay sharp); NaN, values ≤ 0 or another shape are refused with a
-one-line error naming the file. In a world file depth is a 16-bit PNG of log2 distance
-over 2^-10 … 2^17 (relative error ≤ 0.015 %), 65535 for infinity.
+one-line error naming the file. The size comes from the file's header and is checked before
+anything is allocated: an empty file or array, more pixels than an image may have
+(PIXEL_LIMIT) or a header promising more data than the file holds are refused the same way.
+In a world file depth is a 16-bit PNG of log2 distance over 2^-10 … 2^17 (relative error
+≤ 0.015 %), 65535 for infinity.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from . import PIXEL_LIMIT
 from .paths import file_problem
 
 ORIGINS = ("exact", "estimated", "carried", "proxy")
@@ -35,12 +40,11 @@ def load_depth(path, shape) -> np.ndarray:
     problem = file_problem(path)
     if problem:
         raise DepthFileError(f"{path}: {problem}")
+    if path.stat().st_size == 0:
+        raise DepthFileError(f"{path}: the file is empty")
     suffix = path.suffix.lower()
     if suffix == ".npy":
-        try:
-            depth = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise DepthFileError(f"{path}: not a NumPy array file ({exc})") from None
+        depth = _read_npy(path)
     elif suffix == ".exr":
         depth = _read_exr(path)
     else:
@@ -48,9 +52,56 @@ def load_depth(path, shape) -> np.ndarray:
     return check(depth, shape, str(path))
 
 
+def _shape_problem(shape, dtype: np.dtype) -> str | None:
+    """What is wrong with a depth of `shape` and `dtype` before it is even read (None: fine)."""
+    if len(shape) != 2 or dtype.kind not in "fiu":
+        return f"depth must be a 2-D array of numbers, got shape {tuple(shape)} of {dtype}"
+    h, w = (int(n) for n in shape)
+    if h < 1 or w < 1:
+        return f"depth is {w}×{h}: empty"
+    if h * w > PIXEL_LIMIT:
+        return (f"depth is {w}×{h} ({h * w / 1e6:.0f} Mpx), above the limit of "
+                f"{PIXEL_LIMIT / 1e6:.0f} Mpx")
+    return None
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    """The array of a .npy file, its header checked before memory is allocated for it."""
+    from numpy.lib import format as npy
+    try:
+        with open(path, "rb") as f:
+            version = npy.read_magic(f)
+            # Version 3 differs from 2 only in allowing UTF-8 field names (not numbers).
+            read = {(1, 0): npy.read_array_header_1_0, (2, 0): npy.read_array_header_2_0,
+                    (3, 0): npy.read_array_header_2_0}.get(version)
+            if read is None:
+                raise DepthFileError(f"{path}: NumPy file format {version} is not supported")
+            shape, _, dtype = read(f)
+            problem = _shape_problem(shape, dtype)
+            if problem:
+                raise DepthFileError(f"{path}: {problem}")
+            have = os.fstat(f.fileno()).st_size - f.tell()
+            need = int(np.prod(shape)) * dtype.itemsize
+            if have < need:
+                raise DepthFileError(f"{path}: truncated: its header says {shape[1]}×{shape[0]}"
+                                     f" of {dtype} ({need} bytes) and {have} bytes follow")
+            f.seek(0)
+            return np.load(f, allow_pickle=False)
+    except DepthFileError:
+        raise
+    except (OSError, ValueError, EOFError) as exc:
+        raise DepthFileError(f"{path}: not a NumPy array file ({exc})") from None
+
+
 def _read_exr(path: Path) -> np.ndarray:
     import OpenEXR
     try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            (x0, y0), (x1, y1) = f.header()["dataWindow"]
+        problem = _shape_problem((int(y1) - int(y0) + 1, int(x1) - int(x0) + 1),
+                                 np.dtype(np.float32))
+        if problem:
+            raise DepthFileError(f"{path}: {problem}")
         with OpenEXR.File(str(path)) as f:
             channels = f.channels()
             names = list(channels)
@@ -69,9 +120,9 @@ def _read_exr(path: Path) -> np.ndarray:
 def check(depth, shape, what: str) -> np.ndarray:
     """Validate (and resize, from another 2:1 size) a depth map for a panorama of `shape`."""
     depth = np.asarray(depth)
-    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
-        raise DepthFileError(f"{what}: depth must be a 2-D array of numbers, got shape "
-                             f"{depth.shape} of {depth.dtype}")
+    problem = _shape_problem(depth.shape, depth.dtype)
+    if problem:
+        raise DepthFileError(f"{what}: {problem}")
     h, w = shape[:2]
     if depth.shape != (h, w):
         dh, dw = depth.shape

@@ -72,6 +72,61 @@ def test_bad_depth_files_are_one_clear_error(tmp_path, array, needle):
         depth.load_depth(tmp_path / "junk.exr", (64, 128, 3))
 
 
+def _npy_header_only(path, shape, dtype="<f4", body=b"\0" * 1000):
+    """A .npy file whose header declares `shape` and whose data is `body` (1 KB)."""
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": dtype, "fortran_order": False,
+                                                 "shape": shape})
+        f.write(body)
+
+
+def _exr_declaring(path, width, height):
+    """A tiny OpenEXR file whose header declares a width×height image."""
+    import struct
+    depth.save_depth(path, np.ones((4, 8), np.float32))
+    data = bytearray(path.read_bytes())
+    for name in (b"dataWindow\0box2i\0", b"displayWindow\0box2i\0"):
+        at = data.index(name) + len(name) + 4  # after the attribute's size
+        data[at:at + 16] = struct.pack("<4i", 0, 0, width - 1, height - 1)
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("name, write, needle", [
+    ("zero.npy", lambda p: np.save(p, np.zeros((0, 0), np.float32)), "depth is 0×0: empty"),
+    ("flat.npy", lambda p: np.save(p, np.zeros((0, 128), np.float32)), "depth is 128×0: empty"),
+    ("empty.npy", lambda p: p.write_bytes(b""), "the file is empty"),
+    ("empty.exr", lambda p: p.write_bytes(b""), "the file is empty"),
+    ("huge.npy", lambda p: _npy_header_only(p, (100000, 200000)),
+     "depth is 200000×100000 (20000 Mpx), above the limit of 134 Mpx"),
+    ("huge.exr", lambda p: _exr_declaring(p, 200000, 100000),
+     "depth is 200000×100000 (20000 Mpx), above the limit of 134 Mpx"),
+    ("short.npy", lambda p: _npy_header_only(p, (64, 128)),
+     "truncated: its header says 128×64 of float32 (32768 bytes) and 1000 bytes follow"),
+    ("words.npy", lambda p: _npy_header_only(p, (64, 128), "<U4"),
+     "depth must be a 2-D array of numbers, got shape (64, 128) of <U4"),
+])
+def test_hostile_depth_files_are_refused_from_their_header(tmp_path, name, write, needle):
+    """Decided before any pixel is read or allocated: a 1 KB file declaring 100000×200000
+    would have asked for 75 GiB."""
+    path = tmp_path / name
+    write(path)
+    with pytest.raises(depth.DepthFileError) as err:
+        depth.load_depth(path, (64, 128, 3))
+    assert str(err.value) == f"{path}: {needle}"
+
+
+def test_the_command_line_refuses_a_hostile_depth_file_in_one_line(tmp_path, capfd):
+    from editor import cli
+    src = tmp_path / "p.png"
+    cv2.imwrite(str(src), synth.render_demo(0, 0, 128).image)
+    _npy_header_only(tmp_path / "huge.npy", (100000, 200000))
+    code = cli.run(["warp", str(src), str(tmp_path / "o.png"), "--proxy", "depth", "--depth",
+                    str(tmp_path / "huge.npy"), "--yaw", "0", "--step", "0.3"])
+    assert code == 1 and capfd.readouterr().err.splitlines() == [
+        f"unroll warp: error: {tmp_path / 'huge.npy'}: depth is 200000×100000 (20000 Mpx), "
+        "above the limit of 134 Mpx"]
+
+
 def test_holes_are_completed_from_their_far_side():
     d = np.full((20, 40), 5.0, np.float32)
     d[:, :20] = 1.0                      # a near wall on the left, far behind on the right
