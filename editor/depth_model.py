@@ -7,9 +7,14 @@ Contracts, read from the session's own names and shapes:
 - MoGe's export (MoGe-2; MoGe-1 alike): `image` [B,3,H,W] RGB in [0,1] (normalised inside)
   and, when dynamic, `num_tokens` (int, rank 0) → `points` [B,H,W,3], `mask` [B,H,W]
   (a probability), and for MoGe-2 `metric_scale` [B] (`normal` is not used).
-A static input size is used as it is, a dynamic one gets 518² (a multiple of 14, as these
-ViT models want). The first two give relative disparity of planar depth, RGB/255
-normalised with ImageNet mean/std, with an unknown scale and shift per image. MoGe gives
+A static input size is used as it is (1 to 4096 pixels a side), a dynamic one gets 518² (a
+multiple of 14, as these ViT models want); the image is fed in the input's own float type
+(float32, float16 as fp16 exports take, or float64). Every output is checked after each run:
+its shape, and finite numbers (MoGe's points only where its mask is valid; metric_scale one
+positive number); onnxruntime's failures, running out of memory included, and a model that
+breaks these are one DepthModelError naming the file. The first two give relative disparity
+of planar depth, RGB/255 normalised with ImageNet mean/std, with an unknown scale and shift
+per image. MoGe gives
 the raw forward pass: a camera-space point map (x right, y down, z forward) up to a shift
 along z, which its `infer()` recovers; here the view's focal is known, so the shift is
 solved for alone (`recover_shift`), then planar depth = z + shift, times `metric_scale`.
@@ -33,12 +38,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from .equirect import column_yaws, directions, row_pitches
 from .perspective import perspective_view
+from .onnx_session import ModelContractError, make_session, run_model
 from .restore import RestoreError, check_cancel
 
 CONTRACTS = {"pixel_values": "predicted_depth", "image": "depth"}   # disparity models
@@ -54,6 +61,9 @@ VIEW_FOV = 100.0
 FLOOR_PITCH = -50.0   # below this, the floor (for the metric scale)
 EYE_METRES = 1.6      # a metric model's eye height when no floor is seen
 SKY = 1e-3            # inverse distance below this fraction of the median: infinity
+MAX_SIDE = 4096       # a larger static input size would be fed views of gigabytes
+FLOATS = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
+          "tensor(double)": np.float64}   # image inputs, fed in their own type
 
 
 class DepthModelError(RestoreError):
@@ -70,6 +80,7 @@ class DepthModel:
     output_name: str
     size: tuple[int, int]   # (height, width) fed to the model
     provider: str
+    dtype: Any = np.float32  # the image input's element type
     metric = False          # relative disparity: the floor gives the scale
 
     def describe(self) -> str:
@@ -81,11 +92,35 @@ class DepthModel:
         h, w = self.size
         x = cv2.resize(rgb_view, (w, h), interpolation=cv2.INTER_AREA)[:, :, ::-1]
         x = ((x.astype(np.float32) / 255.0 - MEAN) / STD).transpose(2, 0, 1)[None]
-        out = np.asarray(self.session.run([self.output_name],  # type: ignore[attr-defined]
-                                          {self.input_name: np.ascontiguousarray(x)})[0])
-        out = out.reshape(out.shape[-2], out.shape[-1]).astype(np.float32)
+        out = self._outputs([self.output_name], {self.input_name: self._image_feed(x)})[0]
+        if out.ndim < 2 or out.size != out.shape[-2] * out.shape[-1] or out.size == 0:
+            raise self._wrong(self.output_name, out, "[1,H,W] or [1,1,H,W]")
+        out = self._finite(self.output_name, out.reshape(out.shape[-2:]))
         return cv2.resize(out, (rgb_view.shape[1], rgb_view.shape[0]),
                           interpolation=cv2.INTER_LINEAR)
+
+    def _image_feed(self, x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(x.astype(self.dtype))
+
+    def _outputs(self, names: list[str], feeds: dict) -> list[np.ndarray]:
+        """The named outputs for `feeds`; onnxruntime's failures a DepthModelError."""
+        try:
+            out = run_model(self.session, self.path, names, feeds)
+        except RestoreError as exc:
+            raise DepthModelError(str(exc)) from None
+        return [np.asarray(a) for a in out]
+
+    def _wrong(self, name: str, out: np.ndarray, expected: str) -> DepthModelError:
+        return DepthModelError(f"{self.path}: its output {name} is {list(out.shape)} of "
+                               f"{out.dtype}; expected {expected}")
+
+    def _finite(self, name: str, out: np.ndarray) -> np.ndarray:
+        """`out` as float32, refused if it is not all finite numbers."""
+        if out.dtype.kind not in "fiub":
+            raise self._wrong(name, out, "numbers")
+        if not np.isfinite(out).all():
+            raise DepthModelError(f"{self.path}: its output {name} has NaN or infinite values")
+        return out.astype(np.float32)
 
     def view_inverse(self, bgr_view: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Inverse planar depth for a view, up to the model's unknowns, and where it is valid
@@ -110,8 +145,8 @@ class PointMapModel(DepthModel):
     def _feeds(self, bgr_view: np.ndarray) -> dict:
         h, w = self.size
         rgb = cv2.resize(bgr_view, (w, h), interpolation=cv2.INTER_AREA)[:, :, ::-1]
-        feeds = {"image": np.ascontiguousarray(
-            (rgb.astype(np.float32) / 255.0).transpose(2, 0, 1)[None])}
+        feeds = {"image": self._image_feed((rgb.astype(np.float32) / 255.0).transpose(2, 0, 1)
+                                          [None])}
         if self.tokens is not None:
             name, dtype, rank = self.tokens
             count = int(np.clip(round(h * w / 14 ** 2), *TOKENS))
@@ -121,11 +156,24 @@ class PointMapModel(DepthModel):
     def view_inverse(self, bgr_view: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         h, w = self.size
         names = ["points", "mask"] + (["metric_scale"] if self.metric else [])
-        out = self.session.run(names, self._feeds(bgr_view))  # type: ignore[attr-defined]
-        points = np.asarray(out[0], np.float32).reshape(h, w, 3)
-        valid = np.asarray(out[1]).reshape(h, w) > 0.5
+        out = self._outputs(names, self._feeds(bgr_view))
+        if out[0].size != h * w * 3 or out[0].shape[-3:] != (h, w, 3):
+            raise self._wrong("points", out[0], f"[1,{h},{w},3] (the input's size)")
+        if out[1].size != h * w or out[1].shape[-2:] != (h, w):
+            raise self._wrong("mask", out[1], f"[1,{h},{w}] (the input's size)")
+        valid = self._finite("mask", out[1].reshape(h, w)) > 0.5
+        # Points may be anything where the mask says invalid; where it says valid, numbers.
+        points = self._finite("points", np.where(valid[..., None], out[0].reshape(h, w, 3), 0))
+        scale = 1.0
+        if self.metric:
+            if out[2].size != 1:
+                raise self._wrong("metric_scale", out[2], "[1]")
+            scale = float(self._finite("metric_scale", out[2]).ravel()[0])
+            if scale <= 0:
+                raise DepthModelError(f"{self.path}: its output metric_scale is {scale:g}; "
+                                      "expected a positive scale")
         shift = recover_shift(points, valid, view_plane(h, w))
-        planar = (points[..., 2] + shift) * (float(np.ravel(out[2])[0]) if self.metric else 1.0)
+        planar = (points[..., 2] + shift) * scale
         valid &= np.isfinite(planar) & (planar > 0)
         inverse = np.where(valid, 1.0 / np.where(valid, planar, 1.0), 0.0).astype(np.float32)
         size = (bgr_view.shape[1], bgr_view.shape[0])
@@ -168,7 +216,6 @@ def recover_shift(points: np.ndarray, valid: np.ndarray, plane: np.ndarray,
 
 def load_depth_model(path) -> DepthModel:
     """An onnxruntime session on a depth model, checked against the contracts."""
-    from .restore_onnx import ModelContractError, make_session
     path = Path(path)
     try:
         session = make_session(path)
@@ -183,12 +230,13 @@ def load_depth_model(path) -> DepthModel:
     names = [n for n in CONTRACTS if n in by_name]
     if len(ins) != 1 or not names or CONTRACTS[names[0]] not in {o.name for o in outs}:
         raise _unknown(path, found)
-    out_rank = len(next(o for o in outs if o.name == CONTRACTS[names[0]]).shape)
-    size = _image_size(path, by_name[names[0]], found)
-    if out_rank not in (3, 4):
+    out = next(o for o in outs if o.name == CONTRACTS[names[0]])
+    size, dtype = _image_input(path, by_name[names[0]], found)
+    if len(out.shape) not in (3, 4):
         raise _unknown(path, found)
+    _float_outputs(path, [out])
     return DepthModel(path, session, names[0], CONTRACTS[names[0]], size,
-                      session.get_providers()[0])
+                      session.get_providers()[0], dtype)
 
 
 def _unknown(path: Path, found: str) -> DepthModelError:
@@ -196,13 +244,30 @@ def _unknown(path: Path, found: str) -> DepthModelError:
                            f"expected {EXPECTED}")
 
 
-def _image_size(path: Path, arg, found: str) -> tuple[int, int]:
-    """The (height, width) to feed an image input [1,3,H,W]: its own, or DEFAULT_SIZE."""
+def _image_input(path: Path, arg, found: str) -> tuple[tuple[int, int], Any]:
+    """The (height, width) to feed an image input [1,3,H,W] (its own, or DEFAULT_SIZE when
+    dynamic) and its element type."""
     shape = list(arg.shape)
     if len(shape) != 4 or isinstance(shape[1], int) and shape[1] != 3:
         raise _unknown(path, found)
-    h, w = (d if isinstance(d, int) and d > 0 else DEFAULT_SIZE for d in shape[2:])
-    return h, w
+    if arg.type not in FLOATS:
+        raise DepthModelError(f"{path}: its input {arg.name} is {arg.type}; an image input "
+                              "is float32, float16 or float64")
+    if isinstance(shape[0], int) and shape[0] != 1:
+        raise DepthModelError(f"{path}: its input {arg.name} takes a batch of {shape[0]}; "
+                              "Unroll feeds one view at a time (a batch of 1)")
+    h, w = (d if isinstance(d, int) else DEFAULT_SIZE for d in shape[2:])
+    if not (1 <= h <= MAX_SIDE and 1 <= w <= MAX_SIDE):
+        raise DepthModelError(f"{path}: its input {arg.name} is {shape}; Unroll feeds views "
+                              f"of 1 to {MAX_SIDE} pixels a side")
+    return (h, w), FLOATS[arg.type]
+
+
+def _float_outputs(path: Path, outs, bool_ok: tuple[str, ...] = ()) -> None:
+    """Refuse outputs Unroll reads that are not float tensors (a mask may be bool)."""
+    for o in outs:
+        if o.type not in FLOATS and not (o.name in bool_ok and o.type == "tensor(bool)"):
+            raise DepthModelError(f"{path}: its output {o.name} is {o.type}; expected float")
 
 
 _INT_TYPES = {"tensor(int64)": np.int64, "tensor(int32)": np.int32}
@@ -218,10 +283,13 @@ def _point_map_model(path: Path, session, ins, outs, found: str) -> PointMapMode
     points = list(out_by_name["points"].shape)
     if len(points) != 4 or isinstance(points[3], int) and points[3] != 3:
         raise _unknown(path, found)
-    size = _image_size(path, by_name["image"], found)
+    size, dtype = _image_input(path, by_name["image"], found)
+    metric = "metric_scale" in out_by_name
+    _float_outputs(path, [out_by_name[n] for n in ("points", "mask", "metric_scale")
+                          if n in out_by_name], bool_ok=("mask",))
     feed = None if tokens is None else ("num_tokens", _INT_TYPES[tokens.type], len(tokens.shape))
     return PointMapModel(path, session, "image", "points", size, session.get_providers()[0],
-                         feed, "metric_scale" in out_by_name)
+                         dtype, tokens=feed, metric=metric)
 
 
 def icosahedron_views() -> list[tuple[float, float]]:

@@ -11,6 +11,9 @@ package is not a dependency), walking every place onnx.proto lets a tensor sit: 
 initializers (dense and sparse), node attributes, subgraphs, functions and training info;
 a file that names a location and does not parse is refused. Custom-op libraries are never
 registered.
+
+`run_model` turns onnxruntime's run-time failures and running out of memory into a
+RestoreError naming the model file (the CLI's one line, exit 1).
 """
 
 from __future__ import annotations
@@ -196,3 +199,22 @@ def make_session(path) -> Any:
     except Exception as exc:  # noqa: BLE001
         raise ModelContractError(f"{path}: onnxruntime cannot load it ({_one_line(exc)})") \
                 from None
+
+
+# -- runs --------------------------------------------------------------------------------------
+def _onnxruntime_errors() -> tuple[type[BaseException], ...]:
+    """onnxruntime's exceptions (Fail, InvalidArgument, RuntimeException, …), whatever the
+    version names; RuntimeError for the binding's own checks of a model's outputs."""
+    from onnxruntime.capi import onnxruntime_pybind11_state as state
+    return tuple(c for c in vars(state).values()
+                 if isinstance(c, type) and issubclass(c, Exception)) + (RuntimeError,)
+
+
+def run_model(session, path, names, feeds, options=None) -> list:
+    """`session.run`, its failures a RestoreError naming the model file."""
+    try:
+        return session.run(names, feeds, options)
+    except MemoryError:
+        raise RestoreError(f"{path}: out of memory running the model") from None
+    except _onnxruntime_errors() as exc:
+        raise RestoreError(f"{path}: inference failed ({_one_line(exc)})") from None

@@ -20,7 +20,7 @@ from onnx import numpy_helper as nh  # noqa: E402
 from packaging.version import Version  # noqa: E402
 
 from editor import cli, diffusion, restore_onnx, synth  # noqa: E402
-from editor.depth_model import load_depth_model  # noqa: E402
+from editor.depth_model import DepthModelError, estimate_depth, load_depth_model  # noqa: E402
 from editor.onnx_session import make_session  # noqa: E402
 from editor.restore import RestoreError  # noqa: E402
 
@@ -246,3 +246,149 @@ def test_a_diffusion_folder_with_a_corrupt_model_is_one_error_naming_it(tmp_path
     code = cli.run(["restore", str(pano), str(tmp_path / "o.png"), "--backend", "diffusion",
                     "--model", str(folder)])
     assert f"{bad}: onnxruntime cannot load it (" in one_line(code, capfd, "restore")
+
+
+# -- item 8: depth models --------------------------------------------------------------------------
+def retyped(path, elem):
+    """The oracle depth model with its input and output in `elem`, as an fp16 export has
+    them: a Cast at either end."""
+    model = onnx.load(str(oracle_model(path)))
+    graph = model.graph
+    for node in graph.node:
+        ins = ["x_in" if n == "pixel_values" else n for n in node.input]
+        outs = ["d_out" if n == "predicted_depth" else n for n in node.output]
+        del node.input[:], node.output[:]
+        node.input.extend(ins)
+        node.output.extend(outs)
+    graph.node.insert(0, h.make_node("Cast", ["pixel_values"], ["x_in"], to=T.FLOAT))
+    graph.node.append(h.make_node("Cast", ["d_out"], ["predicted_depth"], to=elem))
+    graph.input[0].type.tensor_type.elem_type = elem
+    graph.output[0].type.tensor_type.elem_type = elem
+    onnx.save(model, str(path))
+    return path
+
+
+def disparity_like(path, in_type=T.FLOAT, in_shape=(1, 3, SIZE, SIZE), output="ok"):
+    """pixel_values → predicted_depth = its red channel + 2, [1,H,W]; `output` "nan", "inf",
+    "planes" (all three channels, [1,3,H,W]), "empty" ([1,0,W]) or "runtime" (a Reshape
+    that fails when the model runs)."""
+    f = T.FLOAT
+    inits = [nh.from_array(np.array(v, np.int64), n) for n, v in
+             (("c0", [0]), ("c1", [1]), ("ax", [1]), ("bad", [1, 100, 100]))]
+    inits += [nh.from_array(np.array(v, np.float32), n) for n, v in (("two", 2.0), ("zero", 0.0))]
+    nodes = [h.make_node("Cast", ["pixel_values"], ["x"], to=f),
+             h.make_node("Slice", ["x", "c0", "c1", "ax"], ["red"]),
+             h.make_node("Squeeze", ["red", "ax"], ["plane"]),
+             h.make_node("Add", ["plane", "two"], ["d"])]
+    nodes += {
+        "ok": [h.make_node("Identity", ["d"], ["predicted_depth"])],
+        "nan": [h.make_node("Mul", ["d", "zero"], ["z"]),
+                h.make_node("Div", ["z", "zero"], ["predicted_depth"])],
+        "inf": [h.make_node("Div", ["d", "zero"], ["predicted_depth"])],
+        "planes": [h.make_node("Identity", ["x"], ["predicted_depth"])],
+        "empty": [h.make_node("Slice", ["d", "c0", "c0", "ax"], ["predicted_depth"])],
+        "runtime": [h.make_node("Reshape", ["d", "bad"], ["predicted_depth"])],
+    }[output]
+    graph = h.make_graph(nodes, "disparity",
+                         [h.make_tensor_value_info("pixel_values", in_type, list(in_shape))],
+                         [h.make_tensor_value_info("predicted_depth", f, [1, "h", "w"])], inits)
+    return save(graph, path)
+
+
+def moge_like(path, points="ok", scale=(2.0,)):
+    """MoGe's names: image → points (the pixel's RGB + 1 as x, y, z), mask (all valid),
+    metric_scale = `scale`; points "small" (a quarter of the input's size) or "nan"."""
+    f = T.FLOAT
+    inits = [nh.from_array(np.array(v, np.float32), n) for n, v in
+             (("one", 1.0), ("zero", 0.0), ("scale", list(scale)))]
+    inits += [nh.from_array(np.array(v, np.int64), n) for n, v in
+              (("c0", [0, 0]), ("half", [SIZE // 2, SIZE // 2]), ("ax", [1, 2]))]
+    nodes = [h.make_node("Transpose", ["image"], ["hwc"], perm=[0, 2, 3, 1]),
+             h.make_node("Add", ["hwc", "one"], ["pts"]),
+             h.make_node("ReduceMean", ["image"], ["m"], axes=[1], keepdims=0),
+             h.make_node("Mul", ["m", "zero"], ["m0"]),
+             h.make_node("Add", ["m0", "one"], ["mask"]),
+             h.make_node("Identity", ["scale"], ["metric_scale"])]
+    nodes += {"ok": [h.make_node("Identity", ["pts"], ["points"])],
+              "small": [h.make_node("Slice", ["pts", "c0", "half", "ax"], ["points"])],
+              "nan": [h.make_node("Mul", ["pts", "zero"], ["p0"]),
+                      h.make_node("Div", ["p0", "zero"], ["points"])]}[points]
+    graph = h.make_graph(nodes, "moge", [h.make_tensor_value_info("image", f, [1, 3, SIZE, SIZE])],
+                         [h.make_tensor_value_info("points", f, [1, "h", "w", 3]),
+                          h.make_tensor_value_info("mask", f, [1, "h", "w"]),
+                          h.make_tensor_value_info("metric_scale", f, ["n"])], inits)
+    # opset 13: ReduceMean's axes an attribute
+    onnx.save(h.make_model(graph, opset_imports=[h.make_opsetid("", 13)]), str(path))
+    return path
+
+
+@pytest.mark.parametrize("elem, dtype", [(T.FLOAT16, np.float16), (T.DOUBLE, np.float64)])
+def test_a_float16_or_float64_depth_model_is_fed_its_own_type(tmp_path, encoded, elem, dtype):
+    truth, image = encoded
+    model = load_depth_model(retyped(tmp_path / "m.onnx", elem))
+    depth = estimate_depth(model, image, 0.3)
+    near = np.isfinite(truth) & (truth < 3.0)
+    assert np.median(np.abs(depth[near] / truth[near] - 1)) < 0.03 and model.dtype is dtype
+
+
+@pytest.mark.parametrize("build, needle", [
+    (dict(in_type=T.INT64), "its input pixel_values is tensor(int64); an image input is float"),
+    (dict(in_shape=(1, 3, 0, 0)), "pixels a side"),
+    (dict(in_shape=(1, 3, 100000, 200000)), "pixels a side"),
+    (dict(in_shape=(4, 3, SIZE, SIZE)), "a batch of 4"),
+])
+def test_a_depth_model_that_cannot_be_fed_is_refused_at_load(tmp_path, build, needle):
+    path = disparity_like(tmp_path / "m.onnx", **build)
+    with pytest.raises(DepthModelError) as err:
+        load_depth_model(path)
+    assert str(err.value).startswith(f"{path}: ") and needle in str(err.value)
+
+
+@pytest.mark.parametrize("build, needle", [
+    (lambda p: disparity_like(p, output="nan"), "predicted_depth has NaN or infinite values"),
+    (lambda p: disparity_like(p, output="inf"), "predicted_depth has NaN or infinite values"),
+    (lambda p: disparity_like(p, output="planes"), "predicted_depth is [1, 3, 64, 64] of float32"),
+    (lambda p: disparity_like(p, output="empty"), "predicted_depth is [1, 0, 64]"),
+    (lambda p: disparity_like(p, in_shape=(1, 3, "h", "w"), output="runtime"),
+     "inference failed"),
+    (lambda p: moge_like(p, points="small"), "points is [1, 32, 32, 3] of float32; expected"),
+    (lambda p: moge_like(p, points="nan"), "points has NaN or infinite values"),
+    (lambda p: moge_like(p, scale=()), "metric_scale is [0] of float32; expected [1]"),
+    (lambda p: moge_like(p, scale=(float("nan"),)), "metric_scale has NaN"),
+    (lambda p: moge_like(p, scale=(-1.0,)), "expected a positive scale"),
+])
+def test_a_depth_model_whose_run_goes_wrong_is_one_error_naming_it(tmp_path, encoded, build,
+                                                                   needle):
+    model = load_depth_model(build(tmp_path / "m.onnx"))
+    with pytest.raises(DepthModelError) as err:
+        estimate_depth(model, encoded[1], 0.3, view_size=64)
+    message = str(err.value)
+    assert message.startswith(f"{model.path}: ") and needle in message and "\n" not in message
+
+
+def test_a_moge_model_that_fits_its_contract_runs(tmp_path, encoded):
+    """The builder above, unbroken: what the broken variants are measured against."""
+    depth = estimate_depth(load_depth_model(moge_like(tmp_path / "m.onnx")), encoded[1], 0.3,
+                           view_size=64)
+    assert depth.shape == encoded[0].shape
+
+
+class _OutOfMemory:
+    """A session whose every run runs out of memory."""
+
+    def run(self, *args, **kwargs):
+        raise MemoryError()
+
+
+def test_out_of_memory_while_estimating_is_one_error_naming_the_model(tmp_path, encoded):
+    model = load_depth_model(oracle_model(tmp_path / "m.onnx"))
+    model.session = _OutOfMemory()
+    with pytest.raises(DepthModelError, match=f"^{re.escape(str(model.path))}: out of memory"):
+        estimate_depth(model, encoded[1], 0.3, view_size=64)
+
+
+def test_unroll_depth_with_a_model_returning_nan_exits_1(tmp_path, pano, capfd):
+    model = disparity_like(tmp_path / "nan.onnx", output="nan")
+    code = cli.run(["depth", str(pano), str(tmp_path / "d.npy"), "--model", str(model)])
+    assert "nan.onnx: its output predicted_depth has NaN" in one_line(code, capfd, "depth")
+    assert not (tmp_path / "d.npy").exists()
