@@ -35,7 +35,7 @@ import numpy as np
 
 from .restore import (RestoreError, RestoreSettings, check_cancel, missing_detail,
                       register_backend)
-from .onnx_session import make_session
+from .onnx_session import make_session, run_model
 from .restore_onnx import _run, LoadedModel
 
 VAE_SCALE = 0.18215
@@ -359,7 +359,7 @@ def encode_prompts(pipe: Pipeline, prompts: list[str], cancel=None) -> np.ndarra
     ids = np.stack([tokenize(pipe.tokenizer, p) for p in prompts])
     te = pipe.text_encoder
     feeds = {"input_ids": _cast(te, "input_ids", ids)}
-    out = te.session.run(None, feeds)
+    out = run_model(te.session, te.path, None, feeds)
     names = [o.name for o in te.session.get_outputs()]
     hidden = out[names.index("last_hidden_state")] if "last_hidden_state" in names else out[0]
     return hidden.astype(np.float32)

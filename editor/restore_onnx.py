@@ -20,7 +20,8 @@ other side so the seam is seamless), skips tiles where nothing was lost, checks
 `cancel()` between tiles and, inside a tile, aborts the run through
 `RunOptions.terminate`. Execution provider: CUDA, DirectML or CoreML when
 onnxruntime offers them, else CPU; `describe()` tells the user which. Sessions come from
-`onnx_session.make_session` (external data checked).
+`onnx_session.make_session` (external data checked); every tile's output must be the size
+the tile was given and finite, or the run stops with one error naming the model file.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import numpy as np
 
 from .onnx_session import ModelContractError as ModelContractError  # re-exported
 from .onnx_session import available_providers as available_providers  # re-exported
-from .onnx_session import make_session
+from .onnx_session import make_session, run_model
 from .paths import resource
 from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
 
@@ -183,16 +184,30 @@ def terminate_on(cancel, run_options):
         t.join()
 
 
-def _run(model: LoadedModel, feeds: dict, cancel):
+def _run(model: LoadedModel, feeds: dict, cancel, shape: tuple | None = None):
+    """The model's output for `feeds`; with `shape`, checked to be of that shape and finite."""
     import onnxruntime as ort
     opts = ort.RunOptions()
     with terminate_on(cancel, opts):
         try:
-            return model.session.run([model.output_name], feeds, opts)[0]
-        except Exception as exc:  # noqa: BLE001
+            out = run_model(model.session, model.path, [model.output_name], feeds, opts)[0]
+        except RestoreError:
             if cancel is not None and cancel():
                 raise Cancelled() from None
-            raise RestoreError(f"{model.path.name}: inference failed ({exc})") from None
+            raise
+    return out if shape is None else _checked(model, np.asarray(out), shape)
+
+
+def _checked(model: LoadedModel, out: np.ndarray, shape: tuple) -> np.ndarray:
+    """`out` as float32 if it is `shape` and finite (a model may return anything)."""
+    what = f"{model.path}: its output {model.output_name}"
+    if out.shape != shape:
+        raise ModelContractError(f"{what} is {list(out.shape)}; expected {list(shape)}")
+    if out.dtype.kind not in "fiu":
+        raise ModelContractError(f"{what} is of {out.dtype}; expected numbers")
+    if not np.isfinite(out).all():
+        raise ModelContractError(f"{what} has NaN or infinite values")
+    return out.astype(np.float32)
 
 
 # -- the backend -----------------------------------------------------------------------------
@@ -221,7 +236,7 @@ def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=No
         tile, st, mk = (cv2.copyMakeBorder(a, 0, ph, 0, pw, cv2.BORDER_REFLECT)
                         for a in (tile, st, mk))
         x = encode_input(tile, st, mk, channels)[None].astype(model.input_dtypes[0])
-        y = _run(model, {model.input_names[0]: x}, cancel)[0].astype(np.float32)
+        y = _run(model, {model.input_names[0]: x}, cancel, (1, 3) + x.shape[2:])[0]
         pred = y.transpose(1, 2, 0)[r0 - a0:r0 - a0 + (r1 - r0), pad_x:pad_x + w]
         band = image[r0:r1].astype(np.float32) / 255
         wb = weight[r0:r1, :, None]
@@ -262,7 +277,7 @@ def restore_lama(model: LoadedModel, image, stretch, progress=None, cancel=None,
         rgb = crop[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255
         feeds = {"image": rgb.astype(model.input_dtypes[0]),
                  "mask": m[None, None].astype(model.input_dtypes[1])}
-        res = _run(model, feeds, cancel)[0].transpose(1, 2, 0)[:, :, ::-1].astype(np.float32)
+        res = _run(model, feeds, cancel, (1, 3, size, size))[0].transpose(1, 2, 0)[:, :, ::-1]
         if (ch, cw) != (size, size):
             res = cv2.resize(res, (cw, ch), interpolation=cv2.INTER_LINEAR)
         cols = (np.arange(x, x + cw)) % w

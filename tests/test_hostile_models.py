@@ -19,12 +19,13 @@ from onnx import helper as h  # noqa: E402
 from onnx import numpy_helper as nh  # noqa: E402
 from packaging.version import Version  # noqa: E402
 
-from editor import cli, diffusion, restore_onnx, synth  # noqa: E402
+from editor import cli, diffusion, restore_onnx, synth, warp  # noqa: E402
 from editor.depth_model import DepthModelError, estimate_depth, load_depth_model  # noqa: E402
 from editor.onnx_session import make_session  # noqa: E402
-from editor.restore import RestoreError  # noqa: E402
+from editor.restore import RestoreError, RestoreSettings  # noqa: E402
 
 from test_depth_model import SIZE, oracle_model  # noqa: E402
+from test_restore_onnx import ours  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 OPSET = [h.make_opsetid("", 17)]
@@ -392,3 +393,66 @@ def test_unroll_depth_with_a_model_returning_nan_exits_1(tmp_path, pano, capfd):
     code = cli.run(["depth", str(pano), str(tmp_path / "d.npy"), "--model", str(model)])
     assert "nan.onnx: its output predicted_depth has NaN" in one_line(code, capfd, "depth")
     assert not (tmp_path / "d.npy").exists()
+
+
+# -- item 8: restorers -----------------------------------------------------------------------------
+def shrinking(path, size):
+    """Our v2 contract's names and ranks, but the output is the input's first size×size
+    pixels (1×1, 8×8: not the size it was given)."""
+    starts, ends, axes = ([0, 0, 0], [3, size, size], [1, 2, 3])
+    inits = [nh.from_array(np.array(v, np.int64), n)
+             for n, v in (("s", starts), ("e", ends), ("a", axes))]
+    graph = h.make_graph([h.make_node("Slice", ["image", "s", "e", "a"], ["restored"])], "small",
+                         [h.make_tensor_value_info("image", T.FLOAT, [1, 5, "h", "w"])],
+                         [h.make_tensor_value_info("restored", T.FLOAT, [1, 3, "h", "w"])],
+                         inits)
+    return save(graph, path)
+
+
+def poisoned_lama(path):
+    """LaMa's contract, returning an 8×8 image."""
+    inits = [nh.from_array(np.array(v, np.int64), n)
+             for n, v in (("s", [0, 0]), ("e", [8, 8]), ("a", [2, 3]))]
+    graph = h.make_graph([h.make_node("Slice", ["image", "s", "e", "a"], ["output"])], "lama",
+                         [h.make_tensor_value_info("image", T.FLOAT, [1, 3, 512, 512]),
+                          h.make_tensor_value_info("mask", T.FLOAT, [1, 1, 512, 512])],
+                         [h.make_tensor_value_info("output", T.FLOAT, [1, 3, 512, 512])], inits)
+    return save(graph, path)
+
+
+def nan_restorer(path):
+    """Our v1 contract, its output NaN."""
+    model = onnx.load(str(ours(path)))
+    model.graph.initializer.append(nh.from_array(np.array(0.0, np.float32), "nought"))
+    out = model.graph.node[-1]
+    out.output[0] = "lifted"
+    model.graph.node.extend([h.make_node("Mul", ["lifted", "nought"], ["z"]),
+                             h.make_node("Div", ["z", "nought"], ["restored"])])
+    onnx.save(model, str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def pair():
+    img = synth.render_demo(0, 0, 256).image
+    return warp.warp_panorama(img, 0.0, 0.5), warp.stretch_map(img.shape, 0.0, 0.5)
+
+
+@pytest.mark.parametrize("build, needle", [
+    (lambda p: shrinking(p, 1), "its output restored is [1, 3, 1, 1]; expected [1, 3, "),
+    (lambda p: shrinking(p, 8), "its output restored is [1, 3, 8, 8]; expected [1, 3, "),
+    (poisoned_lama, "its output output is [1, 3, 8, 8]; expected [1, 3, 512, 512]"),
+    (nan_restorer, "its output restored has NaN or infinite values"),
+])
+def test_a_restorer_returning_another_size_or_nan_is_one_error(tmp_path, pair, build, needle):
+    path = build(tmp_path / "m.onnx")
+    with pytest.raises(RestoreError) as err:
+        restore_onnx.LearnedRestorer().restore(*pair, RestoreSettings(model=str(path)))
+    assert str(err.value).startswith(f"{path}: ") and needle in str(err.value)
+
+
+def test_unroll_restore_with_a_1x1_restorer_exits_1(tmp_path, pano, capfd):
+    model = shrinking(tmp_path / "tiny.onnx", 1)
+    code = cli.run(["restore", str(pano), str(tmp_path / "o.png"), "--backend", "learned",
+                    "--model", str(model)])
+    assert "tiny.onnx: its output restored is [1, 3, 1, 1]" in one_line(code, capfd, "restore")
