@@ -318,7 +318,7 @@ class _ZBuffer:
 
     def fill_sky(self, pixels: np.ndarray) -> None:
         """The sky at `pixels` (an h × w mask): it stays where it was, not stretched."""
-        self.key[pixels.ravel()] = self.pack(np.float32(SKY), self.SKY_SERIAL)
+        self.key[pixels.ravel()] = self.pack(np.array(SKY, np.float32), self.SKY_SERIAL)
         np.copyto(self.src_x.reshape(self.h, self.w), np.arange(self.w, dtype=np.float32),
                   where=pixels)
         np.copyto(self.src_y.reshape(self.h, self.w),

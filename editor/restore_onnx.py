@@ -19,16 +19,15 @@ Inference runs in tiles (row bands, overlapping, padded with the panorama's own
 other side so the seam is seamless), skips tiles where nothing was lost, checks
 `cancel()` between tiles and, inside a tile, aborts the run through
 `RunOptions.terminate`. Execution provider: CUDA, DirectML or CoreML when
-onnxruntime offers them, else CPU; `describe()` tells the user which.
+onnxruntime offers them, else CPU; `describe()` tells the user which. Sessions come from
+`onnx_session.make_session` (external data checked); every tile's output must be the size
+the tile was given and finite, or the run stops with one error naming the model file.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
-import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -37,9 +36,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from . import interrupts
+from .onnx_session import ModelContractError as ModelContractError  # re-exported
+from .onnx_session import available_providers as available_providers  # re-exported
+from .onnx_session import make_session, run_model
 from .paths import resource
-from .restore import (Cancelled, RestoreError, check_cancel, missing_detail, register_backend)
+from .restore import (check_cancel, missing_detail, register_backend)
 
 LEARNED_CONTRACT = "unroll-restorer-v2"
 LEARNED_CONTRACT_V1 = "unroll-restorer-v1"
@@ -50,15 +51,9 @@ SHIPPED_MODEL = resource("restorer.onnx")
 # a depth move leaves (+5.8 dB), a little worse without holes (-0.4 dB), so the shipped
 # backend uses it only when there are holes.
 SHIPPED_HOLES_MODEL = resource("restorer-holes.onnx")
-PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider",
-                       "CoreMLExecutionProvider")
 TILE_ROWS = 256
 OVERLAP = 16
 LAMA_SIZE = 512
-
-
-class ModelContractError(RestoreError):
-    """A model file that fits none of the contracts, or fails its checksum."""
 
 
 def encode_input(bgr: np.ndarray, stretch: np.ndarray, holes: np.ndarray | None = None,
@@ -79,41 +74,6 @@ def composite_weight(stretch: np.ndarray, holes: np.ndarray | None = None) -> np
     if holes is not None:
         weight[np.asarray(holes, bool)] = 1.0
     return weight
-
-
-# -- sessions --------------------------------------------------------------------------------
-def available_providers() -> list[str]:
-    import onnxruntime as ort
-    have = set(ort.get_available_providers())
-    return [p for p in PREFERRED_PROVIDERS if p in have] + ["CPUExecutionProvider"]
-
-
-def _session_options():
-    import onnxruntime as ort
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = os.cpu_count() or 2
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no idle spinning
-    return so
-
-
-def make_session(path: Path):
-    """An InferenceSession on the best provider, falling back to CPU. By path, no custom ops."""
-    import onnxruntime as ort
-    path = Path(path)
-    if not path.is_file():
-        raise ModelContractError(f"{path}: no such model file")
-    providers = available_providers()
-    try:
-        return ort.InferenceSession(str(path), _session_options(), providers=providers)
-    except Exception as exc:  # noqa: BLE001 — a GPU provider can fail at creation
-        if providers == ["CPUExecutionProvider"]:
-            raise ModelContractError(f"{path}: onnxruntime cannot load it ({exc})") from None
-    try:
-        return ort.InferenceSession(str(path), _session_options(),
-                                    providers=["CPUExecutionProvider"])
-    except Exception as exc:  # noqa: BLE001
-        raise ModelContractError(f"{path}: onnxruntime cannot load it ({exc})") from None
 
 
 def verify_checksum(path: Path) -> dict | None:
@@ -200,40 +160,22 @@ def load_model(path: Path | str | None = None) -> LoadedModel:
     return _load_cached(str(path.resolve()), path.stat().st_mtime)
 
 
-@contextlib.contextmanager
-def terminate_on(cancel, run_options):
-    """Set `run_options.terminate` as soon as `cancel()` turns true or Ctrl+C is pressed
-    (polled every 20 ms)."""
-    if cancel is None and not interrupts.watching():
-        yield
-        return
-    stop = threading.Event()
-
-    def watch():
-        while not stop.wait(0.02):
-            if interrupts.interrupted() or (cancel is not None and cancel()):
-                run_options.terminate = True
-                return
-    t = threading.Thread(target=watch, daemon=True, name="onnx-cancel")
-    t.start()
-    try:
-        yield
-    finally:
-        stop.set()
-        t.join()
+def _run(model: LoadedModel, feeds: dict, cancel, shape: tuple | None = None):
+    """The model's output for `feeds`; with `shape`, checked to be of that shape and finite."""
+    out = run_model(model.session, model.path, [model.output_name], feeds, cancel)[0]
+    return out if shape is None else _checked(model, np.asarray(out), shape)
 
 
-def _run(model: LoadedModel, feeds: dict, cancel):
-    import onnxruntime as ort
-    opts = ort.RunOptions()
-    with terminate_on(cancel, opts):
-        try:
-            return model.session.run([model.output_name], feeds, opts)[0]
-        except Exception as exc:  # noqa: BLE001
-            interrupts.check_interrupt()
-            if cancel is not None and cancel():
-                raise Cancelled() from None
-            raise RestoreError(f"{model.path.name}: inference failed ({exc})") from None
+def _checked(model: LoadedModel, out: np.ndarray, shape: tuple) -> np.ndarray:
+    """`out` as float32 if it is `shape` and finite (a model may return anything)."""
+    what = f"{model.path}: its output {model.output_name}"
+    if out.shape != shape:
+        raise ModelContractError(f"{what} is {list(out.shape)}; expected {list(shape)}")
+    if out.dtype.kind not in "fiu":
+        raise ModelContractError(f"{what} is of {out.dtype}; expected numbers")
+    if not np.isfinite(out).all():
+        raise ModelContractError(f"{what} has NaN or infinite values")
+    return out.astype(np.float32)
 
 
 # -- the backend -----------------------------------------------------------------------------
@@ -262,7 +204,7 @@ def restore_learned(model: LoadedModel, image, stretch, progress=None, cancel=No
         tile, st, mk = (cv2.copyMakeBorder(a, 0, ph, 0, pw, cv2.BORDER_REFLECT)
                         for a in (tile, st, mk))
         x = encode_input(tile, st, mk, channels)[None].astype(model.input_dtypes[0])
-        y = _run(model, {model.input_names[0]: x}, cancel)[0].astype(np.float32)
+        y = _run(model, {model.input_names[0]: x}, cancel, (1, 3) + x.shape[2:])[0]
         pred = y.transpose(1, 2, 0)[r0 - a0:r0 - a0 + (r1 - r0), pad_x:pad_x + w]
         band = image[r0:r1].astype(np.float32) / 255
         wb = weight[r0:r1, :, None]
@@ -303,7 +245,7 @@ def restore_lama(model: LoadedModel, image, stretch, progress=None, cancel=None,
         rgb = crop[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255
         feeds = {"image": rgb.astype(model.input_dtypes[0]),
                  "mask": m[None, None].astype(model.input_dtypes[1])}
-        res = _run(model, feeds, cancel)[0].transpose(1, 2, 0)[:, :, ::-1].astype(np.float32)
+        res = _run(model, feeds, cancel, (1, 3, size, size))[0].transpose(1, 2, 0)[:, :, ::-1]
         if (ch, cw) != (size, size):
             res = cv2.resize(res, (cw, ch), interpolation=cv2.INTER_LINEAR)
         cols = (np.arange(x, x + cw)) % w

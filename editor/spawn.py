@@ -129,7 +129,7 @@ def fuse_sources(parent: fusion.SourceView, others, request: SpawnRequest,
         check_cancel(cancel)
         views.append(fusion.reproject(source, target, shape, request.proxy,
                                       request.camera_height))
-    return fusion.fuse(views, HOLE_STRETCH)
+    return fusion.fuse(views, float(HOLE_STRETCH))
 
 
 @dataclass(frozen=True)
