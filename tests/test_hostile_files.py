@@ -301,3 +301,53 @@ def test_a_world_file_camera_height_is_the_cli_range(tmp_path, small_world):
     conn.close()
     with pytest.raises(document.WorldFileError, match="camera height"):
         document.open_world(w)
+
+
+# -- 9: the first Ctrl+C stops long work ---------------------------------------------------------
+def _slow_depth_model(path, size=256):
+    """A depth model that takes seconds a view: a 31×31 convolution to 64 channels."""
+    import numpy as np
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+    weights = np.random.default_rng(0).random((64, 3, 31, 31), np.float32) / 3000
+    nodes = [helper.make_node("Conv", ["pixel_values", "w"], ["c"], pads=[15] * 4),
+             helper.make_node("ReduceMean", ["c"], ["m"], axes=[1], keepdims=0),
+             helper.make_node("Abs", ["m"], ["a"]),
+             helper.make_node("Add", ["a", "one"], ["predicted_depth"])]
+    graph = helper.make_graph(
+        nodes, "slow", [helper.make_tensor_value_info("pixel_values", TensorProto.FLOAT,
+                                                      [1, 3, size, size])],
+        [helper.make_tensor_value_info("predicted_depth", TensorProto.FLOAT, [1, size, size])],
+        [numpy_helper.from_array(weights, "w"),
+         numpy_helper.from_array(np.ones(1, np.float32), "one")])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)]), path)
+    return path
+
+
+def test_ctrl_c_stops_a_depth_model_run_at_once(tmp_path):
+    import signal
+    import time
+    import numpy as np
+    from editor import images
+    model = _slow_depth_model(tmp_path / "slow.onnx")
+    images.save_image(tmp_path / "p.png", np.full((128, 256, 3), 90, np.uint8))
+    out = tmp_path / "d.npy"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen([sys.executable, "-m", "editor", "depth", str(tmp_path / "p.png"),
+                          str(out), "--model", str(model)], env=env, stderr=subprocess.PIPE,
+                         stdout=subprocess.DEVNULL, text=True)
+    assert p.stderr.readline().startswith("depth model")  # loaded: the runs begin
+    time.sleep(1.5)
+    p.send_signal(signal.SIGINT)
+    sent = time.monotonic()
+    try:
+        _, err = p.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.communicate()
+        raise AssertionError("Ctrl+C did not stop the model run") from None
+    took = time.monotonic() - sent
+    assert p.returncode == 130, err
+    assert took < 1.5, f"{took:.1f} s after Ctrl+C"  # one run of a view alone takes seconds
+    assert "interrupted" in err and "Traceback" not in err
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["p.png", "slow.onnx"]
