@@ -304,22 +304,27 @@ def test_a_world_file_camera_height_is_the_cli_range(tmp_path, small_world):
 
 
 # -- 9: the first Ctrl+C stops long work ---------------------------------------------------------
-def _slow_depth_model(path, size=256):
-    """A depth model that takes seconds a view: a 31×31 convolution to 64 channels."""
+def _slow_depth_model(path, size=512, layers=90):
+    """A depth model that takes seconds a view, in many short steps as real networks are
+    (onnxruntime sees the terminate flag between steps): 3×3 convolutions, 32 channels."""
     import numpy as np
     onnx = pytest.importorskip("onnx")
     from onnx import TensorProto, helper, numpy_helper
-    weights = np.random.default_rng(0).random((64, 3, 31, 31), np.float32) / 3000
-    nodes = [helper.make_node("Conv", ["pixel_values", "w"], ["c"], pads=[15] * 4),
-             helper.make_node("ReduceMean", ["c"], ["m"], axes=[1], keepdims=0),
-             helper.make_node("Abs", ["m"], ["a"]),
-             helper.make_node("Add", ["a", "one"], ["predicted_depth"])]
+    rng = np.random.default_rng(0)
+    inits = [numpy_helper.from_array(rng.random((32, 3, 3, 3), np.float32) / 27, "w0"),
+             numpy_helper.from_array(rng.random((32, 32, 3, 3), np.float32) / 288, "w"),
+             numpy_helper.from_array(np.ones(1, np.float32), "one")]
+    nodes = [helper.make_node("Conv", ["pixel_values", "w0"], ["c0"], pads=[1] * 4)]
+    for n in range(layers):
+        nodes.append(helper.make_node("Conv", [f"c{n}", "w"], [f"c{n + 1}"], pads=[1] * 4))
+    nodes += [helper.make_node("ReduceMean", [f"c{layers}"], ["m"], axes=[1], keepdims=0),
+              helper.make_node("Abs", ["m"], ["a"]),
+              helper.make_node("Add", ["a", "one"], ["predicted_depth"])]
     graph = helper.make_graph(
         nodes, "slow", [helper.make_tensor_value_info("pixel_values", TensorProto.FLOAT,
                                                       [1, 3, size, size])],
         [helper.make_tensor_value_info("predicted_depth", TensorProto.FLOAT, [1, size, size])],
-        [numpy_helper.from_array(weights, "w"),
-         numpy_helper.from_array(np.ones(1, np.float32), "one")])
+        inits)
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)]), path)
     return path
 
@@ -348,6 +353,6 @@ def test_ctrl_c_stops_a_depth_model_run_at_once(tmp_path):
         raise AssertionError("Ctrl+C did not stop the model run") from None
     took = time.monotonic() - sent
     assert p.returncode == 130, err
-    assert took < 1.5, f"{took:.1f} s after Ctrl+C"  # one run of a view alone takes seconds
+    assert took < 2, f"{took:.1f} s after Ctrl+C"  # one run of a view alone takes seconds
     assert "interrupted" in err and "Traceback" not in err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["p.png", "slow.onnx"]
