@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import sys
-import traceback
 from pathlib import Path
 
 from PySide6.QtCore import Qt, QTimer
@@ -30,7 +29,8 @@ from .controllers.depth import DepthController
 from .controllers.session import WorldSession, recent_files
 from .controllers.spawning import SpawnController
 from .preview import HOLE_COLOUR
-from .dialogs import IMAGE_FILTER, IMAGE_SUFFIXES, Dialogs
+from .dialogs import (IMAGE_FILTER, IMAGE_SUFFIXES, Dialogs, close_modal_dialogs,
+                      install_excepthook)
 from .document import WorldFileError
 from .grid_view import GridView
 from .inspector import SceneInspector, SpawnPanel, WorldPanel
@@ -408,17 +408,11 @@ class MainWindow(QMainWindow):
                 self.document.close()  # releases the world's lock; the recovery file stays
         else:
             self.session.shutdown()
-        # A modal dialog runs an event loop of its own that quit() does not end: close
-        # each (innermost first), then end every loop; run_editor ends before its own.
-        while (modal := QApplication.activeModalWidget()) is not None:
-            modal.close()
-            if QApplication.activeModalWidget() is modal:
-                break  # one that refuses to close: exit() below still ends its loop
-        QApplication.instance().exit(0)
+        close_modal_dialogs()  # their own event loops would outlive quit()
+        QApplication.instance().exit(0)  # every loop; run_editor ends before its own
 
     @property
-    def quitting(self) -> bool:
-        """True once the window was closed or SIGTERM received: no more questions."""
+    def quitting(self) -> bool:  # closed, or SIGTERM: no more questions (dialogs.py)
         return self._closed
 
 
@@ -427,7 +421,7 @@ def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
     app = QApplication.instance() or QApplication(argv or sys.argv[:1])
     app.setApplicationName("Unroll")
     app.setOrganizationName("Unroll")
-    _install_excepthook()
+    install_excepthook()
     window = MainWindow()
     window.show()
     import signal
@@ -447,16 +441,3 @@ def run_editor(path: str | None = None, argv: list[str] | None = None) -> int:
     if window.quitting:  # SIGTERM while a dialog of the start was open
         return 0
     return app.exec()
-
-
-def _install_excepthook() -> None:
-    def hook(kind, value, tb):
-        text = "".join(traceback.format_exception(kind, value, tb))
-        log.error("unhandled exception:\n%s", text)
-        sys.stderr.write(text)
-        app = QApplication.instance()
-        if app is not None and app.activeWindow() is not None:
-            from PySide6.QtWidgets import QMessageBox
-            QMessageBox.critical(app.activeWindow(), "Unexpected error",
-                                 f"{value}\n\nYour work is still open; please save it.")
-    sys.excepthook = hook

@@ -12,7 +12,7 @@ from typing import Any
 
 from . import __version__
 from .model import MAX_POSITION
-from .terminal import printable
+from .terminal import noise, printable
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
                "models", "export", "import", "depth", "scene", "serve")
@@ -311,7 +311,8 @@ def _bug_report(argv) -> str:
         folder = Path(tempfile.gettempdir())
     path = folder / f"crash-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
     try:
-        path.write_text(f"unroll {__version__}\nargv: {argv!r}\n\n{traceback.format_exc()}")
+        path.write_text(f"unroll {__version__}\nargv: {argv!r}\n\n{traceback.format_exc()}"
+                        f"\nwhat libraries printed:\n{noise()}")
     except OSError:
         return "(no log: cannot write one)"
     return str(path)

@@ -15,6 +15,8 @@ In a world file depth is a 16-bit PNG of log2 distance over 2^-10 … 2^17 (rela
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 from pathlib import Path
 
@@ -95,26 +97,37 @@ def _read_npy(path: Path) -> np.ndarray:
 
 
 def _read_exr(path: Path) -> np.ndarray:
+    # The bindings print what went wrong on sys.stdout, among a command's output, and raise
+    # a vaguer error: what they said becomes the error's reason instead.
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        try:
+            return _read_exr_channel(path)
+        except DepthFileError:
+            raise
+        except Exception as exc:  # noqa: BLE001 — the bindings raise RuntimeError and others
+            reason = said.getvalue().strip().splitlines()[-1:] or [str(exc)]
+            reason[0] = reason[0].removeprefix("Warning: ")
+            raise DepthFileError(f"{path}: not an OpenEXR image Unroll can read "
+                                 f"({reason[0]})") from None
+
+
+def _read_exr_channel(path: Path) -> np.ndarray:
     import OpenEXR
-    try:
-        with OpenEXR.File(str(path), header_only=True) as f:
-            (x0, y0), (x1, y1) = f.header()["dataWindow"]
-        problem = _shape_problem((int(y1) - int(y0) + 1, int(x1) - int(x0) + 1),
-                                 np.dtype(np.float32))
-        if problem:
-            raise DepthFileError(f"{path}: {problem}")
-        with OpenEXR.File(str(path)) as f:
-            channels = f.channels()
-            names = list(channels)
-            wanted = [n for n in names if n.split(".")[-1] in ("Z", "z")
-                      or "depth" in n.lower()] or names
-            if not wanted:
-                raise DepthFileError(f"{path}: the OpenEXR image has no channels")
-            pixels = np.asarray(channels[wanted[0]].pixels)
-    except DepthFileError:
-        raise
-    except Exception as exc:  # noqa: BLE001 — the bindings raise RuntimeError and others
-        raise DepthFileError(f"{path}: not an OpenEXR image Unroll can read ({exc})") from None
+    with OpenEXR.File(str(path), header_only=True) as f:
+        (x0, y0), (x1, y1) = f.header()["dataWindow"]
+    problem = _shape_problem((int(y1) - int(y0) + 1, int(x1) - int(x0) + 1),
+                             np.dtype(np.float32))
+    if problem:
+        raise DepthFileError(f"{path}: {problem}")
+    with OpenEXR.File(str(path)) as f:
+        channels = f.channels()
+        names = list(channels)
+        wanted = [n for n in names if n.split(".")[-1] in ("Z", "z")
+                  or "depth" in n.lower()] or names
+        if not wanted:
+            raise DepthFileError(f"{path}: the OpenEXR image has no channels")
+        pixels = np.asarray(channels[wanted[0]].pixels)
     return pixels[..., 0] if pixels.ndim == 3 else pixels
 
 

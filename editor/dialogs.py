@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 
-from PySide6.QtWidgets import QFileDialog, QInputDialog, QMessageBox
+from PySide6.QtWidgets import QApplication, QFileDialog, QInputDialog, QMessageBox
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp")
 IMAGE_FILTER = "Panoramas (*.jpg *.jpeg *.png *.webp *.tif *.tiff *.bmp);;All files (*)"
@@ -23,6 +23,32 @@ def _unless_quitting(answer):
             return method(self, *args, **kwargs)
         return ask
     return wrap
+
+
+def close_modal_dialogs() -> None:
+    """Close every open modal dialog, the innermost first: each runs an event loop of its
+    own that QApplication.quit() does not end."""
+    while (modal := QApplication.activeModalWidget()) is not None:
+        modal.close()
+        if QApplication.activeModalWidget() is modal:
+            break  # one that refuses to close: QApplication.exit() still ends its loop
+
+
+def install_excepthook() -> None:
+    """An exception nobody caught is logged, printed and said in a box: the work stays open."""
+    import logging
+    import sys
+    import traceback
+
+    def hook(kind, value, tb):
+        text = "".join(traceback.format_exception(kind, value, tb))
+        logging.getLogger("editor.app").error("unhandled exception:\n%s", text)
+        sys.stderr.write(text)
+        app = QApplication.instance()
+        if app is not None and app.activeWindow() is not None:
+            QMessageBox.critical(app.activeWindow(), "Unexpected error",
+                                 f"{value}\n\nYour work is still open; please save it.")
+    sys.excepthook = hook
 
 
 class Dialogs:

@@ -11,14 +11,14 @@ import os
 import sys
 
 from .cli import SUBCOMMANDS, run
+from .terminal import noise_set_aside
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and (argv[0] in SUBCOMMANDS or argv[0].startswith("-")):
-        return run(argv)
-    if len(argv) > 1:
-        return run(argv)  # let argparse explain the mistake
+    if (argv and (argv[0] in SUBCOMMANDS or argv[0].startswith("-"))) or len(argv) > 1:
+        with noise_set_aside():  # one line per error, not what C libraries print
+            return run(argv)  # (more than one argument: argparse explains the mistake)
     if (sys.platform.startswith("linux") and not os.environ.get("QT_QPA_PLATFORM")
             and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")):
         print("unroll: no display to open the editor on (no DISPLAY or WAYLAND_DISPLAY). "

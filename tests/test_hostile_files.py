@@ -356,3 +356,36 @@ def test_ctrl_c_stops_a_depth_model_run_at_once(tmp_path):
     assert took < 2, f"{took:.1f} s after Ctrl+C"  # one run of a view alone takes seconds
     assert "interrupted" in err and "Traceback" not in err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["p.png", "slow.onnx"]
+
+
+# -- 10: one line, no noise from the libraries ---------------------------------------------------
+def test_a_damaged_exr_is_one_line_and_no_library_output(tmp_path):
+    import numpy as np
+    from editor import depth, images
+    images.save_image(tmp_path / "p.png", np.zeros((32, 64, 3), np.uint8))
+    depth.save_depth(tmp_path / "good.exr", np.ones((32, 64), np.float32))
+    data = bytearray((tmp_path / "good.exr").read_bytes())
+    data[-60:-40] = b"\x07" * 20  # a scanline chunk's leader
+    (tmp_path / "bad.exr").write_bytes(bytes(data))
+    r = unroll("warp", tmp_path / "p.png", tmp_path / "o.png", "--yaw", 0, "--step", 0.3,
+               "--proxy", "depth", "--depth", tmp_path / "bad.exr")
+    one_line_error(r, "bad.exr", "OpenEXR")
+    assert r.stdout == ""  # the bindings' own warning was on stdout, among the output
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_what_c_libraries_and_warnings_print_is_set_aside(tmp_path):
+    code = ("import os, sys, warnings\nfrom editor.terminal import noise, noise_set_aside\n"
+            "with noise_set_aside():\n"
+            "    os.write(2, b'libpng warning: iCCP\\n')\n"
+            "    os.write(1, b'Warning: from C on stdout\\n')\n"
+            "    warnings.warn('numpy says so')\n"
+            "    print('our output')\n"
+            "    print('our one line', file=sys.stderr)\n"
+            "    kept = noise()\n"
+            "print('after', 'iCCP' in kept, 'numpy says so' in kept)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == ["our output", "after True True"]
+    assert r.stderr.splitlines() == ["our one line"]
