@@ -293,6 +293,13 @@ class BundleHandler(BaseHTTPRequestHandler):
         super().setup()
         self.connection.settimeout(IDLE_TIMEOUT)  # on every read and write of it
 
+    def send_error(self, code, message=None, explain=None) -> None:
+        # http.server answers a request line it cannot read as an HTTP/0.9 client would
+        # expect: a bare page, no status line. Nobody speaks 0.9; every answer says its status.
+        if self.request_version == "HTTP/0.9":
+            self.request_version = "HTTP/1.0"
+        super().send_error(code, message, explain)
+
     def do_GET(self) -> None:
         self.answer(body=True)
 
