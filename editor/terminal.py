@@ -26,16 +26,21 @@ def noise_set_aside():
     it back for a crash log."""
     import tempfile
     import warnings
-    streams = {1: "stdout", 2: "stderr"}
-    for name in streams.values():
+    names = {1: "stdout", 2: "stderr"}
+    for name in names.values():
         getattr(sys, name).flush()
     with tempfile.TemporaryFile() as sink:
-        saved = {fd: (os.dup(fd), getattr(sys, name)) for fd, name in streams.items()}
-        for fd, (real, stream) in saved.items():
+        real = {fd: os.dup(fd) for fd in names}
+        # A Python stream on the descriptor itself now writes to the terminal's copy; one
+        # that is not (a test's capture, a StringIO) never saw the libraries' output.
+        moved = {fd: getattr(sys, name) for fd, name in names.items()
+                 if _fileno(getattr(sys, name)) == fd}
+        for fd in names:
             os.dup2(sink.fileno(), fd)
-            setattr(sys, streams[fd], open(real, "w", encoding=stream.encoding or "utf-8",
-                                           errors="backslashreplace", buffering=1,
-                                           closefd=False))
+        for fd, stream in moved.items():
+            setattr(sys, names[fd], open(real[fd], "w", encoding=stream.encoding or "utf-8",
+                                         errors="backslashreplace", buffering=1,
+                                         closefd=False))
         saved_show = warnings.showwarning
 
         def show(message, category, filename, lineno, file=None, line=None):
@@ -49,16 +54,24 @@ def noise_set_aside():
             _noise.remove(sink)
             warnings.showwarning = saved_show
             _flush_c_streams()  # C's buffered stdout (C++'s std::cout) still holds some
-            for fd, (real, stream) in saved.items():
-                ours = getattr(sys, streams[fd])
+            for fd, stream in moved.items():
+                ours = getattr(sys, names[fd])
                 try:
                     ours.flush()
                 except OSError:  # a reader that went away (`| head`): nothing more to say
                     pass
-                setattr(sys, streams[fd], stream)
+                setattr(sys, names[fd], stream)
                 ours.close()
-                os.dup2(real, fd)
-                os.close(real)
+            for fd, copy in real.items():
+                os.dup2(copy, fd)
+                os.close(copy)
+
+
+def _fileno(stream) -> int | None:
+    try:
+        return stream.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is an OSError
+        return None
 
 
 def _flush_c_streams() -> None:

@@ -119,10 +119,13 @@ def test_a_png_holding_two_of_its_rows_is_refused_before_decoding(tmp_path):
     bomb = tmp_path / "bomb.png"
     bomb.write_bytes(_png(16384, 8192, 2))
     assert bomb.stat().st_size < 300
-    code = ("import resource, sys\nfrom editor import images\n"
+    # The child's peak from /proc (getrusage's ru_maxrss survives exec: it would be the
+    # test process's own peak at fork).
+    code = ("import sys\nfrom editor import images\n"
             "try:\n    images.load_panorama(sys.argv[1])\n"
             "except images.ImageLoadError as e:\n    print(e)\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "print(next(l.split()[1] for l in open('/proc/self/status') "
+            "if l.startswith('VmHWM')))")
     r = subprocess.run([sys.executable, "-c", code, str(bomb)], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=60)
     message, peak_kb = r.stdout.strip().splitlines()
@@ -304,9 +307,9 @@ def test_a_world_file_camera_height_is_the_cli_range(tmp_path, small_world):
 
 
 # -- 9: the first Ctrl+C stops long work ---------------------------------------------------------
-def _slow_depth_model(path, size=512, layers=90):
-    """A depth model that takes seconds a view, in many short steps as real networks are
-    (onnxruntime sees the terminate flag between steps): 3×3 convolutions, 32 channels."""
+def _slow_depth_model(path, size=512, layers=600):
+    """A depth model that takes most of a minute a view, in many short steps as real networks
+    are (onnxruntime sees the terminate flag between steps): 3×3 convolutions, 32 channels."""
     import numpy as np
     onnx = pytest.importorskip("onnx")
     from onnx import TensorProto, helper, numpy_helper
@@ -346,14 +349,16 @@ def test_ctrl_c_stops_a_depth_model_run_at_once(tmp_path):
     p.send_signal(signal.SIGINT)
     sent = time.monotonic()
     try:
-        _, err = p.communicate(timeout=30)
+        _, err = p.communicate(timeout=120)
     except subprocess.TimeoutExpired:
         p.kill()
         p.communicate()
         raise AssertionError("Ctrl+C did not stop the model run") from None
     took = time.monotonic() - sent
     assert p.returncode == 130, err
-    assert took < 2, f"{took:.1f} s after Ctrl+C"  # one run of a view alone takes seconds
+    # Not a timing test: a view's run alone takes most of a minute, and the run stopped
+    # within milliseconds; 15 s leaves room for a loaded machine.
+    assert took < 15, f"{took:.1f} s after Ctrl+C"
     assert "interrupted" in err and "Traceback" not in err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["p.png", "slow.onnx"]
 
