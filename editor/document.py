@@ -246,6 +246,7 @@ class Document:
         self._saved_links: dict | None = None
         self._saved_meta: dict | None = None
         self._lazy: dict[tuple[str, str], weakref.ref] = {}
+        self._thumbnails: dict[str, tuple[int, ImageRef]] = {}  # for scenes made without
         self.lock: WorldLock | None = None
         self.locking = False  # hold the writer lock of whatever file this document is on
         self.program: str | None = None
@@ -431,10 +432,29 @@ class Document:
         """Record the world as saved (after reading or a committed save)."""
         self._saved_rows = {sid: self._scene_row(i, s) for i, (sid, s) in
                             enumerate(world.scenes.items())}
-        self._saved_tokens = {(sid, k): ref.token for sid, s in world.scenes.items()
-                              for k in IMAGE_KINDS if (ref := s.image(k)) is not None}
+        self._saved_tokens = {key: ref.token for key, ref in self._images_of(world).items()}
         self._saved_links = dict(world.links)
         self._saved_meta = self._meta(world)
+
+    def _images_of(self, world: World) -> dict[tuple[str, str], ImageRef]:
+        """Every image a save writes. Scenes are made with their thumbnails; one made
+        without (by a script, say) gets one in the file, never in the model: a save only
+        reads the world."""
+        found = {}
+        for sid, s in world.scenes.items():
+            for kind in IMAGE_KINDS:
+                if (ref := s.image(kind)) is not None:
+                    found[(sid, kind)] = ref
+            if s.thumbnail is None and s.panorama is not None:
+                found[(sid, "thumbnail")] = self._derived_thumbnail(sid, s.panorama)
+        return found
+
+    def _derived_thumbnail(self, sid: str, panorama: ImageRef) -> ImageRef:
+        token, ref = self._thumbnails.get(sid, (None, None))
+        if token != panorama.token or ref is None:  # made once per panorama, not per save
+            ref = ImageRef(images.thumbnail(panorama.get()))
+            self._thumbnails[sid] = (panorama.token, ref)
+        return ref
 
     @staticmethod
     def _meta(world: World) -> dict:
@@ -524,17 +544,9 @@ class Document:
 
     def _save_into(self, conn: sqlite3.Connection, world: World, progress=None,
                    back_refs: bool = True) -> None:
-        for s in world.scenes.values():
-            if s.thumbnail is None and s.panorama is not None:
-                s.thumbnail = ImageRef(images.thumbnail(s.panorama.get()))
         changed_rows, removed, rows = self._changes(world)
         writes, deletes = [], []
-        wanted = {}
-        for sid, s in world.scenes.items():
-            for kind in IMAGE_KINDS:
-                ref = s.image(kind)
-                if ref is not None:
-                    wanted[(sid, kind)] = ref
+        wanted = self._images_of(world)
         for key, ref in wanted.items():
             if self._saved_tokens.get(key) != ref.token:
                 writes.append((key, ref))
@@ -557,9 +569,9 @@ class Document:
                     progress(n + 1, len(writes))
         for key in ([k for k, _ in writes] + deletes) if back_refs else ():
             old = self._lazy.get(key)
-            ref = old() if old else None
-            if ref is not None and wanted.get(key) is not ref:
-                ref.materialize()
+            loaded = old() if old else None
+            if loaded is not None and wanted.get(key) is not loaded:
+                loaded.materialize()
         meta = self._meta(world)
         conn.execute("BEGIN IMMEDIATE")
         try:
@@ -748,9 +760,10 @@ def open_world(path, **options) -> tuple[World, Document]:
 
 
 def save_world(world: World, path, document: Document | None = None, progress=None,
-               lock: bool = False, program: str | None = None) -> Document:
+               lock: bool = False, program: str | None = None,
+               timeout: float | None = None) -> Document:
     """Save to `path`: incrementally if `document` is that file, else as a new file (holding
-    its writer lock with `lock`)."""
+    its writer lock with `lock`, waiting up to `timeout` seconds for another writer)."""
     path = Path(path)
     if document is not None and document.path.resolve() == path.resolve():
         document.save(world, progress)
@@ -758,4 +771,4 @@ def save_world(world: World, path, document: Document | None = None, progress=No
     if document is not None:
         document.save_as(world, path)
         return document
-    return Document.create(world, path, progress, lock=lock, program=program)
+    return Document.create(world, path, progress, lock=lock, program=program, timeout=timeout)

@@ -344,3 +344,28 @@ def test_panoramas_are_stored_compactly_and_imported_files_kept_as_they_are(
     assert again.lossless
     assert np.array_equal(again.scenes["s2"].panorama.get(), world.scenes["s2"].panorama.get())
     doc.close()
+
+
+def test_a_save_only_reads_the_world(tmp_path, small_demo_pano):
+    """The document writes the model only while reading a file: a scene made without a
+    thumbnail gets one in the file, not in the model, and it is made once, not per save."""
+    from editor import images
+    from editor.model import ImageRef, Scene, World
+    world = World("W", "")
+    world.add_scene(Scene("s1", "One", (0.0, 0.0), (0, 0), panorama=ImageRef(small_demo_pano)))
+    path = tmp_path / "w.world"
+    doc = document.save_world(world, path)
+    assert world.scene("s1").thumbnail is None
+    calls = []
+    real = images.encode_jpeg
+    images.encode_jpeg = lambda *a, **k: calls.append(1) or real(*a, **k)
+    try:
+        world.title = "Again"
+        doc.save(world)
+    finally:
+        images.encode_jpeg = real
+    assert calls == []  # nothing re-encoded: the thumbnail was written once
+    doc.close()
+    reopened, doc = document.open_world(path)
+    assert reopened.scene("s1").thumbnail.get().shape[1] == images.THUMBNAIL_WIDTH
+    doc.close()

@@ -23,7 +23,7 @@ from .. import images, placing, spawn, worlds
 from ..autosave import Autosaver
 from ..commands import AddSceneCommand
 from ..dialogs import IMAGE_FILTER, WORLD_FILTER
-from ..document import Document, WorldFileError, WorldLockedError, file_version
+from ..document import Document, WorldFileError, WorldLockedError, file_version, save_world
 from ..jobs import JobManager
 from ..model import World
 from ..recovery import find_recoverable
@@ -199,13 +199,8 @@ class WorldSession(QObject):
         if not self._may_replace(path):
             return self.save_as_dialog()
         try:
-            if self.document is not None and self.document.path.resolve() == path.resolve():
-                self.document.save(self.world)
-            elif self.document is not None:
-                self.document.save_as(self.world, path)
-            else:
-                self.document = Document.create(self.world, path, lock=True,
-                                                program=EDITOR_PROGRAM, timeout=0)
+            self.document = save_world(self.world, path, self.document, lock=True,
+                                       program=EDITOR_PROGRAM, timeout=0)
         except Exception as exc:  # noqa: BLE001 — OSError, WorldFileError, a full disk: report
             log.error("save failed: %s", traceback.format_exc())
             self.dialogs.error("Save failed", f"{path}: {exc}\n\nYour work is still open and "
