@@ -432,29 +432,9 @@ class Document:
         """Record the world as saved (after reading or a committed save)."""
         self._saved_rows = {sid: self._scene_row(i, s) for i, (sid, s) in
                             enumerate(world.scenes.items())}
-        self._saved_tokens = {key: ref.token for key, ref in self._images_of(world).items()}
+        self._saved_tokens = {key: ref.token for key, ref in _images_of(world, self._thumbnails).items()}
         self._saved_links = dict(world.links)
         self._saved_meta = self._meta(world)
-
-    def _images_of(self, world: World) -> dict[tuple[str, str], ImageRef]:
-        """Every image a save writes. Scenes are made with their thumbnails; one made
-        without (by a script, say) gets one in the file, never in the model: a save only
-        reads the world."""
-        found = {}
-        for sid, s in world.scenes.items():
-            for kind in IMAGE_KINDS:
-                if (ref := s.image(kind)) is not None:
-                    found[(sid, kind)] = ref
-            if s.thumbnail is None and s.panorama is not None:
-                found[(sid, "thumbnail")] = self._derived_thumbnail(sid, s.panorama)
-        return found
-
-    def _derived_thumbnail(self, sid: str, panorama: ImageRef) -> ImageRef:
-        token, ref = self._thumbnails.get(sid, (None, None))
-        if token != panorama.token or ref is None:  # made once per panorama, not per save
-            ref = ImageRef(images.thumbnail(panorama.get()))
-            self._thumbnails[sid] = (panorama.token, ref)
-        return ref
 
     @staticmethod
     def _meta(world: World) -> dict:
@@ -546,7 +526,7 @@ class Document:
                    back_refs: bool = True) -> None:
         changed_rows, removed, rows = self._changes(world)
         writes, deletes = [], []
-        wanted = self._images_of(world)
+        wanted = _images_of(world, self._thumbnails)
         for key, ref in wanted.items():
             if self._saved_tokens.get(key) != ref.token:
                 writes.append((key, ref))
@@ -729,6 +709,24 @@ def _mask(data: bytes) -> np.ndarray | None:
 # The single-channel maps of a scene: how each is decoded and the type it decodes to.
 MAP_DECODERS = {"stretch": images.decode_stretch, "depth": depth.decode, "holes": _mask}
 MAP_DTYPES = {"stretch": np.float32, "depth": np.float32, "holes": np.bool_}
+
+
+def _images_of(world: World, thumbnails: dict) -> dict[tuple[str, str], ImageRef]:
+    """Every image a save writes. Scenes are made with their thumbnails; one made without
+    (by a script, say) gets one in the file, never in the model: a save only reads the
+    world. `thumbnails` keeps those made, one per panorama, not one per save."""
+    found = {}
+    for sid, s in world.scenes.items():
+        for kind in IMAGE_KINDS:
+            if (ref := s.image(kind)) is not None:
+                found[(sid, kind)] = ref
+        if s.thumbnail is None and s.panorama is not None:
+            token, made = thumbnails.get(sid, (None, None))
+            if token != s.panorama.token or made is None:
+                made = ImageRef(images.thumbnail(s.panorama.get()))
+                thumbnails[sid] = (s.panorama.token, made)
+            found[(sid, "thumbnail")] = made
+    return found
 
 
 def _temp_path(path: Path) -> Path:

@@ -1,4 +1,5 @@
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -52,3 +53,65 @@ def browser():
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield b
         b.close()
+
+
+# -- markers by room: the folder a test lives in says what it needs -------------------------------
+ROOM_MARKERS = {"browser": "browser", "e2e": "e2e"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        room = item.path.parent.name
+        if room in ROOM_MARKERS:
+            item.add_marker(ROOM_MARKERS[room])
+        elif item.path.name.startswith("test_browser"):  # until the tests move into rooms
+            item.add_marker("browser")
+
+
+# -- every test ends what it started (issue 17): threads, and Qt timers of open windows -------
+import threading  # noqa: E402
+import time  # noqa: E402
+
+
+def _ours(thread: threading.Thread) -> bool:
+    """A thread a test may have left: not one of Qt's own (Python sees those as dummies) nor
+    the process-long Ctrl+C watcher."""
+    return (not isinstance(thread, threading._DummyThread)  # type: ignore[attr-defined]
+            and thread.name != "unroll-interrupt-watch" and thread.is_alive())
+
+
+def _running_timers() -> list[str]:
+    app = sys.modules.get("PySide6.QtWidgets")
+    if app is None or app.QApplication.instance() is None:
+        return []
+    from PySide6.QtCore import QTimer
+    found = []
+    for widget in app.QApplication.topLevelWidgets():
+        if widget.isVisible():
+            found += [f"{type(widget).__name__}: {t.objectName() or 'a timer'}"
+                      for t in widget.findChildren(QTimer) if t.isActive()]
+    return found
+
+
+def left_running(threads_before: set, grace: float = 10.0) -> str | None:
+    """What a test left running (None if nothing): threads it started that do not end
+    within `grace` seconds (a worker finishing its last step), timers of open windows."""
+    deadline = time.monotonic() + grace
+
+    def leftovers():
+        return [t for t in threading.enumerate() if t not in threads_before and _ours(t)]
+    while leftovers() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if left := leftovers():
+        return f"the test left threads running: {sorted(t.name for t in left)}"
+    if timers := _running_timers():
+        return f"the test left windows open with timers running: {timers}"
+    return None
+
+
+@pytest.fixture(autouse=True)
+def ends_what_it_starts():
+    threads_before = set(threading.enumerate())
+    yield
+    if problem := left_running(threads_before):
+        pytest.fail(problem)
