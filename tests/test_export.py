@@ -53,6 +53,19 @@ def test_web_bundle_layout_and_escaping(tmp_path, tour_world):
     assert sorted(os.listdir(tmp_path)) == ["tour"]
 
 
+def test_web_bundle_gives_the_viewer_what_it_must_agree_on(tmp_path, tour_world):
+    """The camera height and the depth coding reach the viewer in the world data, so its
+    scripts copy no number of Python's (no `|| 0.3` beside it)."""
+    from editor.depth import INFINITY_CODE, LOG_MAX, LOG_MIN
+    from editor.tours.web_depth import FILLED, KEPT
+    tour_world.set_camera_height(0.25)
+    out = tours.export_world(tour_world, tmp_path / "tour", "web")
+    _, data = web_world_json(out)
+    assert data["camera_height"] == 0.25
+    assert data["depth_encoding"] == {"log_min": LOG_MIN, "log_max": LOG_MAX,
+                                      "infinity": INFINITY_CODE, "kept": KEPT, "filled": FILLED}
+
+
 def test_zip_bundle_and_round_trip(tmp_path, tour_world):
     out = tours.export_world(tour_world, tmp_path / "tour", "web", as_zip=True)
     assert out.name == "tour.zip" and out.is_file()

@@ -43,7 +43,9 @@ def world_json(world: World, levels: dict, depths: dict) -> dict:
     return {
         "format": WEB_FORMAT, "title": world.title, "prompt": world.prompt,
         "start": world.start if world.start in world.scenes else scene_order(world)[0],
+        # What the viewer must agree on with Python comes with the data, never copied in JS.
         "camera_height": world.camera_height, "grid_step": grid_step(world),
+        "depth_encoding": web_depth.encoding(),
         "scenes": [{"id": s.id, "title": s.title, "prompt": s.prompt,
                     "position": list(s.position), "cell": list(s.cell) if s.cell else None,
                     "levels": levels[s.id], "depth": depths.get(s.id)}

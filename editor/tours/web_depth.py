@@ -1,7 +1,7 @@
 """A scene's depth for the web tour: its surface grid as one lossless 8-bit RGB PNG (pure
 numpy/OpenCV).
 
-The viewer builds the scene's mesh from it (resources/web/unroll-viewer.js). Browsers
+The viewer builds the scene's mesh from it (resources/web/unroll-geometry.js). Browsers
 decode every image to 8 bits a channel, so a 16-bit code is split over two channels:
 red the high byte and green the low byte of log2 distance, coded as the world file codes
 it (`editor.depth`: 2^-10 … 2^17, 65535 = the sky). Blue tells which quads make the
@@ -26,6 +26,12 @@ from ..mesh import Grid, surface_quads
 MIN_WIDTH, MAX_WIDTH = 256, 1024   # the grid's width (nodes round the horizon)
 FRACTION = 4                       # …else a quarter of the panorama's
 KEPT, FILLED = 255, 128
+
+
+def encoding() -> dict:
+    """The coding above, for the bundle's world data: the viewer reads it from there."""
+    return {"log_min": LOG_MIN, "log_max": LOG_MAX, "infinity": INFINITY_CODE,
+            "kept": KEPT, "filled": FILLED}
 
 
 def grid_width(pano_width: int, depth_width: int) -> int:
