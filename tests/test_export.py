@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from editor import gpano, spawn, tours, worlds
+from editor.paths import resource
 from editor.tours import unroll_web
 from editor.restore import Cancelled
 
@@ -64,6 +65,21 @@ def test_web_bundle_gives_the_viewer_what_it_must_agree_on(tmp_path, tour_world)
     assert data["camera_height"] == 0.25
     assert data["depth_encoding"] == {"log_min": LOG_MIN, "log_max": LOG_MAX,
                                       "infinity": INFINITY_CODE, "kept": KEPT, "filled": FILLED}
+    viewer = "".join((out / name).read_text() for name in unroll_web.VIEWER_SCRIPTS)
+    assert "|| 0." not in viewer
+
+
+def test_web_bundle_loads_the_viewer_scripts_in_order(tmp_path, tour_world):
+    """Plain scripts, each adding itself to window.Unroll (module scripts are refused from
+    file://), named by index.html in the order they need each other."""
+    out = tours.export_world(tour_world, tmp_path / "tour", "web")
+    page, _ = web_world_json(out)
+    assert re.findall(r'<script src="([^"]+)"></script>', page) == \
+        list(unroll_web.VIEWER_SCRIPTS)
+    assert unroll_web.VIEWER_SCRIPTS[0] == "unroll-geometry.js"
+    assert unroll_web.VIEWER_SCRIPTS[-1] == "unroll-viewer.js"  # starts the page's viewer
+    for name in unroll_web.VIEWER_FILES:
+        assert (out / name).read_bytes() == resource(f"web/{name}").read_bytes()
 
 
 def test_zip_bundle_and_round_trip(tmp_path, tour_world):

@@ -56,7 +56,11 @@ def world_json(world: World, levels: dict, depths: dict) -> dict:
     }
 
 
-VIEWER_FILES = ("unroll-geometry.js", "unroll-viewer.js", "unroll-viewer.css")
+# The viewer's plain scripts, in the order they load (each adds itself to window.Unroll:
+# module scripts are refused from file://), then its style.
+VIEWER_SCRIPTS = ("unroll-geometry.js", "unroll-loader.js", "unroll-renderer.js", "unroll-flat.js",
+                  "unroll-xr.js", "unroll-ui.js", "unroll-viewer.js")
+VIEWER_FILES = (*VIEWER_SCRIPTS, "unroll-viewer.css")
 WEB_PAGE = """<!doctype html>
 <html lang="en">
 <head>
@@ -80,8 +84,7 @@ WEB_PAGE = """<!doctype html>
 <canvas id="unroll-minimap" width="160" height="160" aria-label="Map of the world"></canvas>
 <div id="unroll-status" role="status"></div>
 <script id="unroll-world" type="application/json">{world}</script>
-<script src="unroll-geometry.js"></script>
-<script src="unroll-viewer.js"></script>
+{scripts}
 </body>
 </html>
 """
@@ -118,7 +121,9 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
     # No static <script> for the start panorama: the viewer loads the level the device can
     # hold, once (a static tag it could not see yet loaded it a second time); the script
     # it adds still holds the page's load event until the first view is drawn.
-    page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data))
+    scripts = "\n".join(f'<script src="{name}"></script>' for name in VIEWER_SCRIPTS)
+    page = WEB_PAGE.format(title=html.escape(world.title), world=json_for_html(data),
+                           scripts=scripts)
     writer.write("index.html", page)
 
 

@@ -1,4 +1,5 @@
-/* Unroll web viewer, geometry: matrices, the scenes' surfaces (no DOM, no WebGL).
+/* Unroll web viewer, geometry (Unroll.geometry): matrices, the view's frustum, the scenes'
+ * surfaces (no DOM, no WebGL).
  *
  * A scene's surface is a grid of rows × 2·rows nodes round its viewpoint: node (i, j)
  * looks along the direction of the grid's pixel centre (yaw (j + 0.5)/cols·360° − 180°,
@@ -9,12 +10,10 @@
  * camera_height below the eye), all of it kept. Positions are in the world frame (x north,
  * y east, z up) relative to the viewpoint, one unit = one sphere radius.
  */
-(function () {
+(function (Unroll) {
   "use strict";
   var PI = Math.PI;
-  var LOG_MIN = -10, LOG_MAX = 17, INFINITY_CODE = 65535;  // editor/depth.py's coding
-  var KEPT = 192, FILLED = 64;
-  var SHEET_SKY = 1000;  // where the sky's nodes of a rubber sheet lie (world units)  // blue above KEPT: kept; above FILLED: filled (255, 128)
+  var SHEET_SKY = 1000;  // where the sky's nodes of a rubber sheet lie (world units)
 
   // -- 4×4 matrices, column-major as WebGL and WebXR take them ------------------------------
   function multiply(a, b) {
@@ -60,6 +59,12 @@
     };
   }
 
+  /* The half-angle tangents of a view `hfovDeg` wide on a `width` × `height` screen. */
+  function frustum(hfovDeg, width, height) {
+    var tanX = Math.tan(hfovDeg * (PI / 180) / 2);
+    return {tanX: tanX, tanY: tanX * height / Math.max(width, 1)};
+  }
+
   /* World frame → GL eye space (x right, y up, looking down −z), rotation only. The world
    * frame is left-handed, so this flips handedness: the viewer draws both faces. */
   function rotation(b) {
@@ -102,14 +107,18 @@
   }
 
   /* The grid an exported depth PNG holds (RGBA pixels as a canvas reads them): distances
-   * (Infinity for the sky) and per quad 2 = kept, 1 = filled, 0 = open. */
-  function depthGrid(rgba, width, height) {
+   * (Infinity for the sky) and per quad 2 = kept, 1 = filled, 0 = open. `coding` is the
+   * bundle's own record of editor/tours/web_depth.py's coding (log2 distance over
+   * log_min … log_max in 16 bits, `infinity` the sky's code; blue `kept` or `filled`),
+   * so no number of it is copied here. Blue is read to the nearer of its codes. */
+  function depthGrid(rgba, width, height, coding) {
     var n = width * height, dist = new Float32Array(n), quad = new Uint8Array(n);
-    var scale = (LOG_MAX - LOG_MIN) / (INFINITY_CODE - 1);
+    var scale = (coding.log_max - coding.log_min) / (coding.infinity - 1);
+    var kept = (coding.kept + coding.filled) / 2, filled = coding.filled / 2;
     for (var k = 0; k < n; k++) {
       var code = rgba[4 * k] * 256 + rgba[4 * k + 1], b = rgba[4 * k + 2];
-      dist[k] = code === INFINITY_CODE ? Infinity : Math.pow(2, code * scale + LOG_MIN);
-      quad[k] = b > KEPT ? 2 : b > FILLED ? 1 : 0;
+      dist[k] = code === coding.infinity ? Infinity : Math.pow(2, code * scale + coding.log_min);
+      quad[k] = b > kept ? 2 : b > filled ? 1 : 0;
     }
     return {rows: height, cols: width, dist: dist, quad: quad};
   }
@@ -198,9 +207,9 @@
     return {positions: positions, indices: indices, vertices: n + 2};
   }
 
-  window.UnrollGeometry = {
+  Unroll.geometry = {
     multiply: multiply, translation: translation, perspective: perspective, basis: basis,
-    rotation: rotation, toXR: toXR, fromXR: fromXR, depthGrid: depthGrid,
+    frustum: frustum, rotation: rotation, toXR: toXR, fromXR: fromXR, depthGrid: depthGrid,
     proxyGrid: proxyGrid, surfaceMesh: surfaceMesh, sphereMesh: sphereMesh
   };
-})();
+})(window.Unroll = window.Unroll || {});
