@@ -308,6 +308,46 @@ def test_cpu_fallback_draws_full_resolution_bilinear(browser, depth_world, depth
     assert ours < 1.0 and ours < 0.5 * old
 
 
+# A WebGL whose driver compiles (or links) none of our shaders: the viewer's own checks see
+# the failure as they would a real one.
+SHADERS_FAIL = """
+(() => {
+  const proto = WebGLRenderingContext.prototype, get = proto[METHOD];
+  proto[METHOD] = function (object, name) {
+    return name === this[STATUS] ? false : get.call(this, object, name);
+  };
+})();
+"""
+
+
+@pytest.mark.parametrize("method, status", [("getShaderParameter", "COMPILE_STATUS"),
+                                            ("getProgramParameter", "LINK_STATUS")])
+def test_failing_shaders_fall_back_to_the_2d_view(browser, depth_tour, method, status):
+    """The plain panorama on the 2-D canvas, as without WebGL, on a canvas that still
+    answers to the page's input."""
+    link = "#scene=s1&at=0.2,0.1&yaw=30&pitch=-5&hfov=90&ui=0"
+    init = SHADERS_FAIL.replace("METHOD", repr(method)).replace("STATUS", repr(status))
+    page = Page(browser, (depth_tour / "index.html").as_uri() + link, init)
+    try:
+        page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=20000)
+        state = page.page.evaluate("UnrollViewer.state()")
+        assert not state["webgl"] and state["eye"] == [0, 0] and not state["depth"]
+        canvas = page.page.locator("canvas#unroll-canvas")
+        assert canvas.count() == 1 and canvas.get_attribute("tabindex") == "0"
+        assert page.page.evaluate("[document.getElementById('unroll-canvas').width, "
+                                  "document.getElementById('unroll-canvas').height]") == list(VIEW)
+        shot = page.screenshot()
+        canvas.focus()
+        page.page.keyboard.press("ArrowRight")
+        assert page.page.evaluate("UnrollViewer.state().yaw") > 30
+        assert not page.errors, page.errors
+        assert offline(page), page.requests
+    finally:
+        page.close()
+    pano = tours.import_tour(depth_tour).scenes["s1"].panorama.get()  # the tour's JPEG
+    assert mean_error(shot, perspective_view(pano, 30, -5, 90, *VIEW)) < 1.0
+
+
 def missing_file_errors(page):
     """Console errors other than the browser's own for the file a test deleted."""
     return [e for e in page.errors if "ERR_FILE_NOT_FOUND" not in e]

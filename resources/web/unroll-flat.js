@@ -1,7 +1,7 @@
-/* Unroll web viewer, the 2-D view (Unroll.flat): without WebGL, the plain panorama drawn
- * per pixel on a 2-D canvas, bilinear at full resolution (as the editor samples it); a
- * walk cross-fades the two scenes through the floor proxy. The same calls as
- * unroll-renderer's page view: draw(place, b, f), with `source` the loader.
+/* Unroll web viewer, the 2-D view (Unroll.flat): without WebGL, or when its shaders fail,
+ * the plain panorama drawn per pixel on a 2-D canvas, bilinear at full resolution (as the
+ * editor samples it); a walk cross-fades the two scenes through the floor proxy. The same
+ * calls as unroll-renderer's page view: draw(place, b, f), with `source` the loader.
  */
 (function (Unroll) {
   "use strict";
@@ -12,6 +12,12 @@
 
   function create(canvas, world) {
     var ctx = canvas.getContext("2d");
+    if (!ctx) {  // the canvas holds a WebGL context (whose shaders failed): a fresh copy
+      var fresh = canvas.cloneNode(false);
+      canvas.replaceWith(fresh);
+      canvas = fresh;
+      ctx = canvas.getContext("2d");
+    }
     var height = world.camera_height;
     var r = {webgl: false, canvas: canvas, lost: false, source: null, maxTexture: MAX_TEXTURE,
              meshes: false};

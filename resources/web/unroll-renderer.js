@@ -61,9 +61,9 @@
 
   function table() { return Object.create(null); }
 
-  /* A renderer on `canvas`, or null when the browser gives no WebGL (the viewer then draws
-   * in 2-D: unroll-flat). `events`: lost() and restored(), the context going and coming
-   * back. */
+  /* A renderer on `canvas`, or null when the browser gives no WebGL or a shader of ours
+   * does not compile or link there (the viewer then draws in 2-D: unroll-flat). `events`:
+   * lost() and restored(), the context going and coming back. */
   function create(canvas, world, events) {
     var attributes = {preserveDrawingBuffer: true, xrCompatible: true};
     var gl = canvas.getContext("webgl", attributes) ||
@@ -86,6 +86,7 @@
       gl.attachShader(prog, shader(gl.VERTEX_SHADER, vs));
       gl.attachShader(prog, shader(gl.FRAGMENT_SHADER, fs));
       gl.linkProgram(prog);
+      if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) throw new Error(gl.getProgramInfoLog(prog));
       var uni = {};
       names.forEach(function (n) { uni[n] = gl.getUniformLocation(prog, n); });
       return {prog: prog, uni: uni, p: gl.getAttribLocation(prog, "p")};
@@ -290,7 +291,16 @@
       gl.disable(gl.SCISSOR_TEST);
     };
 
-    setup();
+    try {
+      setup();
+    } catch (e) {
+      // A shader the driver refuses leaves the 2-D view rather than none. This context is
+      // let go, and the 2-D view takes a fresh canvas (a canvas keeps its first kind).
+      console.warn("Unroll: WebGL shaders failed, drawing in 2-D instead: " + e.message);
+      var lose = gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+      return null;
+    }
     watchContext();
     return r;
   }

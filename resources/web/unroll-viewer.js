@@ -5,11 +5,11 @@
  * file://, so each part is a plain script that adds itself to the one namespace
  * `window.Unroll`, and index.html loads them in this order: unroll-geometry.js (matrices,
  * surfaces), unroll-loader.js (the scenes' scripts, images and depth grids),
- * unroll-renderer.js (WebGL), unroll-flat.js (the 2-D view, without WebGL), unroll-xr.js
- * (WebXR), unroll-ui.js (the page's panel, hotspots, minimap and input), then this one:
- * where the eye is and what is shown, walks, steps, links, and the page's viewer,
- * `window.UnrollViewer` (the scenes' scripts hand over through it; the tests read its
- * state()).
+ * unroll-renderer.js (WebGL), unroll-flat.js (the 2-D view, without WebGL or when its
+ * shaders fail), unroll-xr.js (WebXR), unroll-ui.js (the page's panel, hotspots, minimap
+ * and input), then this one: where the eye is and what is shown, walks, steps, links, and
+ * the page's viewer, `window.UnrollViewer` (the scenes' scripts hand over through it; the
+ * tests read its state()).
  *
  * Conventions as in the editor: yaw 0 at the image centre, east positive; world x =
  * north, y = east, z = up; links carry the yaw and distance to the neighbour; the eye is
@@ -39,7 +39,7 @@
     var stats = {frames: 0, walkFrames: 0, drawn: null};
     var renderer = Unroll.renderer.create(page.canvas, world, {lost: lost, restored: draw}) ||
                    Unroll.flat.create(page.canvas, world);
-    var canvas = page.canvas;
+    var canvas = page.canvas = renderer.canvas;  // the 2-D view may have replaced it
     var loader = Unroll.loader.create(world, renderer);
     renderer.source = loader;
     var facade = {
