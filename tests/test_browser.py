@@ -49,7 +49,19 @@ class Page:
         self.page.on("dialog", lambda d: (self.dialogs.append(d.message), d.dismiss()))
         self.page.goto(url)
         self.page.wait_for_function("document.readyState === 'complete'")
-        time.sleep(0.3)
+        if self.page.evaluate("!!window.UnrollViewer"):  # our viewer (not Pannellum's…)
+            self.settle()
+
+    def settle(self, timeout=20000):
+        """Until the viewer has nothing under way: no script or image loading, no frame
+        asked for (the last change is on screen), no walk."""
+        self.page.wait_for_function("UnrollViewer.state().settled", timeout=timeout)
+
+    def next_frames(self, n=2):
+        """Until the page has drawn `n` more frames (what a frame's callbacks would do is
+        done)."""
+        self.page.evaluate("n => new Promise(done => { const tick = k => k ? "
+                           "requestAnimationFrame(() => tick(k - 1)) : done(); tick(n); })", n)
 
     def screenshot(self):
         import cv2
@@ -71,7 +83,7 @@ def test_panorama_draws_from_file_url_without_network(browser, bundle):
             box = page.page.locator(f'button.unroll-hotspot[data-scene="{sid}"]').bounding_box()
             assert sid == "s3" or (box and 0 < box["x"] < 800 and 0 < box["y"] < 500)
         page.page.evaluate("UnrollViewer.setView(30, 0, 90)")
-        time.sleep(0.3)
+        page.settle()
         shot = page.screenshot()
         assert shot.std() > 10  # not blank
         # The colours match the scene: compare the middle with our own renderer's view.
@@ -134,10 +146,15 @@ def test_choosing_a_scene_during_a_walk_is_not_overridden(browser, bundle):
                                         "document.body.dataset.ready === '1'", timeout=5000)
             page.page.evaluate("UnrollViewer.walkDuration = 1500; UnrollViewer.setView(0, -25, 90)")
             page.page.locator('button.unroll-hotspot[data-scene="s2"]').click()
-            page.page.wait_for_function("document.body.dataset.walking === 'true'", timeout=3000)
+            started = page.page.wait_for_function(  # when the walk began, by the page's clock
+                "document.body.dataset.walking === 'true' && performance.now()",
+                timeout=3000).json_value()
             page.page.evaluate(choose)
             page.page.wait_for_function("document.body.dataset.scene === 's3'", timeout=5000)
-            page.page.wait_for_timeout(2000)  # past the walk's end
+            # Past the walk's end, and the frames that would have ended it.
+            page.page.wait_for_function(f"performance.now() > {started} + "
+                                        "UnrollViewer.walkDuration", timeout=5000)
+            page.next_frames()
             state = page.page.evaluate("UnrollViewer.state()")
             assert state["scene"] == "s3" and not state["walking"], state
             assert page.page.evaluate("document.body.dataset.ready") == "1"
@@ -167,7 +184,7 @@ def test_the_start_panorama_loads_once(browser, bundle):
     page = Page(browser, (out / "index.html").as_uri(), COUNT_IMAGES)
     try:
         page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=5000)
-        page.page.wait_for_timeout(500)  # the neighbours, loaded ahead
+        page.page.wait_for_function("UnrollViewer.state().loading === 0")  # the neighbours too
         srcs = page.page.evaluate("[...document.scripts].map(s => s.getAttribute('src'))")
         scene_scripts = [s for s in srcs if s and s.startswith("scenes/")]
         assert scene_scripts.count("scenes/s1-512.js") == 1, srcs
@@ -367,22 +384,37 @@ def real_errors(page):
     return [e for e in page.errors if "favicon" not in e and "404" not in e]
 
 
+# Marzipano's own signal that the view is on screen: its stage's renderComplete, stable (all
+# tiles of the view loaded), once the first scene's fade-in has ended. `params`, if any, are
+# set first; a render is asked for, so a view already still answers too.
+MARZIPANO_STILL = """params => new Promise(done => {
+  const scene = tour.scenes.s1.scene, viewer = scene.viewer(), stage = viewer.stage();
+  const still = stable => {
+    if (!stable || scene.listLayers()[0].effects().opacity !== 1) return;
+    stage.removeEventListener("renderComplete", still);
+    done();
+  };
+  stage.addEventListener("renderComplete", still);
+  if (params) tour.scenes.s1.view.setParameters(params);
+  viewer.renderLoop().renderOnNextFrame();
+})"""
+
+
 def test_marzipano_export_runs_in_marzipano(browser, served):
     """Marzipano itself renders our cube tiles as our own renderer sees the panorama."""
     import math
     world, urls = served
     page = Page(browser, f"{urls['marzipano']}index.html")
     try:
-        time.sleep(1.0)
+        page.page.evaluate(MARZIPANO_STILL, None)
         hotspot = page.page.locator('button.link-hotspot[data-scene="s2"]')
         assert hotspot.bounding_box()["y"] > 250  # on the floor: Marzipano's + pitch is down
         page.page.add_style_tag(content=".link-hotspot, #title { display: none !important; }")
         pano = world.scenes["s1"].panorama.get()
         hfov = math.degrees(2 * math.atan(math.tan(math.radians(45)) * 800 / 500))
         for yaw, pitch in [(0, 0), (90, 0), (200, 10), (30, 70), (-40, -80)]:
-            page.page.evaluate(f"tour.scenes.s1.view.setParameters({{yaw: {math.radians(yaw)}, "
-                               f"pitch: {-math.radians(pitch)}, fov: {math.pi / 2}}})")
-            time.sleep(0.6)
+            page.page.evaluate(MARZIPANO_STILL, {"yaw": math.radians(yaw),
+                                                 "pitch": -math.radians(pitch), "fov": math.pi / 2})
             shot = page.screenshot().astype(int)
             expected = perspective_view(pano, yaw, pitch, hfov, 800, 500)
             assert np.abs(shot - expected).mean() < 4, (yaw, pitch)  # faces oriented right
@@ -399,7 +431,10 @@ def test_pannellum_export_runs_in_pannellum(browser, served):
     page = Page(browser, f"{urls['pannellum']}index.html")
     try:
         page.page.wait_for_selector(".pnlm-hotspot-base", timeout=10000)
-        time.sleep(0.5)
+        # Pannellum hides its load box when the panorama is in; its next frames draw it.
+        page.page.wait_for_function("document.querySelector('.pnlm-load-box').style.display "
+                                    "=== 'none'", timeout=10000)
+        page.next_frames()
         assert page.screenshot().std() > 10
         assert page.page.locator(".pnlm-title-box").text_content() == "Start"
         assert not real_errors(page), page.errors

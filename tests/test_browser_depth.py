@@ -3,7 +3,6 @@ against the editor's own rendering and the demo world's true view, walks through
 meshes, VR through a fake navigator.xr, and the CPU fallback without WebGL."""
 
 import base64
-import time
 
 import cv2
 import numpy as np
@@ -55,8 +54,22 @@ def offline(page):
 def canvas_image(page):
     """The canvas as drawn by the last frame (read between frames, so it matches the
     viewer's state read in the same call)."""
-    got = page.page.evaluate("() => ({state: UnrollViewer.state(), "
-                             "png: document.getElementById('unroll-canvas').toDataURL()})")
+    return decoded(page.page.evaluate("() => ({state: UnrollViewer.state(), "
+                                      "png: document.getElementById('unroll-canvas').toDataURL()})"))
+
+
+# The first frame of a walk past `along` (its progress s), read in the task that sees it.
+WALK_FRAME = """along => new Promise(done => {
+  const look = () => {
+    const state = UnrollViewer.state();
+    if (state.walking && !(state.drawn.s > along)) { requestAnimationFrame(look); return; }
+    done({state: state, png: document.getElementById('unroll-canvas').toDataURL()});
+  };
+  look();
+})"""
+
+
+def decoded(got):
     data = base64.b64decode(got["png"].split(",", 1)[1])
     return got["state"], cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
 
@@ -109,12 +122,11 @@ def test_walking_through_depth_moves_through_the_meshes(browser, depth_world, de
         page.page.locator('button.unroll-hotspot[data-scene="s2"]').click()
         page.page.wait_for_function("document.body.dataset.walking === 'true'", timeout=3000)
         frames = []
-        while len(frames) < 40:
-            state, image = canvas_image(page)
+        for along in np.arange(0.05, 1, 0.05):  # a frame past each twentieth of the walk
+            state, image = decoded(page.page.evaluate(WALK_FRAME, along))
             if not state["walking"]:
                 break
             frames.append((state["drawn"], image))
-            time.sleep(0.1)
         page.page.wait_for_function("document.body.dataset.scene === 's2'", timeout=10000)
         walk_frames = page.page.evaluate("UnrollViewer.state().walkFrames")
         assert not page.errors, page.errors
@@ -144,7 +156,7 @@ def test_stepping_inside_a_scene_moves_the_eye(browser, depth_tour):
         for _ in range(5):
             page.page.keyboard.press("w")
         page.page.keyboard.press("Shift+ArrowLeft")
-        page.page.wait_for_timeout(200)
+        page.settle()  # the steps drawn
         state, after = canvas_image(page)
         assert state["eye"] == pytest.approx([0.02, 0.1], abs=1e-9)  # east, then a step north
         assert state["yaw"] == 90 and state["scene"] == "s1"  # Shift+arrow steps, not turns
@@ -254,8 +266,10 @@ def test_vr_draws_both_eyes_and_select_on_a_hotspot_walks(browser, depth_tour):
                 assert 20 < ray.sum() < 2000  # a thin line, not a fill
             assert all(hits), hits
         # s2 stands 0.35 north, on the floor 0.3 below the eye; VR's −z is north here.
+        frames = page.page.evaluate("UnrollViewer.state().xr.frames")
         page.page.evaluate(SELECT_ALONG, [0.0, -0.3, -0.6])  # well off it: nothing
-        page.page.wait_for_timeout(100)
+        page.page.wait_for_function(  # a VR frame since, and no scene loading for a walk
+            f"UnrollViewer.state().xr.frames > {frames} && UnrollViewer.state().loading === 0")
         assert not page.page.evaluate("UnrollViewer.state().walking")
         page.page.evaluate(SELECT_ALONG, [0.0, -0.3, -NORTH])
         page.page.wait_for_function("document.body.dataset.scene === 's2'", timeout=10000)
@@ -420,7 +434,7 @@ def test_a_lost_webgl_context_is_restored_and_redrawn(browser, depth_tour):
     try:
         page.page.evaluate("UnrollViewer.setView(30, -10, 90)")
         page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=10000)
-        page.page.wait_for_timeout(200)
+        page.settle()  # the view set above drawn
         _, before = canvas_image(page)
         page.page.evaluate("""() => new Promise(done => {
             const canvas = document.getElementById('unroll-canvas');
@@ -450,11 +464,11 @@ def test_a_far_free_viewpoint_is_pulled_back(browser, depth_tour):
         assert image.std() > 10  # a view, not a black (NaN) frame
         page.page.locator("#unroll-canvas").focus()
         page.page.keyboard.press("w")  # further out along the view: held at the bound
-        page.page.wait_for_timeout(100)
+        page.settle()
         eye = page.page.evaluate("UnrollViewer.state().eye")
         assert np.hypot(*eye) == pytest.approx(0.3)
         page.page.keyboard.press("s")
-        page.page.wait_for_timeout(100)
+        page.settle()
         eye = page.page.evaluate("UnrollViewer.state().eye")
         assert np.hypot(*eye) == pytest.approx(0.28)
         assert not page.errors, page.errors

@@ -85,8 +85,10 @@ def test_a_malformed_deep_link_opens_the_start_scene(browser, hostile_world, tmp
     page = Page(browser, (out / "index.html").as_uri() + "#scene=%E0%A4%A")
     try:
         page.page.wait_for_function("document.body.dataset.scene === 's1'", timeout=5000)
-        page.page.evaluate("location.hash = '#scene=%'")
-        page.page.wait_for_timeout(200)
+        page.page.evaluate("""() => new Promise(done => {  // handled by the viewer, ours after
+            addEventListener("hashchange", () => setTimeout(done), {once: true});
+            location.hash = '#scene=%'; })""")
+        page.settle()
         assert page.page.evaluate("document.body.dataset.scene") == "s1"
         assert not page.errors, page.errors
     finally:

@@ -21,6 +21,7 @@
     var images = table(), imageWaiting = table(), decoding = table();
     var depthUris = table(), grids = table(), depthWaiting = table(), noDepth = table();
     var scripts = table();
+    var busy = 0;  // scripts and decodes under way: the tests wait till there are none
 
     function level(scene) {
       var max = device.maxTexture, best = scene.levels[scene.levels.length - 1];
@@ -32,10 +33,11 @@
     /* A document image: while the page loads, it holds the load event until decoded. */
     function decodeImage(uri, done, failed) {
       var img = document.createElement("img");
+      busy++;
       img.hidden = true;
       img.alt = "";
-      img.onload = function () { img.remove(); done(img); };
-      img.onerror = function () { img.remove(); failed(); };
+      img.onload = function () { busy--; img.remove(); done(img); };
+      img.onerror = function () { busy--; img.remove(); failed(); };
       document.body.appendChild(img);
       img.src = uri;
     }
@@ -81,7 +83,11 @@
     function addScript(file, arrived, failed) {
       if (scripts[file]) { scripts[file].failed.push(failed); return; }
       var s = document.createElement("script"), entry = scripts[file] = {el: s, failed: [failed]};
+      var settled = false;
+      busy++;
+      function settle() { if (!settled) { settled = true; busy--; } }
       function fail() {
+        settle();
         if (scripts[file] !== entry) return;
         delete scripts[file];
         s.remove();
@@ -89,7 +95,7 @@
       }
       var timer = setTimeout(fail, LOAD_TIMEOUT);
       s.onerror = function () { clearTimeout(timer); fail(); };
-      s.onload = function () { clearTimeout(timer); if (!arrived()) fail(); };
+      s.onload = function () { clearTimeout(timer); settle(); if (!arrived()) fail(); };
       s.src = file;
       document.head.appendChild(s);
     }
@@ -131,7 +137,8 @@
       image: function (id) { return images[id]; },
       grid: function (id) { return grids[id]; },
       // A grid whose mesh left the GPU is dropped too; its URI stays, to decode it again.
-      dropGrid: function (id) { delete grids[id]; }
+      dropGrid: function (id) { delete grids[id]; },
+      busy: function () { return busy; }
     };
   }
 

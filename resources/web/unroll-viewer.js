@@ -246,12 +246,15 @@
       if (id !== place.scene || offset) show(id, offset);
     }
 
-    /* What the tests read. */
+    /* What the tests read; they wait on it rather than sleep. `loading`: scripts and
+     * decodes under way; `settled`: none, no frame asked for, no walk. */
     function state() {
+      var busy = loader.busy();
       return {scene: place.scene, yaw: view.yaw, pitch: view.pitch, hfov: view.hfov,
               eye: place.eye.slice(), walking: !!place.walk, maxTexture: renderer.maxTexture,
               webgl: renderer.webgl, depth: !!loader.grid(place.scene), frames: stats.frames,
-              walkFrames: stats.walkFrames, drawn: stats.drawn, xr: xr.state()};
+              walkFrames: stats.walkFrames, drawn: stats.drawn, xr: xr.state(), loading: busy,
+              settled: !busy && !pending && !place.walk};
     }
 
     function start() {
