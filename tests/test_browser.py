@@ -363,7 +363,7 @@ def test_firefox_draws_the_tour_from_file_url(bundle, tmp_path):
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, bundle):
     """Pannellum and Marzipano exports (they need http) behind `unroll serve`'s server: the
-    Pannellum tour as a folder, the Marzipano one as a zip."""
+    Pannellum tour as a folder, the Marzipano one as a zip; and our own tour as a zip."""
     import threading
 
     from editor.serve import make_server
@@ -371,7 +371,8 @@ def served(tmp_path_factory, bundle):
     root = tmp_path_factory.mktemp("served")
     servers = {"pannellum": make_server(tours.export_world(world, root / "p", "pannellum"), 0),
                "marzipano": make_server(tours.export_world(world, root / "m", "marzipano",
-                                                           as_zip=True), 0)}
+                                                           as_zip=True), 0),
+               "web": make_server(tours.export_world(world, root / "w", "web", as_zip=True), 0)}
     for server in servers.values():
         threading.Thread(target=server.serve_forever, daemon=True).start()
     yield world, {fmt: server.url for fmt, server in servers.items()}
@@ -382,6 +383,26 @@ def served(tmp_path_factory, bundle):
 
 def real_errors(page):
     return [e for e in page.errors if "favicon" not in e and "404" not in e]
+
+
+def test_web_tour_runs_through_unroll_serve(browser, served):
+    """The viewer's scripts, each a same-origin request to a server that refuses other
+    origins' pages (and marks its files same-origin only), as from file://."""
+    from editor.tours.unroll_web import VIEWER_SCRIPTS
+    _, urls = served
+    page = Page(browser, f"{urls['web']}index.html")
+    try:
+        state = page.page.evaluate("UnrollViewer.state()")
+        assert state["scene"] == "s1" and state["webgl"] and not state["loading"]
+        assert page.page.evaluate("document.body.dataset.ready") == "1"
+        srcs = page.page.evaluate("[...document.scripts].filter(s => s.src).map(s => s.src)")
+        assert [u for u in srcs if not u.startswith(urls["web"] + "scenes/")] == \
+            [urls["web"] + name for name in VIEWER_SCRIPTS]
+        assert page.screenshot().std() > 10
+        assert not real_errors(page), page.errors  # the browser's own /favicon.ico aside
+        assert all(u.startswith((urls["web"], "data:")) for u in page.requests), page.requests
+    finally:
+        page.close()
 
 
 # Marzipano's own signal that the view is on screen: its stage's renderComplete, stable (all
