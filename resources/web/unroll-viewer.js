@@ -1,15 +1,10 @@
 /* Unroll web viewer (Unroll.Viewer): a small 360° tour player that draws each scene as a
  * mesh through its depth, walks through the meshes, steps inside a scene, and runs in VR.
- *
- * Works from file:// with no network and no dependencies. Module scripts are refused from
- * file://, so each part is a plain script that adds itself to the one namespace
- * `window.Unroll`, and index.html loads them in this order: unroll-geometry.js (matrices,
- * surfaces), unroll-loader.js (the scenes' scripts, images and depth grids),
- * unroll-renderer.js (WebGL), unroll-flat.js (the 2-D view, without WebGL or when its
- * shaders fail), unroll-xr.js (WebXR), unroll-ui.js (the page's panel, hotspots, minimap
- * and input), then this one: where the eye is and what is shown, walks, steps, links, and
- * the page's viewer, `window.UnrollViewer` (the scenes' scripts hand over through it; the
- * tests read its state()).
+ * No network, no dependencies; from file:// too, so its parts are plain scripts on the
+ * namespace window.Unroll (module scripts are refused there), loaded in order by
+ * index.html: geometry, loader, renderer, flat, xr, ui, and this one last. Here: what is
+ * shown and from where, walks, steps, links, and the page's viewer, window.UnrollViewer
+ * (the scenes' scripts hand over through it; the tests read its state()).
  *
  * Conventions as in the editor: yaw 0 at the image centre, east positive; world x =
  * north, y = east, z = up; links carry the yaw and distance to the neighbour; the eye is

@@ -2,8 +2,6 @@
  * its mesh, with the headset's own view and projection matrices, so the stereo comes from
  * the depth; the world is scaled so that the eye is XR_EYE metres above the floor. The
  * hotspots are discs on the floor, lit when a controller points at one; select walks there.
- * Only the calls the tests fake are used: requestSession, XRWebGLLayer, getViewerPose,
- * getPose, select.
  */
 (function (Unroll) {
   "use strict";
