@@ -513,6 +513,14 @@ def _spawn_settings(args, world=None):
                            guidance=args.guidance, scheduler=args.scheduler)
 
 
+def _tqdm():
+    """tqdm's bar class, without its monitor thread (it outlives the command in a process
+    that runs several, such as the tests; the bars here are updated by the work itself)."""
+    from tqdm import tqdm
+    tqdm.monitor_interval = 0
+    return tqdm
+
+
 class _TerminalProgress:
     """A progress(done, total) callback drawing a tqdm bar on stderr; `close()` at the end
     (it also closes itself when done reaches total)."""
@@ -522,7 +530,7 @@ class _TerminalProgress:
         self.bar: Any = None  # a tqdm bar, made at the first report
 
     def __call__(self, done, total) -> None:
-        from tqdm import tqdm
+        tqdm = _tqdm()
         if self.bar is None:
             self.bar = tqdm(total=total, desc=self.label, unit=self.unit, file=sys.stderr)
         self.bar.total = total
@@ -728,7 +736,7 @@ def cmd_reheal(args) -> int:
 
 
 def cmd_grow(args) -> int:
-    from tqdm import tqdm
+    tqdm = _tqdm()
 
     from . import document, grow, spawn
     if args.rings < 0:
