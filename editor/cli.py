@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sqlite3
 import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .errors import BadInput, UnrollError
 from .model import MAX_POSITION
 from .terminal import noise, printable
 
@@ -21,22 +23,13 @@ SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", 
 EXIT_BUG = 70  # sysexits' EX_SOFTWARE: not bad input (1) nor a usage mistake (argparse's 2)
 
 
-class CliError(Exception):
+class CliError(BadInput):
     """Bad input from the command line, reported as one line and exit status 1."""
 
 
-def _known_errors():
-    from .depth import DepthFileError
-    from .document import WorldFileError
-    from .equirect import PanoramaFormatError
-    from .images import ImageLoadError
-    from .model import WorldError
-    from .restore import RestoreError
-    from .serve import ServeError
-    from .tours import ExportError, TourImportError
-    from .warp import WarpParameterError
-    return (CliError, WorldFileError, PanoramaFormatError, ImageLoadError, WorldError, ExportError,
-            RestoreError, WarpParameterError, TourImportError, ServeError, DepthFileError)
+# The failures a command reports as one line and exit status 1: Unroll's own (editor.errors),
+# and the system's (a missing file, a full disk, SQLite's). Anything else is a bug.
+REPORTED = (UnrollError, OSError, sqlite3.Error)
 
 
 def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
@@ -270,7 +263,6 @@ def run(argv: list[str]) -> int:
             return run_smoke_test(args.smoke_test)
         parser.print_help()
         return 0
-    import sqlite3
     try:
         check_arguments(args)
         return globals()[f"cmd_{args.command}"](args)
@@ -278,7 +270,7 @@ def run(argv: list[str]) -> int:
         # The reader (e.g. `head`) went away: stop quietly, as Unix tools do.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
-    except (*_known_errors(), OSError, sqlite3.Error) as exc:
+    except REPORTED as exc:
         # The documented failures: one line naming what and why, exit status 1.
         print(f"unroll {args.command}: error: {printable(_describe(exc))}", file=sys.stderr)
         return 1

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from . import PIXEL_LIMIT
+from .errors import BadInput
 from .outputs import replacing
 from .paths import file_problem
 
@@ -33,7 +34,7 @@ INFINITY_CODE = 65535
 SUFFIXES = (".npy", ".exr")
 
 
-class DepthFileError(ValueError):
+class DepthFileError(BadInput, ValueError):
     """A depth file that cannot be used; the message names the file and the problem."""
 
 

@@ -32,7 +32,8 @@ import numpy as np
 from . import depth, images
 from .outputs import check_output
 from .warp import DEFAULT_CAMERA_HEIGHT, camera_height_problem
-from .world_lock import LockFileError, LockHeld, WorldLock, lock_timeout
+from .errors import WorldFileError
+from .world_lock import WorldLock, WorldLockedError, lock_timeout  # noqa: F401  (its home)
 from .model import (IMAGE_KINDS, MAX_CELL, ImageRef, Lineage, Link, Scene, World, WorldError,
                     check_place, check_scene_id)
 
@@ -61,29 +62,10 @@ MAX_TEXT = 1 << 20
 PANORAMA_QUALITY = 95  # JPEG quality of generated panoramas in a world file
 
 
-class WorldFileError(Exception):
-    """A world file cannot be opened or saved; the message names the file and the problem."""
-
-    def __init__(self, path, problem: str):
-        super().__init__(f"{path}: {problem}")
-        self.path, self.problem = Path(path), problem
-
-
-class WorldLockedError(WorldFileError):
-    """Another process is changing the world file."""
-
-
 def _take_lock(path: Path, program: str | None, timeout: float | None) -> WorldLock:
-    """The world's writer lock, or WorldLockedError naming who holds it (OSError when the
-    folder cannot hold a lock file)."""
-    wait = lock_timeout() if timeout is None else timeout
-    try:
-        return WorldLock(path, program).acquire(wait)
-    except LockHeld as exc:
-        raise WorldLockedError(path, f"is being changed by {exc.holder}"
-                               + (f"; waited {wait:g} s" if wait else "")) from None
-    except LockFileError as exc:
-        raise WorldFileError(path, exc.strerror or str(exc)) from None
+    """The world's writer lock, or WorldLockedError naming who holds it (LockFileError when
+    the lock file is not a plain file, OSError when the folder cannot hold one)."""
+    return WorldLock(path, program).acquire(lock_timeout() if timeout is None else timeout)
 
 
 @contextlib.contextmanager

@@ -17,11 +17,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .errors import BadInput
+
 SUPPORTED_DTYPES = (np.uint8, np.uint16, np.float32)
 PAD = 2  # pixels of wrap/pole padding; bilinear needs 1, 2 leaves margin
 
 
-class PanoramaFormatError(ValueError):
+class PanoramaFormatError(BadInput, ValueError):
     """An array cannot be used as an equirectangular panorama."""
 
 

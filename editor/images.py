@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from . import PIXEL_LIMIT  # sets OpenCV's decoder limit before cv2 is imported
+from .errors import BadInput
 from .image_data import missing_data
 from .outputs import check_output, write_bytes
 from .paths import file_problem
@@ -31,7 +32,7 @@ PNG_LEVEL = 1  # fast: a 2048×1024 panorama encodes in ~60 ms; level 6 is 3× s
 ASPECT_TOLERANCE = 0.01
 
 
-class ImageLoadError(ValueError):
+class ImageLoadError(BadInput, ValueError):
     """A file could not be used as a panorama; the message names the file and the problem."""
 
 

@@ -18,11 +18,9 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import WorldError
+
 IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch", "depth", "holes")
-
-
-class WorldError(ValueError):
-    """An edit that the world cannot accept (unknown scene, duplicate id, ...)."""
 
 
 MAX_ID_LENGTH = 128

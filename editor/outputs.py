@@ -16,8 +16,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from .errors import BadInput
 
-class OutputError(OSError):
+
+class OutputError(BadInput, OSError):
     """An output path Unroll will not write; the message names it and says why."""
 
     def __init__(self, path, problem: str):

@@ -14,16 +14,10 @@ from typing import Callable, Protocol
 import cv2
 import numpy as np
 
+from .errors import Cancelled, RestoreError
+
 Progress = Callable[[int, int], None]
 CancelCheck = Callable[[], bool]
-
-
-class Cancelled(Exception):
-    """The caller asked a job to stop; nothing it would have produced exists."""
-
-
-class RestoreError(RuntimeError):
-    """A backend could not run (missing model, bad model, ...)."""
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any, Union
 
+from .errors import ServeError
 from .terminal import printable
 from .tours.bundle import SUPPORTED_COMPRESSION, entries_problem, member_limit_problem
 
@@ -65,11 +66,7 @@ def connection_cap() -> int:
 MAX_CONNECTIONS = connection_cap()
 
 
-class ServeError(Exception):
-    """A bundle that cannot be served, or a port that cannot be had: one line."""
-
-
-class DamagedError(Exception):
+class DamagedError(ServeError):
     """A file of the bundle that does not read as it says (a zip member's CRC or size, a
     file changed while it was sent): one line naming it."""
 

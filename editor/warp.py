@@ -26,6 +26,7 @@ from threading import Lock
 import cv2
 import numpy as np
 
+from .errors import BadInput
 from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
                        sample_bands, sample_shifted)
 from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
@@ -50,7 +51,7 @@ def camera_height_problem(height) -> str | None:
     return None
 
 
-class WarpParameterError(ValueError):
+class WarpParameterError(BadInput, ValueError):
     """A step, proxy or camera height outside what the geometry allows."""
 
 

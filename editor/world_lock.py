@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+from .errors import WorldFileError
+
 try:
     import fcntl
 except ImportError:  # Windows: no flock; SQLite's own locking and the save check remain
@@ -29,12 +31,17 @@ DEFAULT_TIMEOUT = 10.0
 MAX_TIMEOUT = 3600.0
 
 
-class LockHeld(Exception):
-    """Another process holds the lock; `holder` describes it."""
+class WorldLockedError(WorldFileError):
+    """Another process is changing the world file; `holder` describes it."""
 
-    def __init__(self, holder: str):
-        super().__init__(holder)
+    def __init__(self, path, holder: str, waited: float):
+        super().__init__(path, f"is being changed by {holder}"
+                         + (f"; waited {waited:g} s" if waited else ""))
         self.holder = holder
+
+
+class LockFileError(WorldFileError):
+    """The lock file is not a plain file of ours (a symlink, a folder, a FIFO…)."""
 
 
 def lock_timeout() -> float:
@@ -52,10 +59,6 @@ def lock_path(world_path: Path) -> Path:
     return real.with_name(f".{real.name}.lock")
 
 
-class LockFileError(OSError):
-    """The lock file is not a plain file of ours (a symlink, a folder, a FIFO…)."""
-
-
 def _describe(raw: str) -> str:
     try:
         info = json.loads(raw)
@@ -69,7 +72,8 @@ class WorldLock:
     """An exclusive lock on one world file, held until `release`."""
 
     def __init__(self, world_path, program: str | None = None):
-        self.path = lock_path(Path(world_path))
+        self.world_path = Path(world_path)  # as given: errors name the file as the user did
+        self.path = lock_path(self.world_path)
         self.program = program or Path(sys.argv[0]).name or "unroll"
         self._fd: int | None = None
 
@@ -78,11 +82,13 @@ class WorldLock:
         return self._fd is not None
 
     def acquire(self, timeout: float | None = None) -> "WorldLock":
-        """Take the lock, waiting up to `timeout` seconds; LockHeld names who has it.
-        OSError when the lock file cannot be made (a read-only folder)."""
+        """Take the lock, waiting up to `timeout` seconds (None: `lock_timeout()`), then
+        WorldLockedError naming who has it; LockFileError when the lock file is not a
+        plain file, OSError when it cannot be made (a read-only folder)."""
         if fcntl is None or self._fd is not None:
             return self
-        deadline = time.monotonic() + (lock_timeout() if timeout is None else timeout)
+        wait = lock_timeout() if timeout is None else timeout
+        deadline = time.monotonic() + wait
         while True:
             fd = self._open()
             try:
@@ -91,7 +97,7 @@ class WorldLock:
                 holder = os.pread(fd, 4096, 0).decode("utf-8", "replace")
                 os.close(fd)
                 if time.monotonic() >= deadline:
-                    raise LockHeld(_describe(holder)) from None
+                    raise WorldLockedError(self.world_path, _describe(holder), wait) from None
                 time.sleep(0.05)
                 continue
             except BaseException:
@@ -122,14 +128,15 @@ class WorldLock:
         flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
         try:
             fd = os.open(self.path, flags | os.O_NONBLOCK, 0o644)
-        except OSError as exc:
+        except OSError:
             if os.path.islink(self.path) or os.path.isdir(self.path):
-                raise LockFileError(exc.errno, f"the lock file {self.path} is not a plain "
-                                    "file; remove it") from None
+                raise LockFileError(self.world_path, f"the lock file {self.path} is not a "
+                                    "plain file; remove it") from None
             raise
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             os.close(fd)
-            raise LockFileError(0, f"the lock file {self.path} is not a plain file; remove it")
+            raise LockFileError(self.world_path, f"the lock file {self.path} is not a plain "
+                                "file; remove it")
         return fd
 
     def release(self) -> None:

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from editor import document
-from editor.world_lock import LockHeld, WorldLock, lock_path
+from editor.world_lock import WorldLock, WorldLockedError, lock_path
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
 
@@ -54,7 +54,7 @@ def test_a_second_writer_waits_then_names_the_holder(world_file):
         assert len(lines) == 1, err
         assert str(world_file) in lines[0] and "Unroll editor" in lines[0]
         assert f"pid {os.getpid()}" in lines[0] and "waited 0.5 s" in lines[0]
-        with pytest.raises(LockHeld):
+        with pytest.raises(WorldLockedError):
             WorldLock(world_file).acquire(0)
     finally:
         held.release()
@@ -68,7 +68,7 @@ def test_a_lock_left_by_a_killed_process_is_no_obstacle(world_file):
                           "time.sleep(60)", ROOT, str(world_file)],
                          stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "held"
-    with pytest.raises(LockHeld):
+    with pytest.raises(WorldLockedError):
         WorldLock(world_file).acquire(0.2)
     p.kill()
     p.wait()
@@ -125,7 +125,7 @@ def test_save_as_moves_the_lock_to_the_new_file(world_file, tmp_path):
     document.save_world(world, other, doc)
     assert doc.path == other and doc.lock is not None
     WorldLock(world_file).acquire(0).release()  # the old file is free
-    with pytest.raises(LockHeld):
+    with pytest.raises(WorldLockedError):
         WorldLock(other).acquire(0)
     doc.close()
     WorldLock(other).acquire(0).release()

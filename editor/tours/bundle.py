@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from .. import PIXEL_LIMIT, gpano, images
+from ..errors import TourError
 from ..model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, check_scene_id,
                      offset)
 from ..outputs import temp_prefix
@@ -66,11 +67,11 @@ def entries_problem(infos: list) -> str | None:
     return None
 
 
-class ExportError(Exception):
+class ExportError(TourError):
     """An export that cannot be done; nothing was written."""
 
 
-class TourImportError(ValueError):
+class TourImportError(TourError, ValueError):
     """A tour that cannot be imported; the message names the file and the problem."""
 
 
