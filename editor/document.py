@@ -62,6 +62,16 @@ MAX_TEXT = 1 << 20
 PANORAMA_QUALITY = 95  # JPEG quality of generated panoramas in a world file
 
 
+class WorldFileDamage(WorldFileError):
+    """What a reader found wrong in a world file's rows, before it knows the file's name:
+    opening reports it as "the world file is damaged (…)". Only the checks of what the
+    file holds raise it, so an error of Unroll's own code is never called damage."""
+
+    def __init__(self, problem: str):
+        Exception.__init__(self, problem)
+        self.path, self.problem = None, problem  # type: ignore[assignment]
+
+
 def _take_lock(path: Path, program: str | None, timeout: float | None) -> WorldLock:
     """The world's writer lock, or WorldLockedError naming who holds it (LockFileError when
     the lock file is not a plain file, OSError when the folder cannot hold one)."""
@@ -99,19 +109,19 @@ def _strict_json(text: str):
 
 def _finite(value, what) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{what} is not a finite number")
+        raise WorldFileDamage(f"{what} is not a finite number")
     return float(value)
 
 
 def _cell_index(value, what) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or abs(value) > MAX_CELL:
-        raise ValueError(f"grid {what} {value!r} is not a whole number within ±{MAX_CELL}")
+        raise WorldFileDamage(f"grid {what} {value!r} is not a whole number within ±{MAX_CELL}")
     return value
 
 
 def _size(value, what) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65536:
-        raise ValueError(f"{what} {value!r} is not an image size")
+        raise WorldFileDamage(f"{what} {value!r} is not an image size")
     return value
 
 
@@ -124,11 +134,11 @@ def _lineage(text, sid) -> Lineage:
     try:
         data = _strict_json(_text(text, f"lineage of {sid}"))
     except RecursionError:
-        raise ValueError(f"lineage of {sid} is nested too deeply") from None
-    except ValueError as exc:  # JSONDecodeError too
-        raise ValueError(f"lineage of {sid}: {exc}") from None
+        raise WorldFileDamage(f"lineage of {sid} is nested too deeply") from None
+    except (ValueError, WorldFileDamage) as exc:  # JSONDecodeError too
+        raise WorldFileDamage(f"lineage of {sid}: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("settings", {}), (dict, type(None))):
-        raise ValueError(f"lineage of {sid} is not an object")
+        raise WorldFileDamage(f"lineage of {sid} is not an object")
     for key, kind in LINEAGE_TYPES.items():
         value = data.get(key)
         if value is None:
@@ -136,9 +146,25 @@ def _lineage(text, sid) -> Lineage:
         if kind is float:
             data[key] = _finite(value, f"lineage {key} of {sid}")
         elif isinstance(value, bool) or not isinstance(value, kind):
-            raise ValueError(f"lineage {key} of {sid} is not a {kind.__name__}")
+            raise WorldFileDamage(f"lineage {key} of {sid} is not a {kind.__name__}")
+    if not _all_finite(data.get("settings")):  # JSON reads 1e999 as inf: it could not be saved
+        raise WorldFileDamage(f"lineage settings of {sid} hold a number that is not finite")
     data["sources"] = _lineage_sources(data.get("sources"), sid)
     return Lineage.from_dict(data)
+
+
+def _all_finite(value) -> bool:
+    """No float in parsed JSON is infinite (a list, not recursion: it may nest deeply)."""
+    todo = [value]
+    while todo:
+        item = todo.pop()
+        if isinstance(item, float) and not math.isfinite(item):
+            return False
+        if isinstance(item, dict):
+            todo += item.values()
+        elif isinstance(item, list):
+            todo += item
+    return True
 
 
 MAX_SOURCES = 64
@@ -151,14 +177,14 @@ def _lineage_sources(value, sid) -> list:
         return []
     what = f"lineage sources of {sid}"
     if not isinstance(value, list) or len(value) > MAX_SOURCES:
-        raise ValueError(f"{what} is not a list of at most {MAX_SOURCES} entries")
+        raise WorldFileDamage(f"{what} is not a list of at most {MAX_SOURCES} entries")
     out = []
     for entry in value:
         if not isinstance(entry, dict) or set(entry) != {"id", "geometry", "share"}:
-            raise ValueError(f"{what}: each entry has exactly id, geometry and share")
+            raise WorldFileDamage(f"{what}: each entry has exactly id, geometry and share")
         share = _finite(entry["share"], what)
         if not 0.0 <= share <= 1.0:
-            raise ValueError(f"{what}: share {share} is not in 0..1")
+            raise WorldFileDamage(f"{what}: share {share} is not in 0..1")
         out.append({"id": _text(entry["id"], what), "geometry": _text(entry["geometry"], what),
                     "share": share})
     return out
@@ -166,8 +192,25 @@ def _lineage_sources(value, sid) -> list:
 
 def _text(value, what) -> str:
     if not isinstance(value, str) or len(value) > MAX_TEXT:
-        raise ValueError(f"{what} is not text")
+        raise WorldFileDamage(f"{what} is not text")
     return value
+
+
+def _scene_id(value) -> str:
+    try:  # the model's own rule, as for every other way in
+        return check_scene_id(_text(value, "scene id"))
+    except WorldError as exc:
+        raise WorldFileDamage(str(exc)) from None
+
+
+def _camera_height(value) -> float:
+    try:
+        height = _finite(float(value), "camera height")
+    except ValueError as exc:  # text that is no number
+        raise WorldFileDamage(str(exc)) from None
+    if problem := camera_height_problem(height):
+        raise WorldFileDamage(problem)
+    return height
 
 
 def _connect(path: Path, mode: str) -> sqlite3.Connection:
@@ -282,12 +325,13 @@ class Document:
                 doc._track_writes()
             finally:
                 conn.execute("COMMIT")
-        except WorldFileError:
-            conn.close()
-            raise
-        except (sqlite3.Error, ValueError, TypeError, KeyError) as exc:
+        except (WorldFileDamage, sqlite3.Error) as exc:
+            # Only what the file holds is damage: any other error is Unroll's, and propagates.
             conn.close()
             raise WorldFileError(path, f"the world file is damaged ({exc})") from None
+        except BaseException:
+            conn.close()
+            raise
         doc.read_only = read_only
         return world, doc
 
@@ -313,9 +357,7 @@ class Document:
         readers = {1: lambda: self._read_rows(False), 2: lambda: self._read_rows(True)}
         meta, scenes, links = readers[version]()
         self._schema_version = version
-        height = _finite(float(meta.get("camera_height", DEFAULT_CAMERA_HEIGHT)), "camera height")
-        if problem := camera_height_problem(height):
-            raise ValueError(problem)
+        height = _camera_height(meta.get("camera_height", DEFAULT_CAMERA_HEIGHT))
         world = World(_text(meta.get("title", "Untitled world"), "title"),
                       _text(meta.get("prompt", ""), "prompt"), height)
         world.lossless = meta.get("lossless") == "1"
@@ -328,7 +370,7 @@ class Document:
             world.scenes[rec.id] = scene
         for source, target, yaw, distance in links:
             if source not in world.scenes or target not in world.scenes:
-                raise ValueError(f"link {source} → {target} names a missing scene")
+                raise WorldFileDamage(f"link {source} → {target} names a missing scene")
             world.links[(source, target)] = Link(source, target, yaw, distance)
         start = meta.get("start")
         world.start = start if start in world.scenes else next(iter(world.scenes), None)
@@ -350,21 +392,21 @@ class Document:
                             + ("depth_origin" if with_depth else "NULL") +
                             " FROM scenes ORDER BY ord")
         for sid, title, prompt, x, y, col, row, w, h, lineage, origin in rows:
-            sid = check_scene_id(_text(sid, "scene id"))
+            sid = _scene_id(sid)
             cell = None
             if col is not None and row is not None:
                 cell = (_cell_index(col, "column"), _cell_index(row, "row"))
             if cell is not None and cell in cells:
-                raise ValueError(f"scenes {cells[cell]} and {sid} are both in cell {cell}")
+                raise WorldFileDamage(f"scenes {cells[cell]} and {sid} are both in cell {cell}")
             if cell is not None:
                 cells[cell] = sid
             if origin is not None and origin not in depth.ORIGINS:
-                raise ValueError(f"scene {sid}: depth origin {origin!r} is not one of "
+                raise WorldFileDamage(f"scene {sid}: depth origin {origin!r} is not one of "
                                  f"{', '.join(depth.ORIGINS)}")
             try:  # the model's own limits on places, as for every other way in
                 position, cell = check_place((_finite(x, "x"), _finite(y, "y")), cell)
             except WorldError as exc:
-                raise ValueError(f"scene {sid}: {exc}") from None
+                raise WorldFileDamage(f"scene {sid}: {exc}") from None
             scenes.append(SceneRecord(sid, _text(title, "title"), _text(prompt, "prompt"),
                                       position, cell,
                                       (_size(w, "width"), _size(h, "height")),
@@ -373,10 +415,10 @@ class Document:
         for a, b, yaw, d in conn.execute("SELECT source, target, yaw, distance FROM links"):
             a, b = _text(a, "link"), _text(b, "link")
             if a == b:
-                raise ValueError(f"scene {a} links to itself")
+                raise WorldFileDamage(f"scene {a} links to itself")
             distance = _finite(d, "distance")
             if distance < 0:
-                raise ValueError(f"link {a} → {b} has a negative distance")
+                raise WorldFileDamage(f"link {a} → {b} has a negative distance")
             links.append((a, b, _finite(yaw, "yaw"), distance))
         return meta, scenes, links
 

@@ -194,9 +194,9 @@ def test_lineage_sources_are_checked_when_read(tmp_path):
     again, doc = document.open_world(path)
     doc.close()
     assert again.scene("s1").lineage.sources == lineage.sources
-    with pytest.raises(ValueError, match="share"):
+    with pytest.raises(document.WorldFileDamage, match="share"):
         document._lineage_sources([{"id": "x", "geometry": "depth", "share": 7}], "s1")
-    with pytest.raises(ValueError, match="exactly id, geometry and share"):
+    with pytest.raises(document.WorldFileDamage, match="exactly id, geometry and share"):
         document._lineage_sources([{"id": "x"}], "s1")
     with pytest.raises(WorldError):
         world.scene("nope")
