@@ -360,10 +360,7 @@ def check_arguments(args) -> None:
         for path in (args.out, getattr(args, "stretch", None) if args.command == "warp"
                      else None):
             if path is not None:
-                try:
-                    check_writable_suffix(path)
-                except ValueError as exc:
-                    raise CliError(str(exc)) from None
+                check_writable_suffix(path)  # before the work: OutputError names the suffix
                 _check_output_place(Path(path))
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from . import warp
 from .depth import complete_holes
 from .depth_warp import depth_warp
+from .errors import WorldError
 from .model import ImageRef, Scene, World, bearing
 
 NEAR_STEPS = 2.0        # `--sources near`: scenes within two steps of the new viewpoint
@@ -75,7 +76,7 @@ class Fused:
 
 def source_view(scene: Scene) -> SourceView:
     if scene.panorama is None:
-        raise ValueError(f"scene {scene.id!r} has no panorama")
+        raise WorldError(f"scene {scene.id!r} has no panorama")
     return SourceView(scene.id, scene.position, scene.panorama, scene.depth)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from . import PIXEL_LIMIT  # sets OpenCV's decoder limit before cv2 is imported
 from .errors import BadInput
 from .image_data import missing_data
-from .outputs import check_output, write_bytes
+from .outputs import OutputError, check_output, write_bytes
 from .paths import file_problem
 
 import cv2
@@ -224,8 +224,8 @@ WRITABLE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".tif", ".tiff", ".bmp")
 def check_writable_suffix(path) -> None:
     suffix = Path(path).suffix.lower()
     if suffix and suffix not in WRITABLE_SUFFIXES:
-        raise ValueError(f"{path}: cannot write {suffix} images (use one of "
-                         f"{', '.join(WRITABLE_SUFFIXES)})")
+        raise OutputError(path, f"cannot write {suffix} images (use one of "
+                          f"{', '.join(WRITABLE_SUFFIXES)})")
 
 
 def fit_width(image: np.ndarray, max_width: int | None) -> np.ndarray:
@@ -244,5 +244,5 @@ def save_image(path: str | os.PathLike, image: np.ndarray) -> None:
     check_output(path)  # before the encoding's work
     ok, buf = cv2.imencode(suffix, image)
     if not ok:
-        raise ValueError(f"{path}: cannot encode an image as {suffix}")
+        raise OutputError(path, f"cannot encode an image as {suffix}")
     write_bytes(path, buf.tobytes())

@@ -87,7 +87,8 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
             holes = None
     elif request.proxy == "depth":
         if parent_depth is None:
-            raise WorldError(f"scene {request.parent!r} has no depth for the depth proxy")
+            raise warp.WarpParameterError(f"scene {request.parent!r} has no depth for the "
+                                          "depth proxy")
         dw = depth_warp(parent_panorama, parent_depth, request.yaw, request.step)
         holes = dw.holes
         distorted = cv2.inpaint(dw.image, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA) \
