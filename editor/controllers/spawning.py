@@ -16,6 +16,7 @@ from PySide6.QtCore import QObject, QTimer, Signal
 
 from .. import grow, images, spawn
 from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
+from ..errors import UnrollError
 from ..grid_view import Pending
 from ..jobs import JobManager
 from ..model import ImageRef, WorldError
@@ -219,7 +220,7 @@ class SpawnController(QObject):
             request = spawn.reheal_request(self.world, sid, self._settings(values),
                                            values.proxy, values.camera_height)
             job = spawn.prepare_spawn(self.world, request)
-        except (WorldError, WarpParameterError) as exc:
+        except UnrollError as exc:  # no such scene, nothing around it, a bad proxy
             self.dialogs.error("Re-heal from neighbours", _sentence(exc))
             return None
 
@@ -277,7 +278,7 @@ class SpawnController(QObject):
             run = preview_job(self.world, spawn.SpawnRequest(
                 sid, values.yaw, step, proxy, height, sources=values.sources,
                 depth_sources=values.proxy in ("auto", "depth")), PREVIEW_WIDTH)
-        except (WarpParameterError, WorldError):
+        except UnrollError:  # nothing to preview with these values
             return
         self.previews.cancel_all()
         job = self.previews.submit(
