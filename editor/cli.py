@@ -384,43 +384,31 @@ def _check_output_place(path: Path) -> None:
 
 
 def cmd_warp(args) -> int:
-    from . import images, warp
-    if args.proxy == "depth":
-        return _warp_with_depth(args)
-    for flag in ("depth", "holes", "out_depth"):
-        if getattr(args, flag):
-            raise CliError(f"--{flag.replace('_', '-')} needs --proxy depth")
-    pano = images.load_panorama(args.src)
-    height = args.camera_height if args.proxy == "floor" else None
-    out = warp.warp_panorama(pano, args.yaw, args.step, args.proxy, height)
-    _write_image(args.out, out)
-    if args.stretch:
-        s = warp.stretch_map(pano.shape, args.yaw, args.step, args.proxy, height)
-        _write_image(args.stretch, warp.stretch_to_image(s))
-    return 0
-
-
-def _warp_with_depth(args) -> int:
     import numpy as np
 
     from . import depth, images, warp
-    from .depth_warp import depth_warp
-    if not args.depth:
-        raise CliError("--proxy depth needs --depth D.npy (or .exr)")
-    for path in (args.out_depth,):
-        if path and Path(path).suffix.lower() not in depth.SUFFIXES:
-            raise CliError(f"{path}: depth is written as .npy or .exr")
+    from .reprojection import reproject_panorama
+    if args.proxy == "depth":
+        if not args.depth:
+            raise CliError("--proxy depth needs --depth D.npy (or .exr)")
+        if args.out_depth and Path(args.out_depth).suffix.lower() not in depth.SUFFIXES:
+            raise CliError(f"{args.out_depth}: depth is written as .npy or .exr")
+    else:
+        for flag in ("depth", "holes", "out_depth"):
+            if getattr(args, flag):
+                raise CliError(f"--{flag.replace('_', '-')} needs --proxy depth")
     pano = images.load_panorama(args.src)
-    d = depth.load_depth(args.depth, pano.shape)
-    out = depth_warp(pano, d, args.yaw, args.step)
+    d = depth.load_depth(args.depth, pano.shape) if args.proxy == "depth" else None
+    out = reproject_panorama(pano, args.yaw, args.step, args.proxy, args.camera_height, d)
     _write_image(args.out, out.image)
     if args.stretch:
         _write_image(args.stretch, warp.stretch_to_image(out.stretch))
     if args.holes:
         _write_image(args.holes, np.where(out.holes, 255, 0).astype(np.uint8))
-    if args.out_depth:
+    if args.out_depth and out.depth is not None:  # --out-depth goes with --proxy depth
         depth.save_depth(args.out_depth, out.depth)
-    print(f"{out.holes.mean() * 100:.2f} % of the panorama is holes")
+    if out.geometry == "depth":
+        print(f"{out.holes.mean() * 100:.2f} % of the panorama is holes")
     return 0
 
 
@@ -670,13 +658,11 @@ def _opened(args, change: bool = True):
 def cmd_spawn(args) -> int:
     from . import document, spawn
     with _opened(args) as (world, doc):
-        parent = world.scene(args.source)
-        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world,
-                                                parent)
-        request = spawn.SpawnRequest(args.source, args.yaw, step, proxy, height,
-                                     _spawn_settings(args, world), title=args.title,
-                                     sources=args.sources, replace=args.replace,
-                                     depth_sources=args.proxy in ("auto", "depth"))
+        request = spawn.SpawnRequest.asked(world, world.scene(args.source), args.yaw,
+                                           args.step, args.proxy, args.camera_height,
+                                           settings=_spawn_settings(args, world),
+                                           title=args.title, sources=args.sources,
+                                           replace=args.replace)
         try:
             job = spawn.prepare_spawn(world, request)
         except spawn.PlaceTaken as exc:
@@ -734,7 +720,7 @@ def cmd_grow(args) -> int:
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
     with _opened(args) as (world, doc):
-        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
+        step, geometry = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
         centre = args.source or world.start
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")
@@ -746,7 +732,8 @@ def cmd_grow(args) -> int:
         def step_progress(done, steps):
             bar.set_postfix_str(f"step {done}/{steps}")
 
-        for grown in grow.grow_scenes(world, centre, args.rings, step, proxy, height, settings,
+        for grown in grow.grow_scenes(world, centre, args.rings, step, geometry.proxy,
+                                       geometry.camera_height, settings,
                                        spawn_progress=step_progress
                                        if settings.backend == "diffusion" else None,
                                        sources=args.sources):

@@ -1,8 +1,8 @@
 """Fusion: a new viewpoint made from every scene that saw it (pure numpy/OpenCV, no Qt).
 
 Each source scene is reprojected to the new viewpoint with its best geometry — its depth
-mesh where it has one (`depth_warp`), its proxy otherwise — and the reprojections are
-fused per pixel by confidence:
+mesh where it has one, its proxy otherwise (`editor.reprojection`) — and the reprojections
+are fused per pixel by confidence:
 
 - a hole (no surface of that source reaches the pixel) has none;
 - the least magnified wins: confidence grows with the stretch (1 = as sharp as the
@@ -25,10 +25,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import warp
-from .depth import complete_holes
-from .depth_warp import depth_warp
 from .model import ImageRef, Scene, World, bearing
+from .reprojection import Warped, WarpSettings, heal_holes, reproject_panorama
 
 NEAR_STEPS = 2.0        # `--sources near`: scenes within two steps of the new viewpoint
 MAX_SOURCES = 6         # beyond this many the farthest add little and cost a warp each
@@ -102,24 +100,17 @@ def without_depth(view: SourceView) -> SourceView:
     return SourceView(view.id, view.position, view.panorama)
 
 
-def reproject(source: SourceView, position, shape, proxy: str,
-              camera_height: float | None) -> Reprojection:
-    """`source` seen from `position` at the output `shape` (H, W): through its depth when
-    it carries one, else through `proxy` (sphere or floor)."""
+def reproject(source: SourceView, position, shape, geometry: WarpSettings,
+              parent: bool = False) -> Reprojection:
+    """`source` seen from `position` at the output `shape` (H, W), through what `geometry`
+    gives it (`WarpSettings.through`: its depth, else a proxy)."""
     yaw, distance = bearing(source.position, position)
-    image = source.panorama.get()
-    if source.depth is not None:
-        dw = depth_warp(image, source.depth.get(), yaw, distance)
-        out = Reprojection(source.id, "depth", distance, dw.image, dw.stretch, dw.holes,
-                           dw.depth)
-    else:
-        kind = proxy if proxy in ("sphere", "floor") else "floor"
-        height = (camera_height or warp.DEFAULT_CAMERA_HEIGHT) if kind == "floor" else None
-        out = Reprojection(source.id, kind, distance,
-                           warp.warp_panorama(image, yaw, distance, kind, height),
-                           warp.stretch_map(image.shape, yaw, distance, kind, height),
-                           np.zeros(image.shape[:2], bool), None)
-    return _resized(out, shape)
+    kind = geometry.through(source.depth is not None, parent)
+    depth = source.depth.get() if kind == "depth" and source.depth is not None else None
+    w = reproject_panorama(source.panorama.get(), yaw, distance, kind, geometry.camera_height,
+                           depth)
+    return _resized(Reprojection(source.id, w.geometry, distance, w.image, w.stretch, w.holes,
+                                 w.depth), shape)
 
 
 def _resized(r: Reprojection, shape) -> Reprojection:
@@ -183,20 +174,18 @@ def fuse(views: list[Reprojection], hole_stretch: float) -> Fused:
     if dtype.kind in "ui":
         image = np.clip(np.rint(image), 0, np.iinfo(dtype).max)
     image = np.asarray(image).astype(dtype)
-    if holes.any():
-        image = cv2.inpaint(image, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
-    stretch = sum(n * r.stretch for n, r in zip(norm, views))
-    stretch = np.where(holes, hole_stretch, stretch).astype(np.float32)
-    depth = _fused_depth(views, norm, holes)
+    stretch = np.asarray(sum(n * r.stretch for n, r in zip(norm, views)), np.float32)
+    healed = heal_holes(Warped(image, _fused_depth(views, norm, holes), holes, "fused",
+                               lambda: stretch), hole_stretch)
     pixels = norm[0].size
     shares = tuple((r.id, r.geometry, round(float(n.sum()) / pixels, 4))
                    for n, r in zip(norm, views))
-    return Fused(image, stretch, holes, depth, shares)
+    return Fused(healed.image, healed.stretch, holes, healed.depth, shares)
 
 
 def _fused_depth(views, norm, holes) -> np.ndarray | None:
-    """The depth sources' weighted depth (the nearest surface's, by `confidence`), then
-    completed from the far side where only proxies or nobody saw."""
+    """The depth sources' weighted depth (the nearest surface's, by `confidence`), NaN where
+    only proxies or nobody saw (`heal_holes` completes it there from the far side)."""
     parts = [(n, r.depth) for n, r in zip(norm, views) if r.depth is not None]
     if not parts:
         return None
@@ -210,9 +199,8 @@ def _fused_depth(views, norm, holes) -> np.ndarray | None:
     seen = weight > 0
     with np.errstate(invalid="ignore", divide="ignore"):
         depth = np.where(sky, np.inf, total / np.where(seen, weight, 1.0)).astype(np.float32)
-    unseen = ~seen
-    depth[unseen] = np.nan
-    return complete_holes(depth, unseen) if unseen.any() else depth
+    depth[~seen] = np.nan
+    return depth
 
 
 def reach_for(step: float) -> float:

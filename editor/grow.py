@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 from . import fusion
 from .model import CARDINALS, ImageRef, World, WorldError, offset
+from .reprojection import WarpSettings
 from .restore import RestoreSettings, check_cancel
 from .spawn import SpawnRequest, SpawnResult, occupant, place_spawn, spawn_scene
 
@@ -89,6 +90,7 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
     off_grid = [fusion.source_view(s) for s in world.scenes.values()
                 if s.cell is None and s.panorama is not None]
     settings = settings or RestoreSettings()
+    asked = WarpSettings.asked(proxy, camera_height)
     for k, g in enumerate(plan):
         check_cancel(cancel)
         parent = world.scene_at(g.parent_cell)
@@ -99,15 +101,15 @@ def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str =
         if occupant(world, target, None, step) is not None:
             continue  # someone stands there off-grid
         depth = source.depth.get() if source.depth is not None else None
-        kind = proxy if proxy != "auto" else ("depth" if depth is not None else "floor")
-        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step, kind,
-                               None if kind == "sphere" else camera_height, settings,
-                               cell=g.cell)
+        geometry = asked.for_parent(depth is not None)
+        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step,
+                               geometry.proxy, geometry.camera_height, settings, cell=g.cell,
+                               depth_sources=geometry.depth_sources)
         others: tuple[fusion.SourceView, ...] = ()
         if sources == "near":
             others = tuple(fusion.nearest(
                 [v for c, v in views.items() if c != g.parent_cell] + off_grid, target,
-                fusion.reach_for(step), with_depth=proxy in ("auto", "depth")))
+                fusion.reach_for(step), with_depth=geometry.depth_sources))
         result = spawn_scene(source.panorama.get(), request, spawn_progress, cancel, depth,
                              others, source.position)
         views[g.cell] = fusion.SourceView(  # named by its cell until it is placed

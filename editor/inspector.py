@@ -17,8 +17,8 @@ from superqt import QLabeledDoubleSlider
 
 from .fusion import SOURCE_MODES
 from .model import Scene, World
+from .reprojection import SPAWN_PROXIES
 from .restore import RestoreSettings, backend_names, settings_used
-from .spawn import PROXIES
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class SpawnPanel(QGroupBox):
         self.step.setToolTip("Fraction of the sphere radius")
         form.addRow("Step", self.step)
         self.proxy = QComboBox()
-        self.proxy.addItems(list(PROXIES))
+        self.proxy.addItems(list(SPAWN_PROXIES))
         self.proxy.setToolTip("auto: the scene's depth when it has one, else the floor; "
                               "sphere: the paper's model; floor: sphere with a flat floor; "
                               "depth: the scene's own depth (holes where the move reveals "

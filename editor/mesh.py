@@ -27,7 +27,8 @@ import numpy as np
 
 from .depth_warp import check_depth, kept_quads
 from .equirect import column_yaws, directions, row_pitches
-from .warp import Proxy, trace
+from .reprojection import proxy_hits
+from .warp import Proxy
 
 MIN_ROWS = 8   # the coarsest grid: 8 × 16 nodes
 MIN_TRIANGLES = 4 * MIN_ROWS * (MIN_ROWS - 1)
@@ -169,6 +170,6 @@ def proxy_depth(rows: int, camera_height: float) -> np.ndarray:
     sphere cut by the floor `camera_height` below (what a scene without depth is warped
     through)."""
     rays = directions(column_yaws(2 * rows)[None, :], row_pitches(rows)[:, None])
-    px, py, pz, _ = trace(rays[..., 0], rays[..., 1], rays[..., 2], 0.0, 0.0,
-                          Proxy.make("floor", camera_height))
+    px, py, pz = proxy_hits(rays[..., 0], rays[..., 1], rays[..., 2], 0.0, 0.0,
+                            Proxy.make("floor", camera_height))
     return np.sqrt(px * px + py * py + pz * pz).astype(np.float32)

@@ -14,10 +14,8 @@ import cv2
 import numpy as np
 
 from . import fusion
-from .depth_warp import depth_warp
 from .model import ImageRef, World
 from .spawn import SpawnRequest, fuse_sources, prepare_spawn
-from .warp import warp_panorama
 
 HOLE_COLOUR = (255, 0, 255)  # BGR magenta
 
@@ -50,14 +48,15 @@ def preview_job(world: World, request: SpawnRequest, width: int):
         if job.others:
             fused = fuse_sources(small, tuple(_shrunk(o, width) for o in job.others), req,
                                  cancel)
-            image, holes = fused.image.copy(), fused.holes
-        elif small.depth is not None:
-            out = depth_warp(small.panorama.get(), small.depth.get(), req.yaw, req.step)
-            image, holes = out.image.copy(), out.holes
+            image, holes = fused.image, fused.holes
         else:
-            return warp_panorama(small.panorama.get(), req.yaw, req.step, req.proxy,
-                                 req.camera_height if req.proxy == "floor" else None)
-        image[holes] = HOLE_COLOUR
+            warped = req.warp_settings.reproject(
+                small.panorama.get(), req.yaw, req.step,
+                small.depth.get() if small.depth is not None else None, parent=True)
+            image, holes = warped.image, warped.holes
+        if holes.any():
+            image = image.copy()
+            image[holes] = HOLE_COLOUR
         return image
 
     return run

@@ -14,6 +14,8 @@ from typing import Callable, Protocol
 import cv2
 import numpy as np
 
+from .reprojection import inpaint_holes
+
 Progress = Callable[[int, int], None]
 CancelCheck = Callable[[], bool]
 
@@ -111,8 +113,7 @@ class ClassicalRestorer:
     GAIN_PER_STRENGTH = 1.6   # strength 0.5 (the default) → detail × 1.8 where fully lost
 
     def restore(self, image, stretch, settings, progress=None, cancel=None, holes=None):
-        if holes is not None and holes.any():  # fill the disocclusions first (Telea)
-            image = cv2.inpaint(image, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+        image = inpaint_holes(image, holes)  # the disocclusions first, as a spawn heals them
         check_cancel(cancel)
         weight = missing_detail(stretch)
         if not weight.any():

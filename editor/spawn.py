@@ -18,14 +18,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from . import fusion, images, warp
-from .depth import complete_holes
-from .depth_warp import depth_warp
 from .model import (ImageRef, Lineage, Scene, World, WorldError, bearing, scenes_around,
                     cell_towards, offset)
+from .reprojection import HOLE_STRETCH, WarpSettings, heal_holes
 from .restore import (RestoreSettings, check_cancel, get_restorer, lineage_settings,
                       resolve_backend, settings_used)
 
@@ -44,6 +42,19 @@ class SpawnRequest:
     # Other sources go through their depth, unless the user chose a proxy (sphere, floor).
     depth_sources: bool = True
 
+    @classmethod
+    def asked(cls, world: World, parent: Scene, yaw: float, step: float, proxy: str = "auto",
+              camera_height: float | None = None, **fields) -> SpawnRequest:
+        """The request for a spawn a user asked for from `parent`: its step and geometry
+        checked and decided once (`check_spawn`)."""
+        step, geometry = check_spawn(step, proxy, camera_height, world, parent)
+        return cls(parent.id, yaw, step, geometry.proxy, geometry.camera_height,
+                   depth_sources=geometry.depth_sources, **fields)
+
+    @property
+    def warp_settings(self) -> WarpSettings:
+        return WarpSettings(self.proxy, self.camera_height, self.depth_sources)
+
 
 @dataclass(frozen=True)
 class SpawnResult:
@@ -60,46 +71,36 @@ class SpawnResult:
     recorded: dict = field(default_factory=dict)   # the lineage's settings (lineage_settings)
 
 
-HOLE_STRETCH = np.float32(1 / 16)  # holes count as magnified 16×: every backend fills them
-
-
 def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=None,
                 cancel=None, parent_depth: np.ndarray | None = None,
                 others: tuple[fusion.SourceView, ...] = (),
                 origin: tuple[float, float] = (0.0, 0.0)) -> SpawnResult:
     """Warp the parent's panorama to the new viewpoint and restore it. With the depth
-    proxy, the parent's depth gives the geometry: disoccluded holes are filled (OpenCV
-    inpainting first, then the backend restores them as badly magnified) and the new
-    scene carries the warped depth, its holes completed from their far side. With
+    proxy, the parent's depth gives the geometry: disoccluded holes are healed
+    (`heal_holes`: inpainted first, then restored by the backend as badly magnified) and
+    the new scene carries the warped depth, its holes completed from their far side. With
     `others` (sources standing elsewhere; the parent stands at `origin`), every source is
     reprojected and they are fused (`editor.fusion`) before restoration."""
     t0 = time.perf_counter()
     check_cancel(cancel)
-    carried = holes = None
     shares: tuple = ()
+    holes: np.ndarray | None
     if others:
-        depth = ImageRef(parent_depth) if request.proxy == "depth" else None
+        depth = ImageRef(parent_depth) if parent_depth is not None else None
         parent = fusion.SourceView(request.parent, origin, ImageRef(parent_panorama), depth)
         fused = fuse_sources(parent, others, request, cancel)
         distorted, stretch, holes, carried = fused.image, fused.stretch, fused.holes, fused.depth
         shares = fused.shares
         if not holes.any() and carried is None:
             holes = None
-    elif request.proxy == "depth":
-        if parent_depth is None:
-            raise WorldError(f"scene {request.parent!r} has no depth for the depth proxy")
-        dw = depth_warp(parent_panorama, parent_depth, request.yaw, request.step)
-        holes = dw.holes
-        distorted = cv2.inpaint(dw.image, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA) \
-            if holes.any() else dw.image
-        stretch = np.where(holes, HOLE_STRETCH, dw.stretch).astype(np.float32)
-        carried = complete_holes(dw.depth, holes)
     else:
-        height = request.camera_height if request.proxy == "floor" else None
-        distorted = warp.warp_panorama(parent_panorama, request.yaw, request.step,
-                                       request.proxy, height)
-        stretch = warp.stretch_map(parent_panorama.shape, request.yaw, request.step,
-                                   request.proxy, height)
+        if request.proxy == "depth" and parent_depth is None:
+            raise WorldError(f"scene {request.parent!r} has no depth for the depth proxy")
+        warped = request.warp_settings.reproject(parent_panorama, request.yaw, request.step,
+                                                 parent_depth, parent=True)
+        healed = heal_holes(warped)
+        distorted, stretch, carried = healed.image, healed.stretch, healed.depth
+        holes = healed.holes if healed.geometry == "depth" else None
     check_cancel(cancel)
     backend = resolve_backend(request.settings.backend)
     restorer = get_restorer(backend)
@@ -120,15 +121,15 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
 
 def fuse_sources(parent: fusion.SourceView, others, request: SpawnRequest,
                  cancel=None) -> fusion.Fused:
-    """The parent (its depth only when the request goes through it) and every other
-    source reprojected to the request's target at the parent's size, and fused."""
+    """The parent and every other source reprojected to the request's target at the
+    parent's size, each through what the request's geometry gives it, and fused."""
     target = offset(parent.position, request.yaw, request.step)
     shape = parent.panorama.get().shape
     views = []
-    for source in (parent, *others):
+    for k, source in enumerate((parent, *others)):
         check_cancel(cancel)
-        views.append(fusion.reproject(source, target, shape, request.proxy,
-                                      request.camera_height))
+        views.append(fusion.reproject(source, target, shape, request.warp_settings,
+                                      parent=k == 0))
     return fusion.fuse(views, float(HOLE_STRETCH))
 
 
@@ -184,9 +185,10 @@ def reheal_request(world: World, scene_id: str, settings: RestoreSettings,
     ids = [sid for _, sid in near]
     parent = world.scene(scene.lineage.parent if scene.lineage.parent in ids else ids[0])
     yaw, step = bearing(parent.position, scene.position)
-    step, proxy, height = check_spawn(step, proxy, camera_height, world, parent)
-    return SpawnRequest(parent.id, round(yaw % 360.0, 3), step, proxy, height, settings,
-                        cell=scene.cell, title=scene.title, sources="near", replace=True)
+    request = SpawnRequest.asked(world, parent, round(yaw % 360.0, 3), step, proxy,
+                                 camera_height, settings=settings, cell=scene.cell,
+                                 title=scene.title, sources="near", replace=True)
+    return replace(request, depth_sources=True)  # as before: every source's depth
 
 
 def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
@@ -214,37 +216,30 @@ def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
         exclude = (there.id,) if there is not None else ()
         others = tuple(fusion.sources_near(world, target, parent.id,
                                            fusion.reach_for(request.step), exclude,
-                                           request.depth_sources))
-    depth = parent.depth if request.proxy == "depth" else None
-    return SpawnJob(request, parent.position, parent.panorama, depth, others,
+                                           with_depth=request.depth_sources))
+    # The parent's depth travels only when it is the geometry (it is decoded in the worker).
+    through = request.warp_settings.through(parent.depth is not None, parent=True)
+    return SpawnJob(request, parent.position, parent.panorama,
+                    parent.depth if through == "depth" else None, others,
                     there.id if there is not None else None)
-
-
-PROXIES = ("auto", "sphere", "floor", "depth")
 
 
 def check_spawn(step: float, proxy: str = "sphere", camera_height: float | None = None,
                 world: World | None = None,
-                parent: Scene | None = None) -> tuple[float, str, float | None]:
-    """(step, proxy, camera height) checked for a spawn; WarpParameterError names what is
-    wrong. The floor's height defaults to the world's; `auto` is the depth proxy when the
-    parent has depth, else the floor — or, with no parent yet (a grow decides per parent),
-    stays `auto` with the floor's height."""
+                parent: Scene | None = None) -> tuple[float, WarpSettings]:
+    """The step and geometry (`WarpSettings.asked`) checked for a spawn; WarpParameterError
+    names what is wrong. The floor's height defaults to the world's; `auto` is the depth
+    proxy when the parent has depth, else the floor — or, with no parent yet (a grow decides
+    per parent), stays `auto`."""
     step = warp.check_step(step)
-    if proxy == "auto":
-        if parent is None:
-            return step, "auto", check_spawn(step, "floor", camera_height, world)[2]
-        proxy = "depth" if parent.depth is not None else "floor"
-    if proxy == "depth":
-        if parent is not None and parent.depth is None:
-            raise warp.WarpParameterError(f"scene {parent.id!r} has no depth; use the sphere "
-                                          "or floor proxy")
-        # The floor's height still serves fused sources that have no depth.
-        return step, "depth", check_spawn(step, "floor", camera_height, world)[2]
-    if proxy == "floor" and camera_height is None and world is not None:
-        camera_height = world.camera_height
-    made = warp.Proxy.make(proxy, camera_height)
-    return step, made.kind, made.camera_height
+    geometry = WarpSettings.asked(proxy, camera_height,
+                                  world.camera_height if world is not None else None)
+    if parent is None:
+        return step, geometry
+    if geometry.proxy == "depth" and parent.depth is None:
+        raise warp.WarpParameterError(f"scene {parent.id!r} has no depth; use the sphere or "
+                                      "floor proxy")
+    return step, geometry.for_parent(parent.depth is not None)
 
 
 def target_cell(world: World, parent: Scene, request: SpawnRequest):

@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 
 from .equirect import PAD, pad_for_sampling
-from .warp import Proxy, trace
+from .reprojection import proxy_hits
+from .warp import Proxy
 
 MAX_OFFSET = 0.9  # the proxies are unit spheres: the eye must stay inside them
 # Fixed-point rounds through a depth map. Undamped, the guess overshoots at silhouettes
@@ -122,7 +123,7 @@ def _look_up(padded, shape, rays, cx, cy, surface: Surface):
     if isinstance(surface, DepthSurface):
         px, py, pz = trace_depth(dx, dy, dz, cx, cy, surface)
     else:
-        px, py, pz, _ = trace(dx, dy, dz, np.float32(cx), np.float32(cy), surface)
+        px, py, pz = proxy_hits(dx, dy, dz, np.float32(cx), np.float32(cy), surface)
     u, v = _pixel(px, py, pz, shape)
     return cv2.remap(padded, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 

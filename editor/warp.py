@@ -30,7 +30,7 @@ from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitche
                        sample_bands, sample_shifted)
 from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
 
-PROXIES = ("sphere", "floor")
+SURFACES = ("sphere", "floor")  # the proxies traced here (reprojection.PROXIES adds depth)
 DEFAULT_CAMERA_HEIGHT = 0.3
 # The eye's height over the floor, in sphere radii. Nearer 0 the floor is seen edge-on and
 # its scale (1 / height) overflows; at 1 it touches the sphere's bottom. One range for every
@@ -63,8 +63,8 @@ class Proxy:
 
     @classmethod
     def make(cls, kind: str = "sphere", camera_height: float | None = None) -> "Proxy":
-        if kind not in PROXIES:
-            raise WarpParameterError(f"proxy must be one of {', '.join(PROXIES)}, got {kind!r}")
+        if kind not in SURFACES:
+            raise WarpParameterError(f"proxy must be one of {', '.join(SURFACES)}, got {kind!r}")
         if kind == "sphere":
             return cls("sphere", None)
         h = DEFAULT_CAMERA_HEIGHT if camera_height is None else camera_height
@@ -370,11 +370,18 @@ def source_directions(shape, yaw_deg: float, step: float, proxy: str = "sphere",
 
 
 def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "sphere",
-                  camera_height: float | None = None) -> np.ndarray:
+                  camera_height: float | None = None,
+                  depth: np.ndarray | None = None) -> np.ndarray:
     """The panorama seen from the viewpoint moved by `step` towards `yaw_deg`.
 
-    Same shape and dtype as `image` (uint8, uint16 or float32; 1, 3 or 4 channels).
+    Same shape and dtype as `image` (uint8, uint16 or float32; 1, 3 or 4 channels). With
+    proxy "depth", `depth` (the ray distance of each pixel) gives the geometry: the image of
+    `reprojection.reproject_panorama`, which also gives its holes (0 here), warped depth and
+    stretch.
     """
+    if proxy == "depth" or depth is not None:
+        from .reprojection import reproject_panorama  # it builds on this module
+        return reproject_panorama(image, yaw_deg, step, proxy, camera_height, depth).image
     check_panorama(image)
     if float(step) == 0.0:
         check_step(step)

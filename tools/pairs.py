@@ -8,9 +8,9 @@ warp of the full-resolution texture, area-averaged down to the working size
 panoramas and demo-world renders serve as textures.
 
 The demo world also gives depth-warp pairs with holes (`depth_pair`): the render at
-the old viewpoint, depth-warped with its exact depth and prepared as `spawn_scene`
-prepares it (holes inpainted with TELEA, stretch 1/16 in them), against the render at
-the new viewpoint.
+the old viewpoint, depth-warped with its exact depth and healed as `spawn_scene` heals
+it (`reprojection.heal_holes`: holes inpainted with TELEA, stretch 1/16 in them), against
+the render at the new viewpoint.
 """
 
 from __future__ import annotations
@@ -22,8 +22,7 @@ import cv2
 import numpy as np
 
 from editor import synth, warp
-from editor.depth_warp import depth_warp
-from editor.spawn import HOLE_STRETCH
+from editor.reprojection import heal_holes, reproject_panorama
 
 
 @dataclass(frozen=True)
@@ -56,11 +55,8 @@ def depth_pair(seed: int, yaw: float, step: float, width: int) -> Pair:
     a = math.radians(yaw)
     truth = synth.render_demo(step * math.cos(a), step * math.sin(a), width, seed=seed,
                               supersample=2).image
-    dw = depth_warp(src.image, src.depth, yaw, step)
-    distorted = cv2.inpaint(dw.image, dw.holes.astype(np.uint8), 3, cv2.INPAINT_TELEA) \
-        if dw.holes.any() else dw.image
-    stretch = np.where(dw.holes, HOLE_STRETCH, dw.stretch).astype(np.float32)
-    return Pair(distorted, stretch, truth, dw.holes)
+    healed = heal_holes(reproject_panorama(src.image, yaw, step, "depth", depth=src.depth))
+    return Pair(healed.image, healed.stretch, truth, healed.holes)
 
 
 def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:

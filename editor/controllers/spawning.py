@@ -80,16 +80,14 @@ class SpawnController(QObject):
             return None
         values = self.values()
         try:
-            step, proxy, height = spawn.check_spawn(step, values.proxy, values.camera_height,
-                                                    self.world, parent)
+            request = spawn.SpawnRequest.asked(
+                self.world, parent, round(yaw % 360.0, 3), step, values.proxy,
+                values.camera_height, settings=self._settings(values),
+                cell=tuple(cell) if cell is not None else None, sources=values.sources)
         except WarpParameterError as exc:
             self.dialogs.error("Spawn", f"{exc}.")
             return None
-        request = spawn.SpawnRequest(parent_id, round(yaw % 360.0, 3), round(step, 4), proxy,
-                                     height, self._settings(values),
-                                     cell=tuple(cell) if cell is not None else None,
-                                     sources=values.sources,
-                                     depth_sources=values.proxy in ("auto", "depth"))
+        request = replace(request, step=round(request.step, 4))
         job = self._prepared(request)
         if job is None:
             return None
@@ -159,14 +157,15 @@ class SpawnController(QObject):
             return None
         values = self.values()
         # `auto` is decided per parent as the grow goes (check_spawn keeps it without one).
-        step, proxy, height = spawn.check_spawn(
+        step, geometry = spawn.check_spawn(
             values.step, values.proxy, values.camera_height, self.world,
             None if values.proxy == "auto" else self.world.scene(sid))
         snapshot, settings = self.world.copy_structure(), self._settings(values)
 
         def run(progress, cancel):
-            return list(grow.grow_scenes(snapshot, sid, rings, step, proxy, height, settings,
-                                          progress, cancel, sources=values.sources))
+            return list(grow.grow_scenes(snapshot, sid, rings, step, geometry.proxy,
+                                          geometry.camera_height, settings, progress, cancel,
+                                          sources=values.sources))
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
                                 f"({planned} scenes)", run, kind="grow", on_done=self._grown)
@@ -272,11 +271,9 @@ class SpawnController(QObject):
         if scene is None or scene.panorama is None or not values.preview:
             return
         try:
-            step, proxy, height = spawn.check_spawn(values.step, values.proxy,
-                                                    values.camera_height, self.world, scene)
-            run = preview_job(self.world, spawn.SpawnRequest(
-                sid, values.yaw, step, proxy, height, sources=values.sources,
-                depth_sources=values.proxy in ("auto", "depth")), PREVIEW_WIDTH)
+            run = preview_job(self.world, spawn.SpawnRequest.asked(
+                self.world, scene, values.yaw, values.step, values.proxy, values.camera_height,
+                sources=values.sources), PREVIEW_WIDTH)
         except (WarpParameterError, WorldError):
             return
         self.previews.cancel_all()
