@@ -11,12 +11,14 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from .model import MAX_POSITION
+from .model import DEFAULT_CAMERA_HEIGHT, MAX_POSITION
 from .terminal import noise, printable
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
                "models", "export", "import", "depth", "scene", "serve")
 
+
+HEIGHT_RANGE = f"(0..1, default {DEFAULT_CAMERA_HEIGHT:g})"  # of --camera-height
 
 EXIT_BUG = 70  # sysexits' EX_SOFTWARE: not bad input (1) nor a usage mistake (argparse's 2)
 
@@ -59,7 +61,7 @@ def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
                        help="scene model: the unit sphere (the paper's), sphere with a floor"
                             + (", or the panorama's own depth (--depth)" if depth else ""))
     p.add_argument("--camera-height", type=float, default=None,
-                   help="floor proxy: camera height above the floor (0..1, default 0.3)")
+                   help=f"floor proxy: camera height above the floor {HEIGHT_RANGE}")
 
 
 BACKENDS = ("auto", "classical", "learned", "diffusion", "none")
@@ -158,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=7.5, help="txt2img guidance scale")
     p.add_argument("--negative-prompt", default="", help="txt2img negative prompt")
     p.add_argument("--camera-height", type=float, default=None,
-                   help="the world's default floor camera height (0..1, default 0.3)")
+                   help=f"the world's default floor camera height {HEIGHT_RANGE}")
     p.add_argument("--force", action="store_true", help="replace an existing file")
     known = p.add_mutually_exclusive_group()
     known.add_argument("--depth", metavar="D.npy|D.exr", default=None,
@@ -242,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, metavar="M.onnx",
                    help="pixel_values → predicted_depth (Hugging Face export, e.g. Depth "
                         "Anything V2) or image → depth")
-    p.add_argument("--camera-height", type=float, default=0.3,
+    p.add_argument("--camera-height", type=float, default=DEFAULT_CAMERA_HEIGHT,
                    help="the camera's height above the floor, for the metric scale")
 
     p = sub.add_parser("scene", help="write one scene's images: panorama, distorted, stretch "
@@ -472,7 +474,8 @@ def _give_depth(world, args) -> None:
         model = load_depth_model(args.depth_model)
         progress = _TerminalProgress("estimating depth", "view")
         try:
-            height = args.camera_height if args.camera_height is not None else 0.3
+            height = args.camera_height if args.camera_height is not None else \
+                DEFAULT_CAMERA_HEIGHT
             d, origin = estimate_depth(model, pano, height, progress), "estimated"
         finally:
             progress.close()

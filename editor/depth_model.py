@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from .equirect import column_yaws, directions, row_pitches
+from .model import DEFAULT_CAMERA_HEIGHT
 from .perspective import perspective_view
 from .onnx_session import ModelContractError, make_session, run_model
 from .restore import RestoreError, check_cancel
@@ -341,7 +342,8 @@ class _View:
     valid: np.ndarray | None   # the model's mask; None: the model has none
 
 
-def estimate_depth(model: DepthModel, pano: np.ndarray, camera_height: float = 0.3,
+def estimate_depth(model: DepthModel, pano: np.ndarray,
+                   camera_height: float = DEFAULT_CAMERA_HEIGHT,
                    progress=None, cancel=None, view_size: int = 512) -> np.ndarray:
     """Ray distance per panorama pixel (float32, inf sky), in world units by the floor."""
     views = _panorama_views(model, pano, view_size, progress, cancel)

@@ -16,7 +16,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDial, QDoubleSpinBox, QFor
 from superqt import QLabeledDoubleSlider
 
 from .fusion import SOURCE_MODES
-from .model import Scene, World
+from .model import DEFAULT_CAMERA_HEIGHT, Scene, World
 from .reprojection import SPAWN_PROXIES
 from .restore import RestoreSettings, backend_names, settings_used
 
@@ -85,7 +85,7 @@ class SpawnPanel(QGroupBox):
         self.height = QDoubleSpinBox()
         self.height.setRange(0.05, 0.95)
         self.height.setSingleStep(0.05)
-        self.height.setValue(0.3)
+        self.height.setValue(DEFAULT_CAMERA_HEIGHT)
         self.height.setEnabled(True)  # auto may mean the floor
         prow = QHBoxLayout()
         prow.addWidget(self.proxy)

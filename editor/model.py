@@ -28,6 +28,10 @@ class WorldError(ValueError):
 MAX_ID_LENGTH = 128
 MAX_CELL = 100_000        # grid cells beyond this are damage, not a world
 MAX_POSITION = 1e6        # sphere radii; farther is damage too (and float32 cannot place it)
+# The eye's height over the floor, in sphere radii, where nobody said otherwise (the floor
+# proxy's, a new world's, the demo world's). Here, not in `warp` (which exports it too), so
+# that the data model and the command line's help need no OpenCV.
+DEFAULT_CAMERA_HEIGHT = 0.3
 
 
 def check_place(position, cell) -> tuple[tuple[float, float], tuple[int, int] | None]:
@@ -281,7 +285,7 @@ class World:
     """Scenes, links and world settings, with change notification."""
 
     def __init__(self, title: str = "Untitled world", prompt: str = "",
-                 camera_height: float = 0.3):
+                 camera_height: float = DEFAULT_CAMERA_HEIGHT):
         self.title = title
         self.prompt = prompt
         self.camera_height = camera_height

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from .equirect import column_yaws, row_pitches
+from .model import DEFAULT_CAMERA_HEIGHT
 
 SKY, FLOOR, PILLAR, BOX, ROCK = 0, 1, 2, 3, 4
 LABELS = {SKY: "sky", FLOOR: "floor", PILLAR: "pillar", BOX: "box", ROCK: "rock"}
@@ -62,13 +63,14 @@ class Rock:
 @dataclass(frozen=True)
 class DemoWorld:
     seed: int = 0
-    camera_height: float = 0.3
+    camera_height: float = DEFAULT_CAMERA_HEIGHT
     pillars: tuple = field(default_factory=tuple)
     boxes: tuple = field(default_factory=tuple)
     rocks: tuple = field(default_factory=tuple)
 
     @classmethod
-    def generate(cls, seed: int = 0, camera_height: float = 0.3) -> "DemoWorld":
+    def generate(cls, seed: int = 0,
+                 camera_height: float = DEFAULT_CAMERA_HEIGHT) -> "DemoWorld":
         rng = np.random.default_rng(seed)
         floor = -camera_height
 
@@ -370,7 +372,7 @@ DEMO_SUPERSAMPLE = 2
 
 
 def render_demo(x: float = 0.0, y: float = 0.0, width: int = 2048, seed: int = 0,
-                camera_height: float = 0.3, supersample: int = 1) -> Render:
+                camera_height: float = DEFAULT_CAMERA_HEIGHT, supersample: int = 1) -> Render:
     """The demo world seen from (x, y), as a width × width/2 panorama."""
     world = DemoWorld.generate(seed, camera_height)
     return _render(lambda dx, dy, dz: _shade(world, float(x), float(y), 0.0, dx, dy, dz),

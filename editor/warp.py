@@ -28,10 +28,10 @@ import numpy as np
 
 from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
                        sample_bands, sample_shifted)
+from .model import DEFAULT_CAMERA_HEIGHT  # the floor's default (public API here too)
 from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
 
 SURFACES = ("sphere", "floor")  # the proxies traced here (reprojection.PROXIES adds depth)
-DEFAULT_CAMERA_HEIGHT = 0.3
 # The eye's height over the floor, in sphere radii. Nearer 0 the floor is seen edge-on and
 # its scale (1 / height) overflows; at 1 it touches the sphere's bottom. One range for every
 # way in: the CLI, world files, the editor and the geometry.

@@ -3,6 +3,7 @@ pixels of the geometry it stands for, one healing of holes, one decision of the 
 and no other module calling the tracer or the rasterizer."""
 
 import ast
+import re
 from pathlib import Path
 
 import cv2
@@ -262,3 +263,22 @@ def test_proxies_name_one_list_each():
                              ("reheal", reprojection.SPAWN_PROXIES)):
         proxy = next(a for a in commands[command]._actions if a.dest == "proxy")
         assert tuple(proxy.choices) == proxies, command
+
+
+def test_the_default_camera_height_is_one_constant():
+    """No literal 0.3 as a camera height (a float constant, or a help text's default)
+    anywhere in the editor but the constant's own definition."""
+    offenders = []
+    for path in sorted(EDITOR.rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        defined = {id(node.value) for node in ast.walk(tree) if isinstance(node, ast.Assign)
+                   and [ast.unparse(t) for t in node.targets] == ["DEFAULT_CAMERA_HEIGHT"]}
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Constant) or id(node) in defined:
+                continue
+            literal = node.value == 0.3 if isinstance(node.value, float) else \
+                isinstance(node.value, str) and re.search(r"default 0\.3\b", node.value)
+            if literal:
+                offenders.append(f"{path.relative_to(EDITOR)}:{node.lineno}")
+    assert offenders == []
+    assert warp.DEFAULT_CAMERA_HEIGHT == World().camera_height == synth.DemoWorld().camera_height

@@ -14,7 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from .. import PIXEL_LIMIT
 from ..document import MAX_CELL, MAX_TEXT
-from ..model import MAX_POSITION
+from ..model import DEFAULT_CAMERA_HEIGHT, MAX_POSITION
 from .bundle import TourImportError
 MAX_SCENES = 10_000
 MAX_HOTSPOTS = 1_000
@@ -95,7 +95,7 @@ class WebWorld(Record):
     title: Text = "Imported"
     prompt: Text = ""
     start: Id | None = None
-    camera_height: Annotated[float, Field(gt=0, lt=1)] = 0.3
+    camera_height: Annotated[float, Field(gt=0, lt=1)] = DEFAULT_CAMERA_HEIGHT
     scenes: list[WebScene] = Field(max_length=MAX_SCENES)
     links: list[WebLink] = Field(default_factory=list)
 
