@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .model import ImageRef, Scene, World, bearing
+from .model import ImageRef, Scene, World, bearing, nearest_first
 from .reprojection import Warped, WarpSettings, heal_holes, reproject_panorama
 
 NEAR_STEPS = 2.0        # `--sources near`: scenes within two steps of the new viewpoint
@@ -91,8 +91,7 @@ def nearest(views, position, reach: float, with_depth: bool = True) -> list[Sour
     first (ties by id), at most MAX_SOURCES − 1 (the parent is the first source);
     `with_depth=False` drops their depth (the user asked for a proxy)."""
     reach = min(reach, MAX_DISTANCE)
-    found = sorted((bearing(v.position, position)[1], v.id, k) for k, v in enumerate(views))
-    chosen = [views[k] for d, _, k in found if d <= reach][:MAX_SOURCES - 1]
+    chosen = [v for d, v in nearest_first(views, position) if d <= reach][:MAX_SOURCES - 1]
     return chosen if with_depth else [without_depth(v) for v in chosen]
 
 

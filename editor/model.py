@@ -205,6 +205,13 @@ def bearing(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, floa
     return math.degrees(math.atan2(dy, dx)), math.hypot(dx, dy)
 
 
+def nearest_first(items, position) -> list:
+    """(distance, item) for each of `items` (scenes, source views: anything with an id and a
+    position) from `position`, nearest first, ties by id."""
+    found = [(bearing(item.position, position)[1], item) for item in items]
+    return sorted(found, key=lambda f: (f[0], f[1].id))
+
+
 def offset(position: tuple[float, float], yaw_deg: float, step: float) -> tuple[float, float]:
     """The position reached by moving `step` towards `yaw_deg`."""
     a = math.radians(yaw_deg)

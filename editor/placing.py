@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import (MAX_CELL, ImageRef, Scene, World, bearing, check_place, scenes_around,
-                    grid_step)
-from .spawn import PlaceTaken, occupant
+from .model import (MAX_CELL, ImageRef, Scene, World, bearing, check_place, grid_step,
+                    nearest_first, scenes_around)
+from .spawn import occupant, place_taken
 from .worlds import root_scene
 
 SNAP = 0.1  # of a grid step: how near a position must be to a cell's place
@@ -65,8 +65,7 @@ def place_known(world: World, panorama: np.ndarray, position, title: str, source
         cell = None  # the cell's scene was moved there: this one stays off-grid
     there = occupant(world, position, cell, step)
     if there is not None:
-        raise PlaceTaken(f"scene {there.id!r} ({there.title}) already stands at "
-                         f"({there.position[0]:+.3f}, {there.position[1]:+.3f})")
+        raise place_taken(there)
     scene = root_scene(world, panorama, title, source, cell=None, encoded=encoded)
     scene.position, scene.cell = position, cell
     if depth is not None:
@@ -78,8 +77,7 @@ def _links(world: World, scene: Scene, step: float) -> list[tuple[str, str]]:
     if scene.cell is not None:
         near = [o.id for o in scenes_around(world, scene.cell)]
     else:
-        found = sorted((bearing(s.position, scene.position)[1], s.id)
-                       for s in world.scenes.values())
-        near = [sid for d, sid in found[:1] if d <= 2 * step]
+        found = nearest_first(world.scenes.values(), scene.position)
+        near = [s.id for d, s in found[:1] if d <= 2 * step]
     return [p for sid in near for p in ((scene.id, sid), (sid, scene.id))]
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import fusion, images, warp
 from .model import (ImageRef, Lineage, Scene, World, WorldError, bearing, scenes_around,
-                    cell_towards, offset)
+                    cell_towards, nearest_first, offset)
 from .reprojection import HOLE_STRETCH, WarpSettings, heal_holes
 from .restore import (RestoreSettings, check_cancel, get_restorer, lineage_settings,
                       resolve_backend, settings_used)
@@ -156,16 +156,21 @@ class PlaceTaken(WorldError):
     """A spawn towards a place that already holds a scene."""
 
 
+def place_taken(there: Scene) -> PlaceTaken:
+    """The refusal of a place `there` holds (`occupant`), naming it: by its cell when it has
+    one, else by where it stands."""
+    where = f"cell {there.cell}" if there.cell is not None else \
+        f"the place at ({there.position[0]:+.3f}, {there.position[1]:+.3f})"
+    return PlaceTaken(f"{where} already holds scene {there.id!r} ({there.title})")
+
+
 def occupant(world: World, position, cell, step: float,
              exclude: tuple[str, ...] = ()) -> Scene | None:
     """The scene already at a spawn's target: the one standing within a tenth of a step
     of its position (the nearest; on the grid or off), else the one in its grid cell."""
-    near = max(0.1 * step, 0.01)
-    found = [(bearing(s.position, position)[1], s.id) for s in world.scenes.values()
-             if s.id not in exclude]
-    found = [f for f in found if f[0] < near]
-    if found:
-        return world.scene(min(found)[1])
+    found = nearest_first([s for s in world.scenes.values() if s.id not in exclude], position)
+    if found and found[0][0] < max(0.1 * step, 0.01):
+        return found[0][1]
     there = world.scene_at(cell) if cell is not None else None
     return there if there is not None and there.id not in exclude else None
 
@@ -176,14 +181,13 @@ def reheal_request(world: World, scene_id: str, settings: RestoreSettings,
     of it: from its parent when that is still there and near, else from its nearest
     scene. WorldError when no scene stands near enough to heal from."""
     scene = world.scene(scene_id)
-    near = sorted((bearing(s.position, scene.position)[1], s.id) for s in world.scenes.values()
-                  if s.id != scene_id and s.panorama is not None)
-    near = [(d, sid) for d, sid in near if 0 < d <= fusion.MAX_DISTANCE]
-    if not near:
+    ids = [s.id for d, s in nearest_first(world.scenes.values(), scene.position)
+           if s.id != scene_id and s.panorama is not None and 0 < d <= fusion.MAX_DISTANCE]
+    if not ids:
         raise WorldError(f"no scene stands within {fusion.MAX_DISTANCE} of {scene_id!r} to "
                          "re-heal it from")
-    ids = [sid for _, sid in near]
-    parent = world.scene(scene.lineage.parent if scene.lineage.parent in ids else ids[0])
+    first = scene.lineage.parent
+    parent = world.scene(first if first is not None and first in ids else ids[0])
     yaw, step = bearing(parent.position, scene.position)
     request = SpawnRequest.asked(world, parent, round(yaw % 360.0, 3), step, proxy,
                                  camera_height, settings=settings, cell=scene.cell,
@@ -205,8 +209,7 @@ def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
         if there.id == parent.id:  # not a place to replace: the parent itself
             raise WorldError(f"a step of {request.step:g} stays at scene {parent.id!r} itself")
         if not request.replace:
-            where = f"cell {there.cell}" if there.cell is not None else "that place"
-            raise PlaceTaken(f"{where} already holds scene {there.id!r} ({there.title})")
+            raise place_taken(there)
         yaw, step = bearing(parent.position, there.position)
         request = replace(request, yaw=round(yaw % 360.0, 3), step=round(step, 4),
                           cell=there.cell)
@@ -251,7 +254,7 @@ def target_cell(world: World, parent: Scene, request: SpawnRequest):
     if cell is not None:
         there = world.scene_at(cell)
         if there is not None:
-            raise PlaceTaken(f"cell {cell} already holds scene {there.id!r} ({there.title})")
+            raise place_taken(there)
     return cell
 
 

@@ -118,3 +118,33 @@ def test_classical_restore_leaves_well_sampled_pixels_untouched():
     assert np.array_equal(out[:, 40:], img[:, 40:])
     assert not np.array_equal(out[:, :40], img[:, :40])
     assert missing_detail(np.array([1.0, 2.0, 0.5, 0.25, 0.1])).tolist() == [0, 0, 0.5, 1, 1]
+
+
+def test_scenes_are_sorted_by_distance_in_one_place():
+    """Sources, re-heal parents, occupants and a placed panorama's link all take the
+    nearest first, ties by id (`nearest_first`)."""
+    from editor.model import nearest_first
+    w = World("w")
+    for sid, position in (("b", (0.0, 0.3)), ("a", (0.0, -0.3)), ("c", (0.1, 0.0))):
+        w.add_scene(Scene(sid, sid, position, None, ""))
+    found = nearest_first(w.scenes.values(), (0.0, 0.0))
+    assert [(round(d, 6), s.id) for d, s in found] == [(0.1, "c"), (0.3, "a"), (0.3, "b")]
+    assert spawn.occupant(w, (0.0, 0.29), None, 0.35).id == "b"
+    assert spawn.occupant(w, (0.0, 0.0), None, 0.35) is None  # 0.1 away: another place
+
+
+def test_a_taken_place_is_refused_in_one_wording():
+    """A spawn, a placement when it lands and a known panorama all name the scene there."""
+    from editor import placing
+    w = make_world(2)
+    on_grid = spawn.place_taken(w.scene("s1"))
+    assert isinstance(on_grid, spawn.PlaceTaken)
+    assert str(on_grid) == "cell (0, -1) already holds scene 's1' (scene 1)"
+    w.add_scene(Scene("x", "off", (0.45, 0.2), None, ""))
+    assert str(spawn.place_taken(w.scene("x"))) == \
+        "the place at (+0.450, +0.200) already holds scene 'x' (off)"
+    with pytest.raises(spawn.PlaceTaken, match=r"^the place at \(\+0\.450, \+0\.200\) already "
+                                               r"holds scene 'x' \(off\)$"):
+        placing.place_known(w, np.zeros((4, 8, 3), np.uint8), (0.45, 0.201), "Photo", "test")
+    with pytest.raises(spawn.PlaceTaken, match=r"^cell \(0, -2\) already holds scene 's2'"):
+        spawn.target_cell(w, w.scene("s1"), spawn.SpawnRequest("s1", 0.0, 0.3))
