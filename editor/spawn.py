@@ -192,7 +192,9 @@ def reheal_request(world: World, scene_id: str, settings: RestoreSettings,
     request = SpawnRequest.asked(world, parent, round(yaw % 360.0, 3), step, proxy,
                                  camera_height, settings=settings, cell=scene.cell,
                                  title=scene.title, sources="near", replace=True)
-    return replace(request, depth_sources=True)  # as before: every source's depth
+    # A re-heal has always fused every other source through its depth, whatever the proxy
+    # (a spawn through a proxy the user chose does not): kept so.
+    return replace(request, depth_sources=True)
 
 
 def prepare_spawn(world: World, request: SpawnRequest) -> SpawnJob:
