@@ -13,12 +13,14 @@ from typing import Any
 
 from . import __version__
 from .errors import BadInput, UnrollError
-from .model import MAX_POSITION
+from .model import DEFAULT_CAMERA_HEIGHT, MAX_POSITION
 from .terminal import noise, printable
 
 SUBCOMMANDS = ("warp", "demo", "new", "spawn", "grow", "add", "reheal", "info", "restore",
                "models", "export", "import", "depth", "scene", "serve")
 
+
+HEIGHT_RANGE = f"(0..1, default {DEFAULT_CAMERA_HEIGHT:g})"  # of --camera-height
 
 EXIT_BUG = 70  # sysexits' EX_SOFTWARE: not bad input (1) nor a usage mistake (argparse's 2)
 
@@ -52,7 +54,7 @@ def _add_warp_options(p: argparse.ArgumentParser, need_step: bool = True,
                        help="scene model: the unit sphere (the paper's), sphere with a floor"
                             + (", or the panorama's own depth (--depth)" if depth else ""))
     p.add_argument("--camera-height", type=float, default=None,
-                   help="floor proxy: camera height above the floor (0..1, default 0.3)")
+                   help=f"floor proxy: camera height above the floor {HEIGHT_RANGE}")
 
 
 BACKENDS = ("auto", "classical", "learned", "diffusion", "none")
@@ -151,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=7.5, help="txt2img guidance scale")
     p.add_argument("--negative-prompt", default="", help="txt2img negative prompt")
     p.add_argument("--camera-height", type=float, default=None,
-                   help="the world's default floor camera height (0..1, default 0.3)")
+                   help=f"the world's default floor camera height {HEIGHT_RANGE}")
     p.add_argument("--force", action="store_true", help="replace an existing file")
     known = p.add_mutually_exclusive_group()
     known.add_argument("--depth", metavar="D.npy|D.exr", default=None,
@@ -235,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, metavar="M.onnx",
                    help="pixel_values → predicted_depth (Hugging Face export, e.g. Depth "
                         "Anything V2) or image → depth")
-    p.add_argument("--camera-height", type=float, default=0.3,
+    p.add_argument("--camera-height", type=float, default=DEFAULT_CAMERA_HEIGHT,
                    help="the camera's height above the floor, for the metric scale")
 
     p = sub.add_parser("scene", help="write one scene's images: panorama, distorted, stretch "
@@ -373,43 +375,31 @@ def _check_output_place(path: Path) -> None:
 
 
 def cmd_warp(args) -> int:
-    from . import images, warp
-    if args.proxy == "depth":
-        return _warp_with_depth(args)
-    for flag in ("depth", "holes", "out_depth"):
-        if getattr(args, flag):
-            raise CliError(f"--{flag.replace('_', '-')} needs --proxy depth")
-    pano = images.load_panorama(args.src)
-    height = args.camera_height if args.proxy == "floor" else None
-    out = warp.warp_panorama(pano, args.yaw, args.step, args.proxy, height)
-    _write_image(args.out, out)
-    if args.stretch:
-        s = warp.stretch_map(pano.shape, args.yaw, args.step, args.proxy, height)
-        _write_image(args.stretch, warp.stretch_to_image(s))
-    return 0
-
-
-def _warp_with_depth(args) -> int:
     import numpy as np
 
     from . import depth, images, warp
-    from .depth_warp import depth_warp
-    if not args.depth:
-        raise CliError("--proxy depth needs --depth D.npy (or .exr)")
-    for path in (args.out_depth,):
-        if path and Path(path).suffix.lower() not in depth.SUFFIXES:
-            raise CliError(f"{path}: depth is written as .npy or .exr")
+    from .reprojection import reproject_panorama
+    if args.proxy == "depth":
+        if not args.depth:
+            raise CliError("--proxy depth needs --depth D.npy (or .exr)")
+        if args.out_depth and Path(args.out_depth).suffix.lower() not in depth.SUFFIXES:
+            raise CliError(f"{args.out_depth}: depth is written as .npy or .exr")
+    else:
+        for flag in ("depth", "holes", "out_depth"):
+            if getattr(args, flag):
+                raise CliError(f"--{flag.replace('_', '-')} needs --proxy depth")
     pano = images.load_panorama(args.src)
-    d = depth.load_depth(args.depth, pano.shape)
-    out = depth_warp(pano, d, args.yaw, args.step)
+    d = depth.load_depth(args.depth, pano.shape) if args.proxy == "depth" else None
+    out = reproject_panorama(pano, args.yaw, args.step, args.proxy, args.camera_height, d)
     _write_image(args.out, out.image)
     if args.stretch:
         _write_image(args.stretch, warp.stretch_to_image(out.stretch))
     if args.holes:
         _write_image(args.holes, np.where(out.holes, 255, 0).astype(np.uint8))
-    if args.out_depth:
+    if args.out_depth and out.depth is not None:  # --out-depth goes with --proxy depth
         depth.save_depth(args.out_depth, out.depth)
-    print(f"{out.holes.mean() * 100:.2f} % of the panorama is holes")
+    if out.geometry == "depth":
+        print(f"{out.holes.mean() * 100:.2f} % of the panorama is holes")
     return 0
 
 
@@ -473,7 +463,8 @@ def _give_depth(world, args) -> None:
         model = load_depth_model(args.depth_model)
         progress = _TerminalProgress("estimating depth", "view")
         try:
-            height = args.camera_height if args.camera_height is not None else 0.3
+            height = args.camera_height if args.camera_height is not None else \
+                DEFAULT_CAMERA_HEIGHT
             d, origin = estimate_depth(model, pano, height, progress), "estimated"
         finally:
             progress.close()
@@ -667,13 +658,11 @@ def _opened(args, change: bool = True):
 def cmd_spawn(args) -> int:
     from . import document, spawn
     with _opened(args) as (world, doc):
-        parent = world.scene(args.source)
-        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world,
-                                                parent)
-        request = spawn.SpawnRequest(args.source, args.yaw, step, proxy, height,
-                                     _spawn_settings(args, world), title=args.title,
-                                     sources=args.sources, replace=args.replace,
-                                     depth_sources=args.proxy in ("auto", "depth"))
+        request = spawn.SpawnRequest.asked(world, world.scene(args.source), args.yaw,
+                                           args.step, args.proxy, args.camera_height,
+                                           settings=_spawn_settings(args, world),
+                                           title=args.title, sources=args.sources,
+                                           replace=args.replace)
         try:
             job = spawn.prepare_spawn(world, request)
         except spawn.PlaceTaken as exc:
@@ -731,7 +720,7 @@ def cmd_grow(args) -> int:
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
     with _opened(args) as (world, doc):
-        step, proxy, height = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
+        step, geometry = spawn.check_spawn(args.step, args.proxy, args.camera_height, world)
         centre = args.source or world.start
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")
@@ -743,7 +732,8 @@ def cmd_grow(args) -> int:
         def step_progress(done, steps):
             bar.set_postfix_str(f"step {done}/{steps}")
 
-        for grown in grow.grow_scenes(world, centre, args.rings, step, proxy, height, settings,
+        for grown in grow.grow_scenes(world, centre, args.rings, step, geometry.proxy,
+                                       geometry.camera_height, settings,
                                        spawn_progress=step_progress
                                        if settings.backend == "diffusion" else None,
                                        sources=args.sources):

@@ -26,6 +26,10 @@ IMAGE_KINDS = ("panorama", "thumbnail", "distorted", "stretch", "depth", "holes"
 MAX_ID_LENGTH = 128
 MAX_CELL = 100_000        # grid cells beyond this are damage, not a world
 MAX_POSITION = 1e6        # sphere radii; farther is damage too (and float32 cannot place it)
+# The eye's height over the floor, in sphere radii, where nobody said otherwise (the floor
+# proxy's, a new world's, the demo world's). Here, not in `warp` (which exports it too), so
+# that the data model and the command line's help need no OpenCV.
+DEFAULT_CAMERA_HEIGHT = 0.3
 
 
 def check_place(position, cell) -> tuple[tuple[float, float], tuple[int, int] | None]:
@@ -199,6 +203,13 @@ def bearing(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, floa
     return math.degrees(math.atan2(dy, dx)), math.hypot(dx, dy)
 
 
+def nearest_first(items, position) -> list:
+    """(distance, item) for each of `items` (scenes, source views: anything with an id and a
+    position) from `position`, nearest first, ties by id."""
+    found = [(bearing(item.position, position)[1], item) for item in items]
+    return sorted(found, key=lambda f: (f[0], f[1].id))
+
+
 def offset(position: tuple[float, float], yaw_deg: float, step: float) -> tuple[float, float]:
     """The position reached by moving `step` towards `yaw_deg`."""
     a = math.radians(yaw_deg)
@@ -279,7 +290,7 @@ class World:
     """Scenes, links and world settings, with change notification."""
 
     def __init__(self, title: str = "Untitled world", prompt: str = "",
-                 camera_height: float = 0.3):
+                 camera_height: float = DEFAULT_CAMERA_HEIGHT):
         self.title = title
         self.prompt = prompt
         self.camera_height = camera_height
