@@ -95,7 +95,8 @@ def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=Non
             holes = None
     else:
         if request.proxy == "depth" and parent_depth is None:
-            raise WorldError(f"scene {request.parent!r} has no depth for the depth proxy")
+            raise warp.WarpParameterError(f"scene {request.parent!r} has no depth for the "
+                                          "depth proxy")
         warped = request.warp_settings.reproject(parent_panorama, request.yaw, request.step,
                                                  parent_depth, parent=True)
         healed = heal_holes(warped)
