@@ -26,9 +26,11 @@ from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from bench_gui import Quiet  # noqa: E402
 from common import machine  # noqa: E402
-from editor import images, warp, worlds  # noqa: E402
-from editor.app import MainWindow  # noqa: E402
-from editor.model import ImageRef, Lineage, Scene  # noqa: E402
+from editor.world import images  # noqa: E402
+from editor import warp  # noqa: E402
+from editor.ops import worlds  # noqa: E402
+from editor.qt.app import MainWindow  # noqa: E402
+from editor.world.model import ImageRef, Lineage, Scene  # noqa: E402
 
 
 def large_spawned_world(width: int):

@@ -20,8 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, timeit  # noqa: E402
-from editor import synth  # noqa: E402
-from editor.depth_warp import _project, depth_warp  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor.geometry.depth_warp import _project, depth_warp  # noqa: E402
 
 
 def naive_splat(image, depth, yaw, step):
@@ -132,7 +132,7 @@ def estimation(width):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_depth_model import oracle_model
 
-    from editor.depth_model import estimate_depth, load_depth_model
+    from editor.restoration.depth_model import estimate_depth, load_depth_model
     render = synth.render_demo(0.0, 0.0, width)
     code = np.clip(np.rint(255 * np.clip(0.3 / render.depth, 0, 1)), 0, 255).astype(np.uint8)
     encoded = np.repeat(code[:, :, None], 3, axis=2)

@@ -19,8 +19,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
-from editor import document, synth, warp  # noqa: E402
-from editor.model import ImageRef, Lineage, Scene, World  # noqa: E402
+from editor.world import document  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor import warp  # noqa: E402
+from editor.world.model import ImageRef, Lineage, Scene, World  # noqa: E402
 
 
 def main():

@@ -14,8 +14,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
-from editor import synth, tours  # noqa: E402
-from editor.model import ImageRef, Scene, World  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor import tours  # noqa: E402
+from editor.world.model import ImageRef, Scene, World  # noqa: E402
 
 
 def main():

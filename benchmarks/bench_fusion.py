@@ -16,9 +16,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, timeit  # noqa: E402
-from editor import fusion, spawn, synth  # noqa: E402
-from editor.model import ImageRef  # noqa: E402
-from editor.restore import RestoreSettings  # noqa: E402
+from editor.ops import fusion, spawn  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor.world.model import ImageRef  # noqa: E402
+from editor.restoration.restore import RestoreSettings  # noqa: E402
 
 
 def psnr(a, b, mask=None):

@@ -26,9 +26,11 @@ from PySide6.QtCore import QElapsedTimer, QTimer  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from common import machine  # noqa: E402
-from editor import document, images, synth, worlds  # noqa: E402
-from editor.app import MainWindow  # noqa: E402
-from editor.model import ImageRef, Lineage, Scene, World  # noqa: E402
+from editor.world import document, images  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor.ops import worlds  # noqa: E402
+from editor.qt.app import MainWindow  # noqa: E402
+from editor.world.model import ImageRef, Lineage, Scene, World  # noqa: E402
 
 
 class Quiet:
@@ -93,7 +95,7 @@ def main():
             app.processEvents()
         worst, p99, secs = heartbeat(app, window)
         print(f"editor responsiveness — {machine()}")
-        from editor.restore import resolve_backend
+        from editor.restoration.restore import resolve_backend
         print(f"  4 spawns of 2048×1024 (warp + {resolve_backend('auto')} restoration + add + "
               f"autosave) in {secs:.1f} s:")
         print(f"  worst event-loop stall {worst} ms, 99th percentile {p99:.0f} ms "

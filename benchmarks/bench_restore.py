@@ -22,8 +22,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, timeit  # noqa: E402
-from editor import images, restore, restore_onnx, synth, warp  # noqa: E402
-from editor.restore import RestoreSettings  # noqa: E402
+from editor.world import images  # noqa: E402
+from editor.restoration import restore  # noqa: E402
+from editor import restore_onnx, warp  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor.restoration.restore import RestoreSettings  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tools"))
 import pairs  # noqa: E402  (tools/pairs.py: ground-truth pairs and metrics)

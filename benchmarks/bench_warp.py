@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, timeit  # noqa: E402
 from editor import warp  # noqa: E402
-from editor.equirect import PAD, SamplingMap, pixel_coords  # noqa: E402
+from editor.geometry.equirect import PAD, SamplingMap, pixel_coords  # noqa: E402
 
 
 def naive_warp(image, yaw_deg, step):

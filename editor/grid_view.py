@@ -25,8 +25,8 @@ from PySide6.QtGui import (QAction, QColor, QFont, QImage, QPainter, QPainterPat
 from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject,
                                QGraphicsScene, QGraphicsView, QMenu, QWidget)
 
-from .bridge import WorldBridge
-from .model import CARDINALS, Scene, grid_step, yaw_of_cell_offset
+from .qt.bridge import WorldBridge
+from .world.model import CARDINALS, Scene, grid_step, yaw_of_cell_offset
 
 CELL = 160.0
 NODE_W, NODE_H = 136.0, 104.0

@@ -19,11 +19,11 @@ from PySide6.QtCore import QPointF, QRectF, Qt, QTimer, Signal
 from PySide6.QtGui import QColor, QFont, QImage, QLinearGradient, QPainter, QPainterPath, QPen
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
-from . import walk
-from .equirect import directions
-from .model import Hotspot
-from .perspective import perspective_coords, view_directions
-from .restore import missing_detail
+from .geometry import walk
+from .geometry.equirect import directions
+from .world.model import Hotspot
+from .geometry.perspective import perspective_coords, view_directions
+from .restoration.restore import missing_detail
 
 MAX_RENDER_WIDTH = 1600
 WALK_RENDER_WIDTH = 800

@@ -36,11 +36,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .onnx_session import ModelContractError as ModelContractError  # re-exported
-from .onnx_session import available_providers as available_providers  # re-exported
-from .onnx_session import make_session, run_model
-from .paths import resource
-from .restore import (check_cancel, missing_detail, register_backend)
+from .restoration.onnx_session import ModelContractError as ModelContractError  # re-exported
+from .restoration.onnx_session import available_providers as available_providers  # re-exported
+from .restoration.onnx_session import make_session, run_model
+from .base.paths import resource
+from .restoration.restore import check_cancel, missing_detail, register_backend
 
 LEARNED_CONTRACT = "unroll-restorer-v2"
 LEARNED_CONTRACT_V1 = "unroll-restorer-v1"

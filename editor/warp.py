@@ -26,31 +26,14 @@ from threading import Lock
 import cv2
 import numpy as np
 
-from .errors import BadInput
-from .equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
-                       sample_bands, sample_shifted)
-from .model import DEFAULT_CAMERA_HEIGHT  # the floor's default (public API here too)
-from .perspective import perspective_view, view_directions  # noqa: F401  (public API)
+from .base.errors import BadInput
+from .geometry.equirect import (PAD, SamplingMap, check_panorama, column_yaws, row_pitches, sample,
+                                sample_bands, sample_shifted)
+from .geometry.camera import (CAMERA_HEIGHT_RANGE, DEFAULT_CAMERA_HEIGHT,  # noqa: F401 (API)
+                              camera_height_problem)
+from .geometry.perspective import perspective_view, view_directions  # noqa: F401  (public API)
 
 SURFACES = ("sphere", "floor")  # the proxies traced here (reprojection.PROXIES adds depth)
-# The eye's height over the floor, in sphere radii. Nearer 0 the floor is seen edge-on and
-# its scale (1 / height) overflows; at 1 it touches the sphere's bottom. One range for every
-# way in: the CLI, world files, the editor and the geometry.
-CAMERA_HEIGHT_RANGE = (0.001, 0.999)
-
-
-def camera_height_problem(height) -> str | None:
-    """Why `height` cannot be a camera height (None when it can)."""
-    lo, hi = CAMERA_HEIGHT_RANGE
-    try:
-        h = float(height)
-    except (TypeError, ValueError):
-        return f"camera height must be a number, got {height!r}"
-    if not (math.isfinite(h) and lo <= h <= hi):
-        return f"camera height must be between {lo:g} and {hi:g} sphere radii, got {height}"
-    return None
-
-
 class WarpParameterError(BadInput, ValueError):
     """A step, proxy or camera height outside what the geometry allows."""
 
@@ -381,7 +364,7 @@ def warp_panorama(image: np.ndarray, yaw_deg: float, step: float, proxy: str = "
     stretch.
     """
     if proxy == "depth" or depth is not None:
-        from .reprojection import reproject_panorama  # it builds on this module
+        from .geometry.reprojection import reproject_panorama  # it builds on this module
         return reproject_panorama(image, yaw_deg, step, proxy, camera_height, depth).image
     check_panorama(image)
     if float(step) == 0.0:

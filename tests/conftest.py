@@ -24,14 +24,14 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 @pytest.fixture(scope="session")
 def small_demo_pano():
-    from editor import synth
+    from editor.geometry import synth
     return synth.render_demo(0.0, 0.0, 256).image
 
 
 @pytest.fixture
 def small_world(small_demo_pano):
     """A three-scene world built through the real spawn path (classical restoration)."""
-    from editor import spawn, worlds
+    from editor.ops import spawn, worlds
     world = worlds.world_from_panorama(small_demo_pano, "Test world", "a plaza", "test")
     for yaw, parent in [(0.0, "s1"), (90.0, "s1")]:
         req = spawn.SpawnRequest(parent, yaw, 0.3)

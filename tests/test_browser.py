@@ -10,8 +10,9 @@ import time
 import numpy as np
 import pytest
 
-from editor import spawn, tours, worlds
-from editor.perspective import perspective_view
+from editor.ops import spawn, worlds
+from editor import tours
+from editor.geometry.perspective import perspective_view
 
 playwright = pytest.importorskip("playwright.sync_api")
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -25,7 +26,7 @@ TITLE = '<img src=x onerror="alert(1)">North'
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    from editor import synth
+    from editor.geometry import synth
     pano = synth.render_demo(0.0, 0.0, 512).image
     world = worlds.world_from_panorama(pano, "Browser world", "a plaza", "test")
     for yaw in (0.0, 90.0):
@@ -366,7 +367,7 @@ def served(tmp_path_factory, bundle):
     Pannellum tour as a folder, the Marzipano one as a zip; and our own tour as a zip."""
     import threading
 
-    from editor.serve import make_server
+    from editor.cli.serve import make_server
     world, _ = bundle
     root = tmp_path_factory.mktemp("served")
     servers = {"pannellum": make_server(tours.export_world(world, root / "p", "pannellum"), 0),

@@ -8,10 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import spawn, synth, tours, worlds
-from editor.model import ImageRef
-from editor.perspective import perspective_coords, perspective_view
-from editor.walk import DepthSurface, free_view
+from editor.ops import spawn, worlds
+from editor.geometry import synth
+from editor import tours
+from editor.world.model import ImageRef
+from editor.geometry.perspective import perspective_coords, perspective_view
+from editor.geometry.walk import DepthSurface, free_view
 from tests.test_browser import CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")

@@ -6,7 +6,8 @@ import threading
 
 import pytest
 
-from editor import spawn, tours, worlds
+from editor.ops import spawn, worlds
+from editor import tours
 from tests.test_browser import CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")
@@ -17,7 +18,7 @@ QUOTE_ID = 'a"] b'
 
 @pytest.fixture(scope="module")
 def hostile_world():
-    from editor import synth
+    from editor.geometry import synth
     pano = synth.render_demo(0.0, 0.0, 256).image
     world = worlds.world_from_panorama(pano, XSS, XSS, "test")
     world.update_scene("s1", title=XSS)

@@ -101,7 +101,7 @@ def test_the_readme_commands_exist():
     import re
     from pathlib import Path
 
-    from editor.cli import SUBCOMMANDS, build_parser
+    from editor.cli.commands import SUBCOMMANDS, build_parser
     readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
     lines = re.findall(r"^unroll ([a-z]+)\b(.*)$", readme, re.M)
     assert {cmd for cmd, _ in lines} >= {"warp", "demo", "new", "spawn", "grow", "info",
@@ -116,10 +116,10 @@ def test_the_readme_commands_exist():
 
 
 def test_the_classical_backend_never_imports_onnxruntime(tmp_path):
-    from editor import synth
+    from editor.geometry import synth
     src = tmp_path / "d.png"
     Image.fromarray(synth.render_demo(0, 0, 128).image).save(src)
-    code = ("import sys; from editor.cli import run; "
+    code = ("import sys; from editor.cli.commands import run; "
             f"rc = run(['restore', {str(src)!r}, {str(tmp_path / 'o.png')!r}, "
             "'--backend', 'classical']); print(rc, 'onnxruntime' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -183,7 +183,7 @@ def test_export_in_3d_and_its_notes(tmp_path):
 
 def test_an_unexpected_failure_is_reported_as_a_bug_with_its_own_status(monkeypatch, tmp_path,
                                                                          capsys):
-    from editor import cli
+    from editor.cli import commands as cli
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setattr(cli, "cmd_info", lambda args: 1 / 0)
     assert cli.run(["info", "x.world"]) == cli.EXIT_BUG == 70

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from editor import document
-from editor.world_lock import WorldLock, WorldLockedError, lock_path
+from editor.world import document
+from editor.world.world_lock import WorldLock, WorldLockedError, lock_path
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
 
@@ -63,7 +63,7 @@ def test_a_second_writer_waits_then_names_the_holder(world_file):
 
 def test_a_lock_left_by_a_killed_process_is_no_obstacle(world_file):
     p = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]);"
-                          "from editor.world_lock import WorldLock;"
+                          "from editor.world.world_lock import WorldLock;"
                           "WorldLock(sys.argv[2]).acquire(0); print('held', flush=True);"
                           "time.sleep(60)", ROOT, str(world_file)],
                          stdout=subprocess.PIPE, text=True)
@@ -160,7 +160,7 @@ def test_every_name_of_a_world_shares_its_lock(world_file, tmp_path):
 @pytest.mark.parametrize("value, expected", [("inf", 10.0), ("nan", 10.0), ("-5", 0.0),
                                              ("1e9", 3600.0), ("abc", 10.0), ("2.5", 2.5)])
 def test_the_lock_timeout_is_bounded(monkeypatch, value, expected):
-    from editor.world_lock import lock_timeout
+    from editor.world.world_lock import lock_timeout
     monkeypatch.setenv("UNROLL_LOCK_TIMEOUT", value)
     assert lock_timeout() == expected
 

@@ -13,13 +13,15 @@ import pytest
 pytest.importorskip("PySide6")
 from PySide6.QtCore import QObject  # noqa: E402
 
-from editor import document, restore, worlds  # noqa: E402
-from editor.controllers.actions import editor_actions  # noqa: E402
-from editor.controllers.session import WorldSession  # noqa: E402
-from editor.controllers.spawning import SpawnController  # noqa: E402
-from editor.inspector import SpawnPanel, SpawnValues  # noqa: E402
-from editor.jobs import JobManager  # noqa: E402
-from editor.model import hotspots  # noqa: E402
+from editor.world import document  # noqa: E402
+from editor.restoration import restore  # noqa: E402
+from editor.ops import worlds  # noqa: E402
+from editor.qt.controllers.actions import editor_actions  # noqa: E402
+from editor.qt.controllers.session import WorldSession  # noqa: E402
+from editor.qt.controllers.spawning import SpawnController  # noqa: E402
+from editor.qt.inspector import SpawnPanel, SpawnValues  # noqa: E402
+from editor.qt.jobs import JobManager  # noqa: E402
+from editor.world.model import hotspots  # noqa: E402
 from tests.test_gui import ScriptedDialogs, wait_jobs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -117,7 +119,7 @@ def test_the_panel_shows_only_what_the_backend_reads(qtbot):
 
 
 def test_every_action_has_a_unique_id_and_a_callback(qtbot, tmp_path):
-    from editor.app import MainWindow
+    from editor.qt.app import MainWindow
     w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
     qtbot.addWidget(w)
     specs = editor_actions(w)
@@ -128,7 +130,7 @@ def test_every_action_has_a_unique_id_and_a_callback(qtbot, tmp_path):
 
 
 def test_hotspots_follow_links_and_the_preview_is_labelled(qtbot, tmp_path, small_demo_pano):
-    from editor.app import PREVIEW_BANNER, MainWindow
+    from editor.qt.app import PREVIEW_BANNER, MainWindow
     w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
     qtbot.addWidget(w)
     w.show()
@@ -153,7 +155,7 @@ def test_hotspots_follow_links_and_the_preview_is_labelled(qtbot, tmp_path, smal
 
 
 def test_lineage_text_is_escaped(qtbot, small_world):
-    from editor.inspector import SceneInspector
+    from editor.qt.inspector import SceneInspector
     small_world.update_scene("s1", title="<img src=/etc/passwd>")
     inspector = SceneInspector()
     qtbot.addWidget(inspector)
@@ -180,7 +182,7 @@ def test_no_class_over_450_lines_no_function_over_150():
                 lines = node.end_lineno - node.lineno + 1
                 limit = 450 if isinstance(node, ast.ClassDef) else 150
                 assert lines <= limit, f"{path.name}: {node.name} has {lines} lines"
-    assert len((ROOT / "editor" / "app.py").read_text().splitlines()) <= 450
+    assert len((ROOT / "editor" / "qt" / "app.py").read_text().splitlines()) <= 450
 
 
 def test_the_world_file_opened_by_the_session_is_locked(qtbot, rooms, tmp_path, small_world):
@@ -215,8 +217,8 @@ def test_the_editor_spawns_through_depth_and_previews_its_holes(qtbot, rooms):
 
 
 def test_depth_is_imported_or_estimated_as_one_undo_step(qtbot, rooms, tmp_path):
-    from editor import depth
-    from editor.controllers.depth import DepthController
+    from editor.world import depth
+    from editor.qt.controllers.depth import DepthController
     from tests.test_depth_model import oracle_model
     session, spawner, jobs, dialogs, values = rooms
     control = DepthController(session, jobs, dialogs)
@@ -238,7 +240,7 @@ def test_depth_is_imported_or_estimated_as_one_undo_step(qtbot, rooms, tmp_path)
 
 
 def test_the_viewer_shows_depth_as_colour_with_a_legend(qtbot, tmp_path):
-    from editor.app import MainWindow
+    from editor.qt.app import MainWindow
     w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
     qtbot.addWidget(w)
     w.resize(1280, 800)
@@ -260,7 +262,7 @@ def test_the_viewer_shows_depth_as_colour_with_a_legend(qtbot, tmp_path):
 
 
 def test_compare_marks_the_holes_of_a_depth_spawn(qtbot, tmp_path):
-    from editor.app import MainWindow
+    from editor.qt.app import MainWindow
     w = MainWindow(dialogs=ScriptedDialogs(), recovery_folder=tmp_path / "r")
     qtbot.addWidget(w)
     w.show()
@@ -311,7 +313,7 @@ def test_sigterm_ends_the_editor_while_a_modal_dialog_is_open(tmp_path):
             "def warning(*a, **k):\n    print('dialog', flush=True)\n"
             "    return real(*a, **k)\n"
             "QMessageBox.warning = warning\n"
-            "from editor.app import run_editor\nsys.exit(run_editor(sys.argv[1]))")
+            "from editor.qt.app import run_editor\nsys.exit(run_editor(sys.argv[1]))")
     p = subprocess.Popen([sys.executable, "-c", code, str(not_a_world)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "dialog"

@@ -12,8 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import depth, document, synth
-from editor.model import ImageRef
+from editor.world import depth, document
+from editor.geometry import synth
+from editor.world.model import ImageRef
 
 ROOT = Path(__file__).resolve().parent.parent
 FORMAT_1 = ROOT / "tests" / "data" / "world-format-1.world"
@@ -116,7 +117,7 @@ def test_hostile_depth_files_are_refused_from_their_header(tmp_path, name, write
 
 
 def test_the_command_line_refuses_a_hostile_depth_file_in_one_line(tmp_path, capfd):
-    from editor import cli
+    from editor.cli import commands as cli
     src = tmp_path / "p.png"
     cv2.imwrite(str(src), synth.render_demo(0, 0, 128).image)
     _npy_header_only(tmp_path / "huge.npy", (100000, 200000))
@@ -143,7 +144,7 @@ def test_holes_are_completed_from_their_far_side():
 
 
 def test_depth_carried_over_two_steps_lines_up_with_the_truth():
-    from editor import spawn, worlds
+    from editor.ops import spawn, worlds
     world = worlds.demo_world(512, supersample=1)
     assert world.scenes["s1"].depth_origin == "exact"
     for parent, yaw in (("s1", 0.0), ("s2", 0.0)):
@@ -215,7 +216,7 @@ def test_new_with_depth_and_scene_writes_a_scenes_images(tmp_path):
 
 
 def test_every_backend_is_handed_the_holes(small_demo_pano):
-    from editor import restore
+    from editor.restoration import restore
     image = small_demo_pano.copy()
     holes = np.zeros(image.shape[:2], bool)
     holes[40:60, 100:130] = True

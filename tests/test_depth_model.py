@@ -13,9 +13,9 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper  # noqa: E402
 
-from editor import synth  # noqa: E402
-from editor.depth_model import (MEAN, STD, VIEW_FOV, DepthModelError,  # noqa: E402
-                                estimate_depth, load_depth_model)
+from editor.geometry import synth  # noqa: E402
+from editor.restoration.depth_model import (MEAN, STD, VIEW_FOV, DepthModelError,  # noqa: E402
+                                            estimate_depth, load_depth_model)
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE = 64
@@ -200,7 +200,7 @@ def test_the_oracle_gives_moges_affine_point_map(tmp_path):
 
 
 def test_recover_shift_finds_the_z_shift():
-    from editor.depth_model import recover_shift, view_plane
+    from editor.restoration.depth_model import recover_shift, view_plane
     rng = np.random.default_rng(0)
     distance = rng.uniform(0.5, 4.0, (SIZE, SIZE, 1))
     points = distance * view_directions() - [0, 0, 0.7]
@@ -275,7 +275,7 @@ def test_unroll_models_lists_a_moge_model(tmp_path):
 
 
 def test_a_metric_model_seeing_no_floor_assumes_an_eye_at_1_6_metres():
-    from editor.depth_model import EYE_METRES, _floor_scale
+    from editor.restoration.depth_model import EYE_METRES, _floor_scale
     rho = np.full((32, 64), 0.5)
     sky = np.zeros((32, 64), bool)
     sky[20:] = True  # nothing below the horizon but sky

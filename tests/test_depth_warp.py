@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import synth
-from editor.depth_warp import cut_edges, depth_warp
-from editor.equirect import angles, column_yaws, directions, pixel_coords, row_pitches
+from editor.geometry import synth
+from editor.geometry.depth_warp import cut_edges, depth_warp
+from editor.geometry.equirect import angles, column_yaws, directions, pixel_coords, row_pitches
 from editor.warp import WarpParameterError
 
 WIDTH = 512
@@ -95,8 +95,8 @@ def test_bad_depth_is_refused_by_name(depth, needle):
 def test_what_a_far_surface_joins_to_the_sky_is_sky_and_step_zero_is_the_input():
     """Found by an adversarial run: kept quads between a far surface and the sky gave
     distances up to 1e27 (a wall instead of sky); a zero step moved pixels near the pole."""
-    from editor import synth
-    from editor.depth_warp import SKY_FROM, depth_warp
+    from editor.geometry import synth
+    from editor.geometry.depth_warp import SKY_FROM, depth_warp
     r = synth.render_demo(0.0, 0.0, 512)
     for yaw, step in ((0.0, 0.1), (90.0, 0.3)):
         out = depth_warp(r.image, r.depth, yaw, step)
@@ -110,7 +110,7 @@ def test_what_a_far_surface_joins_to_the_sky_is_sky_and_step_zero_is_the_input()
 @pytest.mark.parametrize("shape, dtype", [((1, 2, 3), np.uint8), ((2, 4, 3), np.uint8),
                                           ((8, 16, 3), np.int8), ((8, 16), np.bool_)])
 def test_images_the_warp_cannot_take_are_refused_in_one_line(shape, dtype):
-    from editor.depth_warp import depth_warp
+    from editor.geometry.depth_warp import depth_warp
     from editor.warp import WarpParameterError
     with pytest.raises(WarpParameterError):
         depth_warp(np.zeros(shape, dtype), np.ones(shape[:2], np.float32), 0.0, 0.2)

@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("onnx")
 pytest.importorskip("tokenizers")
 
-from editor import diffusion  # noqa: E402
-from editor.diffusion import ModelFolderError  # noqa: E402
-from editor.restore import Cancelled, RestoreSettings  # noqa: E402
+from editor.restoration import diffusion  # noqa: E402
+from editor.restoration.diffusion import ModelFolderError  # noqa: E402
+from editor.restoration.restore import Cancelled, RestoreSettings  # noqa: E402
 
 import tiny_sd  # noqa: E402
 
@@ -119,7 +119,7 @@ def test_cancel_between_steps(pipe):
 
 
 def test_backend_through_restore_interface(pipe_dir):
-    from editor.restore import get_restorer
+    from editor.restoration.restore import get_restorer
     image = np.full((128, 256, 3), 90, np.uint8)
     settings = RestoreSettings(backend="diffusion", model=str(pipe_dir), prompt="p",
                                steps=4, strength=0.5, seed=2)
@@ -287,7 +287,7 @@ def test_inpainting_keeps_what_is_far_from_holes_at_strength_zero(inpaint_dir):
 
 
 def test_inpainting_backend_restores_and_records_its_unet(inpaint_dir):
-    from editor.restore import get_restorer, lineage_settings
+    from editor.restoration.restore import get_restorer, lineage_settings
     image = np.full((128, 256, 3), 90, np.uint8)
     holes = np.zeros((128, 256), bool)
     holes[30:50, 30:80] = True
@@ -299,7 +299,7 @@ def test_inpainting_backend_restores_and_records_its_unet(inpaint_dir):
     assert np.array_equal(out, get_restorer("diffusion").restore(image, stretch, settings,
                                                                  holes=holes))
     assert lineage_settings("diffusion", settings)["unet"] == "inpainting (9 channels)"
-    from editor import spawn, worlds
+    from editor.ops import spawn, worlds
     world = worlds.world_from_panorama(np.full((128, 256, 3), 90, np.uint8))
     result = spawn.spawn_scene(world.scene("s1").panorama.get(),
                                spawn.SpawnRequest("s1", 0.0, 0.3, settings=settings))

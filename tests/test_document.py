@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from editor import document, images
-from editor.document import WorldFileError
-from editor.model import ImageRef, Scene
+from editor.world import document, images
+from editor.world.document import WorldFileError
+from editor.world.model import ImageRef, Scene
 
 from conftest import noisy_pano
 
@@ -45,7 +45,7 @@ def test_round_trip(tmp_path, small_world):
     world, doc = document.open_world(path)
     same_world(small_world, world)
     assert world.scenes["s2"].lineage.parent == "s1"
-    from editor.restore import resolve_backend
+    from editor.restoration.restore import resolve_backend
     assert world.scenes["s2"].lineage.backend == resolve_backend("auto")
     doc.close()
 
@@ -209,8 +209,8 @@ def test_missing_file(tmp_path):
 
 KILL_CHILD = textwrap.dedent("""
     import sys, numpy as np
-    from editor import document
-    from editor.model import World, Scene, ImageRef
+    from editor.world import document
+    from editor.world.model import World, Scene, ImageRef
     path = sys.argv[1]
     world, doc = document.open_world(path)
     n = int(world.title.split()[-1])
@@ -234,7 +234,7 @@ KILL_CHILD = textwrap.dedent("""
 
 
 def test_atomic_save_survives_kill_9_at_random_moments(tmp_path):
-    from editor.model import World
+    from editor.world.model import World
     path = tmp_path / "kill.world"
     world = World("generation 0")
     for i in range(1, 4):
@@ -320,7 +320,7 @@ def test_an_io_error_at_any_step_of_a_save_changes_nothing(tmp_path, small_world
 def test_panoramas_are_stored_compactly_and_imported_files_kept_as_they_are(
         tmp_path, small_world, small_demo_pano):
     import cv2
-    from editor import spawn, worlds
+    from editor.ops import spawn, worlds
     jpeg = tmp_path / "imported.jpg"
     cv2.imwrite(str(jpeg), small_demo_pano, [cv2.IMWRITE_JPEG_QUALITY, 80])
     world = worlds.world_from_image(jpeg)
@@ -349,8 +349,8 @@ def test_panoramas_are_stored_compactly_and_imported_files_kept_as_they_are(
 def test_a_save_only_reads_the_world(tmp_path, small_demo_pano):
     """The document writes the model only while reading a file: a scene made without a
     thumbnail gets one in the file, not in the model, and it is made once, not per save."""
-    from editor import images
-    from editor.model import ImageRef, Scene, World
+    from editor.world import images
+    from editor.world.model import ImageRef, Scene, World
     world = World("W", "")
     world.add_scene(Scene("s1", "One", (0.0, 0.0), (0, 0), panorama=ImageRef(small_demo_pano)))
     path = tmp_path / "w.world"

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 import editor
-from editor import document, errors
-from editor.errors import (BadInput, Cancelled, RestoreError, ServeError, TourError,
-                           UnrollError, WorldError, WorldFileError)
+from editor.world import document
+from editor.base import errors
+from editor.base.errors import (BadInput, Cancelled, RestoreError, ServeError, TourError,
+                                UnrollError, WorldError, WorldFileError)
 
 KINDS = {BadInput, WorldError, WorldFileError, RestoreError, TourError, ServeError}
 
@@ -35,7 +36,7 @@ def defined_exceptions() -> dict[str, type]:
 
 def test_every_exception_of_unroll_is_an_unroll_error_of_one_kind_or_cancelled():
     found = defined_exceptions()
-    assert len(found) >= 20 and "editor.images.ImageLoadError" in found
+    assert len(found) >= 20 and "editor.world.images.ImageLoadError" in found
     for name, cls in found.items():
         if cls is Cancelled:
             assert not issubclass(cls, UnrollError)  # a stop the user asked for: no failure
@@ -47,9 +48,13 @@ def test_every_exception_of_unroll_is_an_unroll_error_of_one_kind_or_cancelled()
 
 
 def test_the_specific_classes_sit_under_their_kind():
-    from editor import (cli, depth, depth_model, diffusion, equirect, images, onnx_session,
-                        outputs, restore, serve, spawn, tours, warp, world_lock)
-    from editor import model
+    from editor.cli import commands as cli, serve
+    from editor.world import depth, images, outputs, world_lock
+    from editor.restoration import depth_model, diffusion, onnx_session, restore
+    from editor.geometry import equirect
+    from editor.ops import spawn
+    from editor import tours, warp
+    from editor.world import model
     tree = {BadInput: [cli.CliError, images.ImageLoadError, equirect.PanoramaFormatError,
                        depth.DepthFileError, warp.WarpParameterError, outputs.OutputError],
             WorldError: [model.WorldError, spawn.PlaceTaken],
@@ -72,7 +77,7 @@ def test_the_specific_classes_sit_under_their_kind():
 
 def test_the_cli_reports_unroll_errors_oserrors_and_sqlite_errors_and_nothing_else(
         monkeypatch, tmp_path, capsys):
-    from editor import cli
+    from editor.cli import commands as cli
     assert cli.REPORTED == (UnrollError, OSError, sqlite3.Error)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     reported = [cli.CliError("bad flag"), WorldError("no scene 'x'"),
@@ -104,7 +109,7 @@ def world_file(tmp_path, small_world):
 
 def test_a_bug_while_reading_a_world_is_a_bug_not_a_damaged_file(world_file, monkeypatch,
                                                                   tmp_path, capsys):
-    from editor import cli
+    from editor.cli import commands as cli
 
     def broken(d):
         raise TypeError("a bug in Unroll's reader")
@@ -179,7 +184,7 @@ def test_an_infinite_number_in_the_settings_is_damage_named_as_such(world_file):
 
 
 def test_a_world_without_depth_is_refused_with_one_type_wherever_it_is_asked(small_world):
-    from editor import fusion, spawn
+    from editor.ops import fusion, spawn
     from editor.warp import WarpParameterError
     parent = small_world.scene("s1")
     assert parent.depth is None
@@ -195,8 +200,9 @@ def test_a_world_without_depth_is_refused_with_one_type_wherever_it_is_asked(sma
 
 def test_an_image_format_unroll_cannot_write_is_an_output_error_and_one_line(tmp_path,
                                                                              capsys):
-    from editor import cli, images
-    from editor.outputs import OutputError
+    from editor.cli import commands as cli
+    from editor.world import images
+    from editor.world.outputs import OutputError
     out = tmp_path / "demo.xyz"
     for refuse in (images.check_writable_suffix,
                    lambda path: images.save_image(path, np.zeros((4, 8, 3), np.uint8))):
@@ -210,7 +216,7 @@ def test_an_image_format_unroll_cannot_write_is_an_output_error_and_one_line(tmp
 
 
 def test_a_held_lock_is_the_world_locked_error_that_opening_reports(world_file):
-    from editor.world_lock import WorldLock
+    from editor.world.world_lock import WorldLock
     held = WorldLock(world_file, "the editor").acquire(0)
     try:
         with pytest.raises(document.WorldLockedError) as direct:

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from editor import gpano, spawn, tours, worlds
-from editor.paths import resource
+from editor.world import gpano
+from editor.ops import spawn, worlds
+from editor import tours
+from editor.base.paths import resource
 from editor.tours import unroll_web
-from editor.restore import Cancelled
+from editor.restoration.restore import Cancelled
 
 HOSTILE_TITLE = '</script><script>alert("x")</script> & <b>bold</b>'
 
@@ -57,7 +59,7 @@ def test_web_bundle_layout_and_escaping(tmp_path, tour_world):
 def test_web_bundle_gives_the_viewer_what_it_must_agree_on(tmp_path, tour_world):
     """The camera height and the depth coding reach the viewer in the world data, so its
     scripts copy no number of Python's (no `|| 0.3` beside it)."""
-    from editor.depth import INFINITY_CODE, LOG_MAX, LOG_MIN
+    from editor.world.depth import INFINITY_CODE, LOG_MAX, LOG_MIN
     from editor.tours.web_depth import FILLED, KEPT
     tour_world.set_camera_height(0.25)
     out = tours.export_world(tour_world, tmp_path / "tour", "web")
@@ -177,9 +179,9 @@ def test_web_bundle_ships_depth_and_reads_it_back(tmp_path, tour_world):
     """A scene with depth ships its surface grid (16-bit log depth and the editor's cut per
     quad, in one PNG); scenes without depth ship none; the import gets the depth back at
     the tour's resolution."""
-    from editor import synth
-    from editor.mesh import Grid, surface_quads
-    from editor.model import ImageRef
+    from editor.geometry import synth
+    from editor.geometry.mesh import Grid, surface_quads
+    from editor.world.model import ImageRef
     from editor.tours import web_depth
     depth = synth.render_demo(0.0, 0.0, 256).depth
     tour_world.update_scene("s1", depth=ImageRef(depth), depth_origin="exact")
@@ -222,8 +224,8 @@ def test_a_web_bundle_with_a_broken_depth_script_is_refused_in_one_line(tmp_path
                                                                         edit, needle):
     """Found by an adversarial run: bad base64 was an internal error; a depth script for
     another scene imported fine and then left the viewer waiting forever."""
-    from editor import synth
-    from editor.model import ImageRef
+    from editor.geometry import synth
+    from editor.world.model import ImageRef
     tour_world.update_scene("s1", depth=ImageRef(synth.render_demo(0.0, 0.0, 256).depth),
                             depth_origin="exact")
     out = tours.export_world(tour_world, tmp_path / "tour", "web")

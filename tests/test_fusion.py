@@ -8,9 +8,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from editor import fusion, grow, spawn, synth
-from editor.model import ImageRef, Lineage, Scene, World, WorldError
-from editor.restore import RestoreSettings
+from editor.ops import fusion, grow, spawn
+from editor.geometry import synth
+from editor.world.model import ImageRef, Lineage, Scene, World, WorldError
+from editor.restoration.restore import RestoreSettings
 
 WIDTH = 512
 CLASSICAL = RestoreSettings(backend="classical")
@@ -184,7 +185,7 @@ def test_grow_fuses_each_new_scene_with_the_scenes_around_it():
 
 
 def test_lineage_sources_are_checked_when_read(tmp_path):
-    from editor import document
+    from editor.world import document
     world = scene_world(("s1", (0.0, 0.0), (0, 0)))
     lineage = Lineage(parent=None, source="test",
                       sources=({"id": "s9", "geometry": "depth", "share": 0.5},))
@@ -203,7 +204,7 @@ def test_lineage_sources_are_checked_when_read(tmp_path):
 
 
 def test_the_live_preview_fuses_like_the_spawn_and_paints_what_nobody_saw():
-    from editor.preview import HOLE_COLOUR, preview_job
+    from editor.ops.preview import HOLE_COLOUR, preview_job
     world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.4, 0.4), (1, -1)))
     magenta = np.array(HOLE_COLOUR, np.uint8)
 
@@ -274,7 +275,7 @@ def test_fusion_invariants(views):
 
 @given(st.integers(-50, 50), st.integers(-50, 50))
 def test_a_cell_s_place_falls_on_that_cell(col, row):
-    from editor import placing
+    from editor.ops import placing
     world = World("Grid", "")
     for sid, position, cell in (("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.4), (1, 0))):
         world.add_scene(Scene(sid, sid, position, cell, "", Lineage(source="test"),

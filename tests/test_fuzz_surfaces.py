@@ -20,7 +20,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from editor import cli, depth, document, images, spawn, tours, worlds
+from editor.cli import commands as cli
+from editor.world import depth, document, images
+from editor.ops import spawn, worlds
+from editor import tours
 
 FUZZ = settings(max_examples=30, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -122,8 +125,8 @@ DIM = st.sampled_from([1, 3, 0, 16, 32, 7, 5000, "h", None])
        value=st.sampled_from([1.0, 0.0, -1.0, float("nan"), float("inf")]))
 def test_depth_model_signatures(tmp_path, small_demo_pano, in_type, in_dims, out_dims,
                                 out_type, value):
-    from editor.depth_model import DepthModelError, estimate_depth, load_depth_model
-    from editor.restore import RestoreError
+    from editor.restoration.depth_model import DepthModelError, estimate_depth, load_depth_model
+    from editor.restoration.restore import RestoreError
     path = tmp_path / "m.onnx"
     if out_type == "bool" or out_type == "int64":
         value = int(value == value and abs(value) != float("inf") and value)
@@ -214,7 +217,7 @@ def test_commands_on_mutated_worlds(base_world, tmp_path, edits, command):
        with_depth=st.lists(st.booleans(), min_size=3, max_size=3),
        fmt=st.sampled_from(["glb", "ply"]))
 def test_3d_exports_of_odd_worlds(tmp_path, small_demo_pano, titles, places, with_depth, fmt):
-    from editor.model import Scene, World, WorldError
+    from editor.world.model import Scene, World, WorldError
     pano = small_demo_pano[::4, ::4].copy()
     world = World("W", "")
     for n, (title, place) in enumerate(zip(titles, places)):
@@ -242,7 +245,7 @@ def test_3d_exports_of_odd_worlds(tmp_path, small_demo_pano, titles, places, wit
 # -- serve: requests shaped like HTTP, wrong where a parser looks -------------------------------------
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, small_demo_pano):
-    from editor.serve import make_server
+    from editor.cli.serve import make_server
     folder = tmp_path_factory.mktemp("fuzz-serve")
     world = worlds.world_from_panorama(small_demo_pano[::4, ::4].copy(), "S", "", "test")
     tours.export_world(world, folder / "tour", "web")

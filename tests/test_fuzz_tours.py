@@ -14,7 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from editor import document, spawn, tours, worlds
+from editor.world import document
+from editor.ops import spawn, worlds
+from editor import tours
 from editor.tours.bundle import json_for_html
 
 HOSTILE_TEXT = ["", "nan", "inf", "a\x00b.jpg", "x" * 300 + ".jpg", "-1e999", "1e999", "../../x", "/etc/passwd", "C:\\x",

@@ -11,12 +11,14 @@ import pytest
 pytest.importorskip("PySide6")
 from PySide6.QtCore import QPoint, QPointF, Qt  # noqa: E402
 
-from editor import restore, spawn, walk, worlds  # noqa: E402
-from editor.app import MainWindow  # noqa: E402
-from editor.document import Document  # noqa: E402
-from editor.jobs import JobManager, JobState  # noqa: E402
+from editor.restoration import restore  # noqa: E402
+from editor.ops import spawn, worlds  # noqa: E402
+from editor.geometry import walk  # noqa: E402
+from editor.qt.app import MainWindow  # noqa: E402
+from editor.world.document import Document  # noqa: E402
+from editor.qt.jobs import JobManager, JobState  # noqa: E402
 from editor.pano_view import Hotspot, PanoView  # noqa: E402
-from editor.perspective import perspective_view, view_directions  # noqa: E402
+from editor.geometry.perspective import perspective_view, view_directions  # noqa: E402
 
 
 class ScriptedDialogs:
@@ -90,8 +92,7 @@ def wait_jobs(qtbot, w, timeout=20000):
     qtbot.wait(20)
 
 
-QT_LAYER = {"app", "grid_view", "pano_view", "inspector", "compare", "jobs", "jobs_panel",
-            "commands", "bridge", "autosave", "dialogs", "smoke", "controllers"}
+QT_LAYER = {"qt", "grid_view", "pano_view"}  # editor.qt and the two views beside it
 
 
 def test_core_imports_without_qt():
@@ -100,7 +101,7 @@ def test_core_imports_without_qt():
     import editor
     core = [m.name for m in pkgutil.walk_packages(editor.__path__, "editor.")
             if m.name.split(".")[1] not in QT_LAYER and m.name != "editor.__main__"]
-    assert "editor.tours.pannellum" in core and "editor.world_lock" in core
+    assert "editor.tours.pannellum" in core and "editor.world.world_lock" in core
     code = ("import importlib, sys; sys.modules['PySide6'] = None; "
             f"[importlib.import_module(m) for m in {core!r}]; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -246,7 +247,7 @@ LAYOUT_WORLDS = {
 
 @pytest.mark.parametrize("name", LAYOUT_WORLDS)
 def test_off_grid_cards_never_cover_other_cards(qtbot, small_demo_pano, one_spawn, name):
-    from editor.bridge import WorldBridge
+    from editor.qt.bridge import WorldBridge
     from editor.grid_view import GridView
     world = world_of_spawns(small_demo_pano, one_spawn, LAYOUT_WORLDS[name])
     assert any(s.cell is None for s in world.scenes.values())
@@ -286,9 +287,9 @@ def test_cards_stay_apart_while_spawning_and_after_undo(qtbot, window):
 
 def test_off_grid_tag_is_readable_on_a_white_sky(qtbot, small_demo_pano, one_spawn):
     from PySide6.QtGui import QImage, QPainter
-    from editor.bridge import WorldBridge
+    from editor.qt.bridge import WorldBridge
     from editor.grid_view import GridView
-    from editor.model import ImageRef
+    from editor.world.model import ImageRef
     world = world_of_spawns(small_demo_pano, one_spawn, LAYOUT_WORLDS["the issue"])
     for scene in world.scenes.values():
         scene.thumbnail = ImageRef(np.full((64, 128, 3), 255, np.uint8))
@@ -401,7 +402,7 @@ def test_pano_view_renders_the_perspective_view(qtbot, small_demo_pano):
 
 
 def test_projection_agrees_with_the_rendered_rays(qtbot):
-    from editor.equirect import directions
+    from editor.geometry.equirect import directions
     view = PanoView()
     qtbot.addWidget(view)
     view.resize(400, 300)
@@ -488,7 +489,7 @@ def test_compare_dialog_synchronizes_and_wipes(qtbot, window):
 @pytest.fixture
 def refined_compare(qtbot, window, monkeypatch):
     """A spawned 256 px scene, and compare mode previewing anything wider than 128 px."""
-    from editor import compare
+    from editor.qt import compare
     monkeypatch.setattr(compare, "PREVIEW_WIDTH", 128)
     window.spawner.spawn("s1", 0.0, 0.3)
     wait_jobs(qtbot, window)
@@ -615,7 +616,7 @@ def test_job_manager_ends_every_job_exactly_once(qtbot):
 
 def test_jobs_panel_fits_the_state_and_shows_the_newest_job(qtbot):
     import threading
-    from editor.jobs_panel import MIN_VISIBLE_ROWS, JobsPanel
+    from editor.qt.jobs_panel import MIN_VISIBLE_ROWS, JobsPanel
     jm = JobManager()
     panel = JobsPanel(jm)
     qtbot.addWidget(panel)
@@ -653,7 +654,7 @@ def test_the_real_app_starts_offscreen_on_the_demo_world(tmp_path):
         "from PySide6.QtCore import QTimer\n"
         "from PySide6.QtWidgets import QApplication\n"
         "app = QApplication([])\n"
-        "from editor.app import MainWindow, run_editor\n"
+        "from editor.qt.app import MainWindow, run_editor\n"
         "def check():\n"
         "    w = [x for x in app.topLevelWidgets() if isinstance(x, MainWindow)][0]\n"
         "    if w.jobs.active():\n"
@@ -808,7 +809,7 @@ def edit_then_crash(qtbot, folder, path, title):
 
 
 def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, small_world):
-    from editor import document
+    from editor.world import document
     path = tmp_path / "opened.world"
     document.save_world(small_world, path).close()
     folder = tmp_path / "recovery"
@@ -831,7 +832,7 @@ def test_autosave_of_an_opened_file_copies_it_and_recovers(qtbot, tmp_path, smal
 
 
 def test_the_direction_dial_starts_at_north(qtbot):
-    from editor.inspector import SpawnPanel
+    from editor.qt.inspector import SpawnPanel
     panel = SpawnPanel()
     qtbot.addWidget(panel)
     assert panel.yaw == 0.0 and panel.dial.value() == 180  # QDial's 180 is at the top
@@ -840,8 +841,8 @@ def test_the_direction_dial_starts_at_north(qtbot):
 
 
 def test_a_world_open_elsewhere_opens_read_only(qtbot, window, tmp_path, small_world):
-    from editor import document
-    from editor.world_lock import WorldLock
+    from editor.world import document
+    from editor.world.world_lock import WorldLock
     path = tmp_path / "shared.world"
     document.save_world(small_world, path).close()
     other = WorldLock(path, "unroll grow").acquire(0)  # another process is changing it
@@ -866,7 +867,7 @@ def test_a_world_open_elsewhere_opens_read_only(qtbot, window, tmp_path, small_w
 
 def test_recovered_work_never_silently_replaces_a_file_changed_since(qtbot, tmp_path,
                                                                      small_world):
-    from editor import document
+    from editor.world import document
     path = tmp_path / "shared.world"
     document.save_world(small_world, path).close()
     folder = tmp_path / "recovery"

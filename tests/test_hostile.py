@@ -12,9 +12,11 @@ import numpy as np
 
 import pytest
 
-from editor import document, images, spawn, tours
+from editor.world import document, images
+from editor.ops import spawn
+from editor import tours
 from editor.tours import bundle
-from editor.model import Scene, World, WorldError
+from editor.world.model import Scene, World, WorldError
 
 ROOT = Path(__file__).resolve().parent.parent
 PATH_ID = "../../../../x/PWNED"
@@ -195,7 +197,7 @@ def test_marzipano_faces_past_the_limit_are_refused_before_allocation(tmp_path):
 
 
 def test_a_gpano_size_of_inf_is_ignored(tmp_path, small_demo_pano):
-    from editor import gpano
+    from editor.world import gpano
     import cv2
     ok, buf = cv2.imencode(".jpg", small_demo_pano)
     jpeg = gpano.add_to_jpeg(buf.tobytes(), 256, 128, 0.0).replace(b'"256"', b'"inf"', 1)

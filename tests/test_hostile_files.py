@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from editor import document
+from editor.world import document
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -55,7 +55,7 @@ def test_info_of_a_missing_hash_world_creates_nothing(tmp_path):
 
 
 def test_add_to_a_hash_world_writes_only_that_world(tmp_path, small_world, small_demo_pano):
-    from editor import images
+    from editor.world import images
     a, hashed = tmp_path / "a", tmp_path / "a#b.world"
     document.save_world(small_world, a)
     document.save_world(small_world, hashed)
@@ -158,7 +158,7 @@ def test_a_world_blob_that_holds_less_than_its_header_is_damaged(tmp_path, small
 def test_whole_images_pass_and_cut_ones_do_not(tmp_path, fmt, options, mode):
     import numpy as np
     from PIL import Image
-    from editor import image_data, images
+    from editor.world import image_data, images
     if (fmt, mode) in {("JPEG", "P"), ("JPEG", "I;16"), ("JPEG", "RGBA"), ("WEBP", "P"),
                        ("WEBP", "I;16")}:
         pytest.skip(f"{fmt} has no {mode}")
@@ -234,7 +234,7 @@ def demo_depth_world(tmp_path):
 
 
 def test_an_output_that_becomes_a_link_while_written_is_not_followed(tmp_path):
-    from editor import outputs
+    from editor.world import outputs
     target = tmp_path / "x.png"
     outside = tmp_path.parent / f"{tmp_path.name}-victim"
     outside.write_bytes(b"keep me")
@@ -258,7 +258,7 @@ def test_an_output_that_becomes_a_link_while_written_is_not_followed(tmp_path):
 ])
 def test_bad_arguments_are_one_line(tmp_path, args, needle):
     import numpy as np
-    from editor import images
+    from editor.world import images
     w0 = tmp_path / "w0.world"
     assert unroll("new", w0, "--demo", "--width", 64).returncode == 0
     images.save_image(tmp_path / "p.png", np.zeros((32, 64, 3), np.uint8))
@@ -336,7 +336,7 @@ def test_ctrl_c_stops_a_depth_model_run_at_once(tmp_path):
     import signal
     import time
     import numpy as np
-    from editor import images
+    from editor.world import images
     model = _slow_depth_model(tmp_path / "slow.onnx")
     images.save_image(tmp_path / "p.png", np.full((128, 256, 3), 90, np.uint8))
     out = tmp_path / "d.npy"
@@ -366,7 +366,7 @@ def test_ctrl_c_stops_a_depth_model_run_at_once(tmp_path):
 # -- 10: one line, no noise from the libraries ---------------------------------------------------
 def test_a_damaged_exr_is_one_line_and_no_library_output(tmp_path):
     import numpy as np
-    from editor import depth, images
+    from editor.world import depth, images
     images.save_image(tmp_path / "p.png", np.zeros((32, 64, 3), np.uint8))
     depth.save_depth(tmp_path / "good.exr", np.ones((32, 64), np.float32))
     data = bytearray((tmp_path / "good.exr").read_bytes())
@@ -380,7 +380,7 @@ def test_a_damaged_exr_is_one_line_and_no_library_output(tmp_path):
 
 
 def test_what_c_libraries_and_warnings_print_is_set_aside(tmp_path):
-    code = ("import os, sys, warnings\nfrom editor.terminal import noise, noise_set_aside\n"
+    code = ("import os, sys, warnings\nfrom editor.base.terminal import noise, noise_set_aside\n"
             "with noise_set_aside():\n"
             "    os.write(2, b'libpng warning: iCCP\\n')\n"
             "    os.write(1, b'Warning: from C on stdout\\n')\n"

@@ -19,10 +19,14 @@ from onnx import helper as h  # noqa: E402
 from onnx import numpy_helper as nh  # noqa: E402
 from packaging.version import Version  # noqa: E402
 
-from editor import cli, diffusion, restore_onnx, synth, warp  # noqa: E402
-from editor.depth_model import DepthModelError, estimate_depth, load_depth_model  # noqa: E402
-from editor.onnx_session import make_session  # noqa: E402
-from editor.restore import RestoreError, RestoreSettings  # noqa: E402
+from editor.cli import commands as cli  # noqa: E402
+from editor.restoration import diffusion  # noqa: E402
+from editor import restore_onnx, warp  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor.restoration.depth_model import (DepthModelError, estimate_depth,  # noqa: E402
+                                            load_depth_model)
+from editor.restoration.onnx_session import make_session  # noqa: E402
+from editor.restoration.restore import RestoreError, RestoreSettings  # noqa: E402
 
 from test_depth_model import SIZE, oracle_model  # noqa: E402
 from test_restore_onnx import ours  # noqa: E402

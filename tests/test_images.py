@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from editor import images
-from editor.images import ImageLoadError
+from editor.world import images
+from editor.world.images import ImageLoadError
 
 
 def write(path, array, mode=None, **kw):

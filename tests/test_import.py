@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from editor import gpano, tours
+from editor.world import gpano
+from editor import tours
 from editor.tours import bundle
 from editor.tours import TourImportError
 

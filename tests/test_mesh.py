@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from editor import mesh, synth
+from editor.geometry import mesh, synth
 
 HEIGHT = 0.3  # synth's camera height
 

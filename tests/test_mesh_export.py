@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from editor import spawn, synth, tours, worlds
-from editor.model import ImageRef
-from editor.restore import Cancelled
+from editor.ops import spawn, worlds
+from editor.geometry import synth
+from editor import tours
+from editor.world.model import ImageRef
+from editor.restoration.restore import Cancelled
 from editor.tours import MeshOptions
 
 HOSTILE_TITLE = '</script>"quoted" \\ and a\nnewline'

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from editor import grow, spawn
-from editor.model import (ImageRef, Scene, World, WorldError, bearing, cell_towards,
-                          yaw_of_cell_offset)
-from editor.restore import ClassicalRestorer, RestoreSettings, missing_detail
+from editor.ops import grow, spawn
+from editor.world.model import (ImageRef, Scene, World, WorldError, bearing, cell_towards,
+                                yaw_of_cell_offset)
+from editor.restoration.restore import ClassicalRestorer, RestoreSettings, missing_detail
 
 
 def make_world(n=3):
@@ -83,7 +83,7 @@ def test_spawn_adds_linked_scene_with_lineage(small_world):
     assert s2.cell == (0, -1) and s2.position == pytest.approx((0.3, 0.0))
     assert small_world.scene("s3").cell == (1, 0)
     assert s2.lineage.parent == "s1" and s2.lineage.step == 0.3
-    from editor.restore import resolve_backend
+    from editor.restoration.restore import resolve_backend
     assert s2.lineage.backend == resolve_backend("auto")
     assert ("s1", "s2") in small_world.links and ("s2", "s1") in small_world.links
     assert s2.distorted.shape == s2.panorama.shape and s2.stretch.shape == s2.panorama.shape[:2]
@@ -123,7 +123,7 @@ def test_classical_restore_leaves_well_sampled_pixels_untouched():
 def test_scenes_are_sorted_by_distance_in_one_place():
     """Sources, re-heal parents, occupants and a placed panorama's link all take the
     nearest first, ties by id (`nearest_first`)."""
-    from editor.model import nearest_first
+    from editor.world.model import nearest_first
     w = World("w")
     for sid, position in (("b", (0.0, 0.3)), ("a", (0.0, -0.3)), ("c", (0.1, 0.0))):
         w.add_scene(Scene(sid, sid, position, None, ""))
@@ -135,7 +135,7 @@ def test_scenes_are_sorted_by_distance_in_one_place():
 
 def test_a_taken_place_is_refused_in_one_wording():
     """A spawn, a placement when it lands and a known panorama all name the scene there."""
-    from editor import placing
+    from editor.ops import placing
     w = make_world(2)
     on_grid = spawn.place_taken(w.scene("s1"))
     assert isinstance(on_grid, spawn.PlaceTaken)

@@ -129,7 +129,7 @@ def installed(dists, tmp_path_factory):
 
 
 def test_the_installed_wheel_is_what_runs(installed):
-    where = run(installed["python"], "-c", "import editor, editor.paths as p; "
+    where = run(installed["python"], "-c", "import editor, editor.base.paths as p; "
                 "print(editor.__file__); print(p.resource('restorer.onnx'))",
                 cwd=installed["here"]).split()
     for path in where:
@@ -197,7 +197,7 @@ def test_the_wheel_as_a_zip_import(dists, tmp_path):
     out = run(sys.executable, "-c", f"""
 import hashlib, sys
 sys.path.insert(0, {str(dists['wheel'])!r})
-import editor, editor.paths as paths
+import editor, editor.base.paths as paths
 from editor import restore_onnx
 assert editor.__file__.startswith({str(dists['wheel'])!r}), editor.__file__
 model = restore_onnx.load_model(None)

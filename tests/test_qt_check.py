@@ -1,4 +1,4 @@
-"""editor.qt_check: naming the system libraries Qt's platform plugin cannot load.
+"""editor.qt.qt_check: naming the system libraries Qt's platform plugin cannot load.
 
 No display is needed: the ELF reading runs on small ELF files written here (and on the
 installed PySide6 plugin), and the dynamic loader is replaced by a fake one.
@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from editor import main as entry
-from editor import qt_check
+from editor.qt import qt_check
 
 
 def write_elf(path, needed, runpath=None, wide=True, end="<"):

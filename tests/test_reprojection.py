@@ -1,4 +1,4 @@
-"""The one reprojection path (`editor.reprojection`): every proxy in one call with the
+"""The one reprojection path (`editor.geometry.reprojection`): every proxy in one call with the
 pixels of the geometry it stands for, one healing of holes, one decision of the geometry,
 and no other module calling the tracer or the rasterizer."""
 
@@ -10,14 +10,17 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import cli, fusion, reprojection, spawn, synth, warp
-from editor.depth import complete_holes
-from editor.depth_warp import depth_warp
-from editor.equirect import PanoramaFormatError
-from editor.model import ImageRef, Lineage, Scene, World, bearing, offset
-from editor.preview import HOLE_COLOUR, preview_job
-from editor.reprojection import HOLE_STRETCH, WarpSettings, heal_holes, reproject_panorama
-from editor.restore import RestoreSettings, get_restorer
+from editor.cli import commands as cli
+from editor.ops import fusion, spawn
+from editor.geometry import reprojection, synth
+from editor import warp
+from editor.world.depth import complete_holes
+from editor.geometry.depth_warp import depth_warp
+from editor.geometry.equirect import PanoramaFormatError
+from editor.world.model import ImageRef, Lineage, Scene, World, bearing, offset
+from editor.ops.preview import HOLE_COLOUR, preview_job
+from editor.geometry.reprojection import HOLE_STRETCH, WarpSettings, heal_holes, reproject_panorama
+from editor.restoration.restore import RestoreSettings, get_restorer
 from editor.warp import WarpParameterError
 
 EDITOR = Path(__file__).resolve().parent.parent / "editor"
@@ -209,9 +212,9 @@ def test_spawn_preview_fusion_and_unroll_warp_show_the_one_reprojection(origin, 
 TRACER = {"editor.warp": {"trace", "_trace_relative", "_relative_maps", "_relative",
                           "warp_sampling_map", "source_directions", "warp_panorama",
                           "stretch_map"},
-          "editor.depth_warp": {"depth_warp", "_Mesh", "_Quads", "_ZBuffer", "_project",
+          "editor.geometry.depth_warp": {"depth_warp", "_Mesh", "_Quads", "_ZBuffer", "_project",
                                 "_draw_quads", "_draw_others", "_draw_triangles", "_compose"}}
-OWNERS = {"warp.py", "depth_warp.py", "reprojection.py"}
+OWNERS = {"warp.py", "geometry/depth_warp.py", "geometry/reprojection.py"}
 
 
 def _touches_tracer(path: Path) -> list[str]:
@@ -242,8 +245,8 @@ def _touches_tracer(path: Path) -> list[str]:
 
 
 def test_only_the_reprojection_module_calls_the_tracer_or_the_rasterizer():
-    assert set(_touches_tracer(EDITOR / "reprojection.py")) >= {
-        "editor.depth_warp.depth_warp", "editor.warp.warp_panorama", "editor.warp.stretch_map",
+    assert set(_touches_tracer(EDITOR / "geometry" / "reprojection.py")) >= {
+        "editor.geometry.depth_warp.depth_warp", "editor.warp.warp_panorama", "editor.warp.stretch_map",
         "editor.warp.trace"}  # the scan sees what it looks for
     offenders = {str(p.relative_to(EDITOR)): found for p in sorted(EDITOR.rglob("*.py"))
                  if p.relative_to(EDITOR).as_posix() not in OWNERS

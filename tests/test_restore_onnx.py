@@ -13,8 +13,10 @@ from onnx import TensorProto as T  # noqa: E402
 from onnx import helper as h  # noqa: E402
 from onnx import numpy_helper as nh  # noqa: E402
 
-from editor import restore, restore_onnx, synth, warp  # noqa: E402
-from editor.restore import Cancelled, RestoreSettings  # noqa: E402
+from editor.restoration import restore  # noqa: E402
+from editor import restore_onnx, warp  # noqa: E402
+from editor.geometry import synth  # noqa: E402
+from editor.restoration.restore import Cancelled, RestoreSettings  # noqa: E402
 from editor.restore_onnx import ModelContractError  # noqa: E402
 
 

@@ -11,12 +11,13 @@ import urllib.request
 
 import pytest
 
-from editor import serve, tours
+from editor.cli import serve
+from editor import tours
 
 
 @pytest.fixture(scope="module")
 def bundles(tmp_path_factory, small_demo_pano):
-    from editor import worlds
+    from editor.ops import worlds
     world = worlds.world_from_panorama(small_demo_pano, "Served", "", "test")
     root = tmp_path_factory.mktemp("serve")
     (root / "secret.txt").write_text("outside the bundle")

@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import synth, worlds
+from editor.geometry import synth
+from editor.ops import worlds
 
 
 def _everything(world, *args):

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from editor import synth, walk
-from editor.perspective import perspective_view, view_directions
+from editor.geometry import synth, walk
+from editor.geometry.perspective import perspective_view, view_directions
 from editor.warp import Proxy
 
 

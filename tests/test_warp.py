@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from editor import equirect, synth, warp
-from editor.equirect import PAD, PanoramaFormatError
+from editor.geometry import equirect, synth
+from editor import warp
+from editor.geometry.equirect import PAD, PanoramaFormatError
 from editor.warp import Proxy, WarpParameterError
 
 

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from editor import synth, warp
-from editor.reprojection import heal_holes, reproject_panorama
+from editor.geometry import synth
+from editor import warp
+from editor.geometry.reprojection import heal_holes, reproject_panorama
 
 
 @dataclass(frozen=True)

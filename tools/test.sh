@@ -45,5 +45,6 @@ if ! "$PYTHON" -m pip --version >/dev/null 2>&1; then
     exit 1
 fi
 "$PYTHON" -m pip install -q -e '.[test]'
-"$PYTHON" -m mypy  # the core's types (files listed in pyproject.toml)
+"$PYTHON" -m mypy  # the core's types (its rooms, listed in pyproject.toml)
+lint-imports  # the rooms' contracts: no Qt in the core, layers, independence (pyproject.toml)
 QT_QPA_PLATFORM=offscreen "$PYTHON" -m pytest -q "$@"

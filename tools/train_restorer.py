@@ -32,7 +32,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from editor import images, synth  # noqa: E402
+from editor.world import images  # noqa: E402
+from editor.geometry import synth  # noqa: E402
 import pairs  # noqa: E402  (tools/pairs.py, beside this script)
 from editor.restore_onnx import (LEARNED_CONTRACT, LEARNED_CONTRACT_V1,  # noqa: E402
                                  composite_weight, encode_input)

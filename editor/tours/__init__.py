@@ -15,13 +15,13 @@ from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
-from .. import images
-from ..model import World
-from ..restore import check_cancel
+from ..world import images
+from ..world.model import World
+from ..restoration.restore import check_cancel
 from . import marzipano, mesh_export, pannellum, unroll_web
 from .. import __version__
-from ..outputs import output_problem, write_bytes
-from ..paths import file_problem
+from ..world.outputs import output_problem, write_bytes
+from ..base.paths import file_problem
 from .bundle import (MARKER, Builder, ExportError, FolderWriter, TourImportError, ZipWriter,
                      is_bundle, load_panorama_file, page_info, read_text, remove_stale_temps,
                      safe_extract)

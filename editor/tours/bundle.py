@@ -32,13 +32,14 @@ from pathlib import Path, PurePosixPath
 import cv2
 import numpy as np
 
-from .. import PIXEL_LIMIT, gpano, images
-from ..errors import TourError
-from ..model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, check_scene_id,
-                     offset)
-from ..outputs import temp_prefix
-from ..paths import file_problem
-from ..restore import check_cancel
+from .. import PIXEL_LIMIT
+from ..world import gpano, images
+from ..base.errors import TourError
+from ..world.model import (CARDINALS, ImageRef, Lineage, Scene, World, WorldError, check_scene_id,
+                           offset)
+from ..world.outputs import temp_prefix
+from ..base.paths import file_problem
+from ..restoration.restore import check_cancel
 
 JPEG_QUALITY = 88
 MAX_ENTRIES = 20_000

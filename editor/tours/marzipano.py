@@ -1,6 +1,6 @@
 """Marzipano tours in the Marzipano Tool's layout: data.js (APP_DATA with levels and
 faceSize; radians, Marzipano's pitch sign: positive looks down), cube tiles
-tiles/NAME/{z}/{f}/{y}/{x}.jpg and tiles/NAME/preview.jpg (editor.cubemap), index.html /
+tiles/NAME/{z}/{f}/{y}/{x}.jpg and tiles/NAME/preview.jpg (editor.geometry.cubemap), index.html /
 index.js with the vendored Marzipano 0.10.2, and images/NAME.jpg; read back from the
 largest level of cube tiles (or an equirectangular image).
 """
@@ -16,11 +16,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .. import images
-from ..model import World, hotspots
-from ..paths import resource
-from .bundle import (JPEG_QUALITY, Builder, TourImportError, file_names, inside,
-                     jpeg_with_gpano, load_panorama_file, scene_order, scenes_in_order)
+from ..world import images
+from ..world.model import World, hotspots
+from ..base.paths import resource
+from .bundle import (JPEG_QUALITY, Builder, TourImportError, file_names, inside, jpeg_with_gpano,
+                     load_panorama_file, scene_order, scenes_in_order)
 from .jsobject import balanced, parse_js_object
 from .records import MarzipanoData, MarzipanoScene, face_fits, parse
 
@@ -130,7 +130,7 @@ html, body, #pano {{ margin: 0; width: 100%; height: 100%; background: #111; }}
 
 
 def _marzipano_tiles(writer, sid: str, pano: np.ndarray, face_size: int) -> None:
-    from ..cubemap import FACES, face_from_equirect
+    from ..geometry.cubemap import FACES, face_from_equirect
     faces = {f: face_from_equirect(pano, f, face_size) for f in FACES}
     for z, level in enumerate(marzipano_levels(face_size)):
         size, tile = level["size"], level["tileSize"]
@@ -166,7 +166,7 @@ def write(world, writer, max_width=None, progress=None, cancel=None):
 
 def _marzipano_cube(root: Path, scene: MarzipanoScene, what: str) -> np.ndarray | None:
     """The panorama of a Marzipano Tool scene, from its largest level of cube tiles."""
-    from ..cubemap import FACES, equirect_from_faces
+    from ..geometry.cubemap import FACES, equirect_from_faces
     base = root / "tiles" / scene.id
     if not scene.levels or not base.is_dir():
         return None

@@ -19,9 +19,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .. import __version__, images, mesh
-from ..model import Scene, World
-from ..restore import check_cancel
+from .. import __version__
+from ..world import images
+from ..geometry import mesh
+from ..world.model import Scene, World
+from ..restoration.restore import check_cancel
 from .bundle import ExportError, scene_order
 
 DEFAULT_MAX_TRIANGLES = 500_000

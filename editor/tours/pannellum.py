@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import images
-from ..model import World, hotspots
-from ..paths import resource
-from .bundle import (Builder, TourImportError, file_names, inside, jpeg_with_gpano,
-                     json_for_html, load_panorama_file, scene_order, scenes_in_order)
+from ..world import images
+from ..world.model import World, hotspots
+from ..base.paths import resource
+from .bundle import (Builder, TourImportError, file_names, inside, jpeg_with_gpano, json_for_html,
+                     load_panorama_file, scene_order, scenes_in_order)
 from .jsobject import balanced, code_matches, parse_js_object, scan
 from .records import PannellumConfig, PannellumScene, parse
 

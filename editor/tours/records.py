@@ -13,8 +13,8 @@ from typing import Annotated, Any, TypeVar
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from .. import PIXEL_LIMIT
-from ..document import MAX_CELL, MAX_TEXT
-from ..model import DEFAULT_CAMERA_HEIGHT, MAX_POSITION
+from ..world.document import MAX_CELL, MAX_TEXT
+from ..world.model import DEFAULT_CAMERA_HEIGHT, MAX_POSITION
 from .bundle import TourImportError
 MAX_SCENES = 10_000
 MAX_HOTSPOTS = 1_000

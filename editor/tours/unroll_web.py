@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..depth import ORIGINS
-from ..depth import check as depth_check
-from ..images import fit_width
-from ..model import ImageRef, World, grid_step
-from ..paths import resource
+from ..world.depth import ORIGINS
+from ..world.depth import check as depth_check
+from ..world.images import fit_width
+from ..world.model import ImageRef, World, grid_step
+from ..base.paths import resource
 from . import web_depth
 from .bundle import (Builder, TourImportError, inside, jpeg_with_gpano, json_for_html,
                      pano_from_bytes, read_text, scene_order, scenes_in_order)

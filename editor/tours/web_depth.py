@@ -4,7 +4,7 @@ numpy/OpenCV).
 The viewer builds the scene's mesh from it (resources/web/unroll-geometry.js). Browsers
 decode every image to 8 bits a channel, so a 16-bit code is split over two channels:
 red the high byte and green the low byte of log2 distance, coded as the world file codes
-it (`editor.depth`: 2^-10 … 2^17, 65535 = the sky). Blue tells which quads make the
+it (`editor.world.depth`: 2^-10 … 2^17, 65535 = the sky). Blue tells which quads make the
 surface, so the browser cuts the mesh exactly where the editor does
 (`mesh.surface_quads`, the depth warp's test): the quad whose top-left node this pixel is
 is kept (255), filled at its nearer corners' distance (128), or left open (0).
@@ -20,8 +20,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..depth import INFINITY_CODE, LOG_MAX, LOG_MIN
-from ..mesh import Grid, surface_quads
+from ..world.depth import INFINITY_CODE, LOG_MAX, LOG_MIN
+from ..geometry.mesh import Grid, surface_quads
 
 MIN_WIDTH, MAX_WIDTH = 256, 1024   # the grid's width (nodes round the horizon)
 FRACTION = 4                       # …else a quarter of the panorama's

@@ -1,0 +1,1 @@
+"""The command line and the local web server of `unroll serve` (pure Python)."""

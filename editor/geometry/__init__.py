@@ -1,0 +1,1 @@
+"""Geometry: equirectangular conventions, views, cube faces, the depth mesh warp, the one reprojection path, surfaces, walks and the demo world's renderer (pure Python; `editor/warp.py` beside it)."""

@@ -1,0 +1,1 @@
+"""The operations that grow worlds: a spawn, a grow, fusion, placing known panoramas, the live preview, new worlds (pure Python)."""
