@@ -48,7 +48,7 @@ def noisy_pano(h=64, seed=0):
 def browser():
     """Debian's chromium driven by Playwright, one per test module (the browser tests)."""
     sync_api = pytest.importorskip("playwright.sync_api")
-    from tests.test_browser import ARGS, CHROMIUM
+    from tests.browser.test_browser import ARGS, CHROMIUM
     with sync_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield b
@@ -64,8 +64,6 @@ def pytest_collection_modifyitems(config, items):
         room = item.path.parent.name
         if room in ROOM_MARKERS:
             item.add_marker(ROOM_MARKERS[room])
-        elif item.path.name.startswith("test_browser"):  # until the tests move into rooms
-            item.add_marker("browser")
 
 
 # -- every test ends what it started (issue 17): threads, and Qt timers of open windows -------

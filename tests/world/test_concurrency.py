@@ -9,7 +9,7 @@ import pytest
 from editor.world import document
 from editor.world.world_lock import WorldLock, WorldLockedError, lock_path
 
-ROOT = os.path.dirname(os.path.dirname(__file__))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def start(*args, **env):

@@ -138,7 +138,7 @@ def test_what_cannot_be_served(tmp_path, bundles):
 
 
 def test_cli_prints_the_address_and_stops_on_ctrl_c(bundles):
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     with subprocess.Popen([sys.executable, "-m", "editor", "serve", str(bundles[1]),
                            "--port", "0", "--no-browser"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True, env=env,
@@ -292,7 +292,7 @@ def test_idle_connections_do_not_starve_a_small_descriptor_limit(bundles):
     code = ("import sys; from editor import serve; serve.IDLE_TIMEOUT = 1; "
             "s = serve.make_server(sys.argv[1], 0); print(s.server_address[1], flush=True); "
             "s.serve_forever()")
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     limit = lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (64, 64))  # noqa: E731
     with subprocess.Popen([sys.executable, "-c", code, str(bundles[1])], env=env,
                           stdout=subprocess.PIPE, text=True, preexec_fn=limit) as p:

@@ -217,7 +217,7 @@ def test_zip_without_a_tour(tmp_path):
 
 
 def test_cli_import_failure_leaves_the_world_untouched(tmp_path, pannellum_page):
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
     def run(*args):
         return subprocess.run([sys.executable, "-m", "editor", *map(str, args)],

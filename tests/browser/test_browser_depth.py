@@ -14,7 +14,7 @@ from editor import tours
 from editor.world.model import ImageRef
 from editor.geometry.perspective import perspective_coords, perspective_view
 from editor.geometry.walk import DepthSurface, free_view
-from tests.test_browser import CHROMIUM, Page
+from tests.browser.test_browser import CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium")

@@ -16,7 +16,7 @@ from editor.world import depth, document
 from editor.geometry import synth
 from editor.world.model import ImageRef
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FORMAT_1 = ROOT / "tests" / "data" / "world-format-1.world"
 
 

@@ -11,7 +11,7 @@ from PIL import Image
 
 
 def unroll(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd, env=env, timeout=300)
 
@@ -90,7 +90,7 @@ def test_every_subcommand_has_help():
 def test_no_display_gives_a_clear_message(tmp_path):
     env = {k: v for k, v in os.environ.items()
            if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
-    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(__file__))
+    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     r = subprocess.run([sys.executable, "-m", "editor"], capture_output=True, text=True,
                        env=env, timeout=60)
     assert r.returncode == 1 and "no display" in r.stderr and "Traceback" not in r.stderr
@@ -102,7 +102,7 @@ def test_the_readme_commands_exist():
     from pathlib import Path
 
     from editor.cli.commands import SUBCOMMANDS, build_parser
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     lines = re.findall(r"^unroll ([a-z]+)\b(.*)$", readme, re.M)
     assert {cmd for cmd, _ in lines} >= {"warp", "demo", "new", "spawn", "grow", "info",
                                          "restore", "models", "export", "import"}
@@ -123,7 +123,7 @@ def test_the_classical_backend_never_imports_onnxruntime(tmp_path):
             f"rc = run(['restore', {str(src)!r}, {str(tmp_path / 'o.png')!r}, "
             "'--backend', 'classical']); print(rc, 'onnxruntime' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__))))
+                       env=dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))))
     assert r.stdout.split() == ["0", "False"], r.stderr
 
 
@@ -133,7 +133,7 @@ def test_a_killed_export_leaves_nothing_the_next_one_does_not_clean(tmp_path):
     w = tmp_path / "w.world"
     assert unroll("new", w, "--demo", "--width", 1024).returncode == 0
     assert unroll("grow", w, "--rings", 1, "--backend", "none").returncode == 0
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     out = tmp_path / "out"
     out.mkdir()
     p = subprocess.Popen([sys.executable, "-m", "editor", "export", str(w), str(out / "t"),

@@ -31,7 +31,7 @@ from editor.restoration.restore import RestoreError, RestoreSettings  # noqa: E4
 from test_depth_model import SIZE, oracle_model  # noqa: E402
 from test_restore_onnx import ours  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 OPSET = [h.make_opsetid("", 17)]
 
 

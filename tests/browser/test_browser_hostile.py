@@ -8,7 +8,7 @@ import pytest
 
 from editor.ops import spawn, worlds
 from editor import tours
-from tests.test_browser import CHROMIUM, Page
+from tests.browser.test_browser import CHROMIUM, Page
 
 playwright = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium")

@@ -11,7 +11,7 @@ import pytest
 
 from editor.world import document
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def unroll(*args, cwd=None, timeout=300, **kwargs):

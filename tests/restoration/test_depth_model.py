@@ -17,7 +17,7 @@ from editor.geometry import synth  # noqa: E402
 from editor.restoration.depth_model import (MEAN, STD, VIEW_FOV, DepthModelError,  # noqa: E402
                                             estimate_depth, load_depth_model)
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SIZE = 64
 SCALE, SHIFT = 2.0, 0.05   # the oracle's own unknown affine, as real models have
 

@@ -23,7 +23,7 @@ from editor.geometry.reprojection import HOLE_STRETCH, WarpSettings, heal_holes,
 from editor.restoration.restore import RestoreSettings, get_restorer
 from editor.warp import WarpParameterError
 
-EDITOR = Path(__file__).resolve().parent.parent / "editor"
+EDITOR = Path(__file__).resolve().parents[2] / "editor"
 WIDTH = 256
 MOVE = (33.3, 0.4)  # off the pixel grid, holes behind the pillars
 NO_RESTORE = RestoreSettings(backend="none")

@@ -18,7 +18,7 @@ from editor import tours
 from editor.tours import bundle
 from editor.world.model import Scene, World, WorldError
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PATH_ID = "../../../../x/PWNED"
 HTML_TITLE = "<img src=x onerror=alert(1)>"
 

@@ -144,7 +144,7 @@ def test_incomplete_folder_is_explained(tmp_path, pipe_dir):
 
 
 def run_cli(*args):
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     return subprocess.run([sys.executable, "-m", "editor", *map(str, args)], capture_output=True,
                           text=True, env=env, timeout=300)
 

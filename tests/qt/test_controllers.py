@@ -22,9 +22,9 @@ from editor.qt.controllers.spawning import SpawnController  # noqa: E402
 from editor.qt.inspector import SpawnPanel, SpawnValues  # noqa: E402
 from editor.qt.jobs import JobManager  # noqa: E402
 from editor.world.model import hotspots  # noqa: E402
-from tests.test_gui import ScriptedDialogs, wait_jobs  # noqa: E402
+from tests.qt.test_gui import ScriptedDialogs, wait_jobs  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -219,7 +219,7 @@ def test_the_editor_spawns_through_depth_and_previews_its_holes(qtbot, rooms):
 def test_depth_is_imported_or_estimated_as_one_undo_step(qtbot, rooms, tmp_path):
     from editor.world import depth
     from editor.qt.controllers.depth import DepthController
-    from tests.test_depth_model import oracle_model
+    from tests.restoration.test_depth_model import oracle_model
     session, spawner, jobs, dialogs, values = rooms
     control = DepthController(session, jobs, dialogs)
     shape = session.world.scenes["s1"].panorama.get().shape
