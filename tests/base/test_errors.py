@@ -88,14 +88,14 @@ def test_the_cli_reports_unroll_errors_oserrors_and_sqlite_errors_and_nothing_el
     for exc in reported:
         def fail(args, exc=exc):
             raise exc
-        monkeypatch.setattr(cli, "cmd_info", fail)
+        monkeypatch.setitem(cli.COMMANDS, "info", fail)
         assert cli.run(["info", "x.world"]) == 1, exc
         err = capsys.readouterr().err
         assert err.startswith("unroll info: error: ") and err.count("\n") == 1, err
     for exc in (TypeError("a bug"), KeyError("a bug"), ValueError("a bug"), Cancelled()):
         def fail(args, exc=exc):
             raise exc
-        monkeypatch.setattr(cli, "cmd_info", fail)
+        monkeypatch.setitem(cli.COMMANDS, "info", fail)
         assert cli.run(["info", "x.world"]) == cli.EXIT_BUG, exc
         assert "this is a bug in Unroll" in capsys.readouterr().err
 
