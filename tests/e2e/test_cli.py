@@ -185,7 +185,7 @@ def test_an_unexpected_failure_is_reported_as_a_bug_with_its_own_status(monkeypa
                                                                          capsys):
     from editor.cli import commands as cli
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    monkeypatch.setattr(cli, "cmd_info", lambda args: 1 / 0)
+    monkeypatch.setitem(cli.COMMANDS, "info", lambda args: 1 / 0)
     assert cli.run(["info", "x.world"]) == cli.EXIT_BUG == 70
     err = capsys.readouterr().err
     assert "this is a bug in Unroll" in err and err.count("\n") == 1
