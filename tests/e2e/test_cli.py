@@ -190,3 +190,21 @@ def test_an_unexpected_failure_is_reported_as_a_bug_with_its_own_status(monkeypa
     err = capsys.readouterr().err
     assert "this is a bug in Unroll" in err and err.count("\n") == 1
     assert list((tmp_path / "unroll").iterdir())
+
+
+def test_the_headless_commands_work_where_qt_cannot_be_imported(tmp_path):
+    """The core runs with Qt absent: every import of PySide6, superqt or shiboken6 fails."""
+    w = tmp_path / "w.world"
+    block = ("import sys\nfor name in ('PySide6', 'superqt', 'shiboken6', 'qtpy'):\n"
+             "    sys.modules[name] = None\nfrom editor.main import main\n"
+             "sys.exit(main(sys.argv[1:]))")
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__)))))
+    for args in (["new", w, "--demo", "--width", 128], ["spawn", w, "--from", "s1", "--yaw", 90,
+                                                       "--step", 0.3],
+                 ["export", w, tmp_path / "tour", "--format", "web"], ["info", w, "--json"]):
+        r = subprocess.run([sys.executable, "-c", block, *map(str, args)], capture_output=True,
+                           text=True, env=env, timeout=300)
+        assert r.returncode == 0, (args, r.stderr)
+    assert (tmp_path / "tour" / "index.html").is_file()
+    assert len(json.loads(r.stdout)["scenes"]) == 2
