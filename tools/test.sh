@@ -7,7 +7,7 @@
 #    the packaging test, which builds the wheel and installs it into a fresh environment);
 #  - the Khronos glTF validator (npm: gltf-validator) in ~/.cache/unroll-test, when npm is
 #    there and it is missing (without it the GLB validation test is skipped);
-#  - mypy on the core modules, then the tests.
+#  - mypy on the core's rooms, the import contracts, then the tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # What Qt's offscreen platform needs on a minimal Debian/Ubuntu (README, "Two commands").
@@ -46,5 +46,7 @@ if ! "$PYTHON" -m pip --version >/dev/null 2>&1; then
 fi
 "$PYTHON" -m pip install -q -e '.[test]'
 "$PYTHON" -m mypy  # the core's types (its rooms, listed in pyproject.toml)
-lint-imports  # the rooms' contracts: no Qt in the core, layers, independence (pyproject.toml)
+# The rooms' contracts (pyproject.toml: no Qt in the core, layers, independence), as the
+# `lint-imports` script does: through this Python, found whatever its PATH holds.
+"$PYTHON" -c "import sys; from importlinter.cli import lint_imports_command as lint; sys.exit(lint())"
 QT_QPA_PLATFORM=offscreen "$PYTHON" -m pytest -q "$@"
