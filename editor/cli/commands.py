@@ -739,23 +739,24 @@ def cmd_grow(args) -> int:
         total = len(grow.plan_grow(world, centre, args.rings))
         bar = tqdm(total=total, desc="growing", unit="scene", file=sys.stderr, disable=not total)
         made = 0
-
         def step_progress(done, steps):
             bar.set_postfix_str(f"step {done}/{steps}")
 
-        for grown in grow.grow_scenes(world, centre, args.rings, step, geometry.proxy,
-                                       geometry.camera_height, settings,
-                                       spawn_progress=step_progress
-                                       if settings.backend == "diffusion" else None,
-                                       sources=args.sources):
-            scene = spawn.add_placed(world, *grown.placed(world))
-            made += 1
-            # Save after every scene: an interrupted grow resumes where it stopped.
-            _saved(document.save_world, world, doc.path, doc)
-            world.scene_at(grown.step.parent_cell).panorama.release()
-            bar.update()
-            bar.set_postfix_str(scene.id)
-        bar.close()
+        try:
+            for grown in grow.grow_scenes(world, centre, args.rings, step, geometry.proxy,
+                                           geometry.camera_height, settings,
+                                           spawn_progress=step_progress
+                                           if settings.backend == "diffusion" else None,
+                                           sources=args.sources):
+                scene = spawn.add_placed(world, *grown.placed(world))
+                made += 1
+                # Save after every scene: an interrupted grow resumes where it stopped.
+                _saved(document.save_world, world, doc.path, doc)
+                world.scene_at(grown.step.parent_cell).panorama.release()
+                bar.update()
+                bar.set_postfix_str(scene.id)
+        finally:
+            bar.close()  # a failed grow too: its bar would stay open
     skipped = f" ({total - made} place(s) held by off-grid scenes)" if made < total else ""
     print(f"{made} new scene(s){skipped}; the world has {len(world.scenes)}")
     return 0
