@@ -121,7 +121,7 @@ def test_a_png_holding_two_of_its_rows_is_refused_before_decoding(tmp_path):
     assert bomb.stat().st_size < 300
     # The child's peak from /proc (getrusage's ru_maxrss survives exec: it would be the
     # test process's own peak at fork).
-    code = ("import sys\nfrom editor import images\n"
+    code = ("import sys\nfrom editor.world import images\n"
             "try:\n    images.load_panorama(sys.argv[1])\n"
             "except images.ImageLoadError as e:\n    print(e)\n"
             "print(next(l.split()[1] for l in open('/proc/self/status') "

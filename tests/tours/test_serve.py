@@ -289,7 +289,7 @@ def test_idle_connections_do_not_starve_a_small_descriptor_limit(bundles):
     """70 idle connections to a server with 64 file descriptors: a browser is still answered."""
     import resource
     import time
-    code = ("import sys; from editor import serve; serve.IDLE_TIMEOUT = 1; "
+    code = ("import sys; from editor.cli import serve; serve.IDLE_TIMEOUT = 1; "
             "s = serve.make_server(sys.argv[1], 0); print(s.server_address[1], flush=True); "
             "s.serve_forever()")
     env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
