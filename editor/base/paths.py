@@ -51,12 +51,13 @@ def _copy_tree(source: Traversable, target: Path) -> None:
             (target / entry.name).write_bytes(entry.read_bytes())
 
 
-def file_problem(path) -> str | None:
+def file_problem(path, empty_ok: bool = True) -> str | None:
     """Why `path` cannot be read as a file (None if it can): it is missing, a folder, or
     not a regular file — a FIFO or a device would block or never end, so they are refused
-    before anything opens them."""
+    before anything opens them — or, unless `empty_ok`, empty."""
     try:
-        mode = Path(path).stat().st_mode
+        st = Path(path).stat()
+        mode = st.st_mode
     except FileNotFoundError:
         return "no such file"
     except OSError as exc:  # a name too long, a loop of links, no permission
@@ -67,4 +68,6 @@ def file_problem(path) -> str | None:
         return "is a folder, not a file"
     if not stat.S_ISREG(mode):
         return "is not a regular file (a FIFO, device or socket)"
+    if not empty_ok and st.st_size == 0:
+        return "the file is empty"
     return None

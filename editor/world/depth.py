@@ -41,11 +41,8 @@ class DepthFileError(BadInput, ValueError):
 def load_depth(path, shape) -> np.ndarray:
     """The depth in `path` for a panorama of `shape` (H, W, …)."""
     path = Path(path)
-    problem = file_problem(path)
-    if problem:
+    if problem := file_problem(path, empty_ok=False):
         raise DepthFileError(f"{path}: {problem}")
-    if path.stat().st_size == 0:
-        raise DepthFileError(f"{path}: the file is empty")
     suffix = path.suffix.lower()
     if suffix == ".npy":
         depth = _read_npy(path)

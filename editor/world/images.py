@@ -39,11 +39,8 @@ class ImageLoadError(BadInput, ValueError):
 def probe(path: str | os.PathLike) -> tuple[int, int, str]:
     """(width, height, format) from the file header, without decoding pixels."""
     path = Path(path)
-    problem = file_problem(path)
-    if problem:
+    if problem := file_problem(path, empty_ok=False):
         raise ImageLoadError(f"{path}: {problem}")
-    if path.stat().st_size == 0:
-        raise ImageLoadError(f"{path}: the file is empty")
     try:
         with Image.open(path) as im:
             return im.width, im.height, im.format or "?"
