@@ -41,6 +41,13 @@ class SceneMesh:
     faces: np.ndarray      # M×3 int32, counter-clockwise seen from the viewpoint
     uv: np.ndarray         # N×2 float32, (0, 0) the panorama's top-left corner; at the
     #                        seam u runs past 1 by half a node (textures repeat, glTF's default)
+    filled: np.ndarray     # M bools: the face closes a silhouette (surface_quads' fill)
+
+    def subset(self, faces: np.ndarray, vertices: np.ndarray | None = None) -> "SceneMesh":
+        """The mesh of the faces where `faces` (M bools) is true, without the vertices
+        they leave unused; with `vertices`, moved there first (N×3, same order)."""
+        return _compact(self.vertices if vertices is None else vertices,
+                        self.faces[faces], self.uv, self.filled[faces])
 
 
 def rows_for_triangles(height: int, max_triangles: int) -> int:
@@ -145,12 +152,19 @@ def scene_mesh(depth: np.ndarray, max_triangles: int) -> SceneMesh:
     # Seen from the viewpoint the panorama is not mirrored (yaw grows to the right, as
     # turning right from north faces east), so a, c, b runs counter-clockwise.
     a, b, c, d = quads.T
-    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    filled_quads = np.arange(len(quads)) >= len(quads) - len(filled)
+    return _compact(points, np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)]),
+                    uv, np.concatenate([filled_quads, filled_quads]))
+
+
+def _compact(points: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+             filled: np.ndarray) -> SceneMesh:
+    """The mesh of `faces` with only the vertices they use, renumbered."""
     used = np.unique(faces)
     index = np.full(len(points), -1, np.int32)
     index[used] = np.arange(len(used), dtype=np.int32)
-    return SceneMesh(points[used].astype(np.float32), index[faces],
-                     uv[used].astype(np.float32))
+    return SceneMesh(points[used].astype(np.float32), index[faces].reshape(-1, 3),
+                     uv[used].astype(np.float32), filled)
 
 
 def scene_points(depth: np.ndarray, panorama: np.ndarray,

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import __version__
 from ..world import images
-from ..geometry import mesh
+from ..geometry import mesh, one_surface
 from ..world.model import Scene, World, named
 from ..restoration.restore import check_cancel
 from .bundle import ExportError, scene_order
@@ -85,6 +85,43 @@ def _extras(scene: Scene, origin: str, camera_height: float) -> dict:
             "camera_height": camera_height}
 
 
+def _witnesses(world: World, surfaces, rows_for_share) -> list[one_surface.Viewer]:
+    """Each exported scene as a witness of the places the others show: its viewpoint and
+    its depth on its mesh's own grid (what its mesh draws is what it may take)."""
+    viewers = []
+    for scene, depth, _, share in surfaces:
+        rows = rows_for_share(depth.shape[0], share)
+        viewers.append(one_surface.Viewer.of(mesh.viewpoint(scene.position, world.camera_height),
+                                             mesh.Grid.sample(depth, rows)))
+    return viewers
+
+
+def scene_meshes(world: World, options: MeshOptions = MeshOptions(), progress=None,
+                 cancel=None):
+    """(scene, depth origin, mesh relative to its viewpoint) for each scene with a
+    surface, each place drawn by one scene only (`geometry/one_surface.py`): two passes
+    over the scenes, the first for their depth as witnesses, the second for the meshes."""
+    count, surfaces = _surfaces(world, options.proxies, options.max_triangles,
+                                mesh.MIN_TRIANGLES, mesh.rows_for_triangles, "triangles")
+    viewers = _witnesses(world, surfaces, mesh.rows_for_triangles)
+    backdrop = one_surface.Backdrop.round(np.array([v.at for v in viewers]))
+    _, surfaces = _surfaces(world, options.proxies, options.max_triangles,
+                            mesh.MIN_TRIANGLES, mesh.rows_for_triangles, "triangles")
+    for n, (scene, depth, origin, share) in enumerate(surfaces):
+        check_cancel(cancel)
+        surface = mesh.scene_mesh(depth, share)
+        here = viewers[n].at
+        placed = surface.vertices.astype(np.float64) + here
+        rows = mesh.rows_for_triangles(depth.shape[0], share)
+        keep = one_surface.kept_faces(placed[surface.faces], n, viewers, backdrop,
+                                      one_surface.grid_angle(rows), surface.filled)
+        # The far field is the owner's; a triangle of another that reaches past the
+        # backdrop from inside ends on it, so the surfaces meet there without a gap.
+        yield scene, origin, surface.subset(keep, backdrop.pulled_in(placed, here) - here)
+        if progress:
+            progress(n + 1, count)
+
+
 def glb_bytes(world: World, options: MeshOptions = MeshOptions(), progress=None,
               cancel=None) -> bytes:
     """The world as one binary glTF: a textured mesh per scene with depth."""
@@ -94,12 +131,8 @@ def glb_bytes(world: World, options: MeshOptions = MeshOptions(), progress=None,
     scene_graph = trimesh.Scene(metadata={
         "unroll_world": world.title, "camera_height": world.camera_height,
         "axes": "+X east, +Y up, +Z south (Unroll's y, z, -x); floor at Y = 0"})
-    count, surfaces = _surfaces(world, options.proxies, options.max_triangles,
-                                mesh.MIN_TRIANGLES, mesh.rows_for_triangles, "triangles")
-    for n, (scene, depth, origin, share) in enumerate(surfaces):
-        check_cancel(cancel)
-        surface = mesh.scene_mesh(depth, share)
-        if len(surface.faces):  # an all-sky scene has no surface
+    for scene, origin, surface in scene_meshes(world, options, progress, cancel):
+        if len(surface.faces):  # an all-sky scene, or one whose places others show better
             # trimesh counts texture rows from the bottom (OpenGL's way) and flips them
             # back to glTF's top-down when writing.
             uv = surface.uv.copy()
@@ -116,8 +149,6 @@ def glb_bytes(world: World, options: MeshOptions = MeshOptions(), progress=None,
             scene_graph.add_geometry(geometry, node_name=f"{scene.id}: {scene.title}",
                                      geom_name=scene.id, transform=placement,
                                      metadata=_extras(scene, origin, world.camera_height))
-        if progress:
-            progress(n + 1, count)
     check_cancel(cancel)
     if not scene_graph.geometry:
         raise ExportError("no scene has a surface to export (all sky)")

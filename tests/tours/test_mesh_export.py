@@ -86,9 +86,11 @@ def true_floor_point(x0, y0, yaw, pitch):
 def test_glb_floor_lands_at_zero_where_the_demo_world_has_it(tmp_path, world):
     scene = trimesh.load(tours.export_world(world, tmp_path / "w.glb", "glb"))
     label = synth.render_demo(*AT, 256).label
-    placement, geometry = scene.graph[f"s2: {HOSTILE_TITLE}"]
-    points = trimesh.transform_points(scene.geometry[geometry].vertices, placement)
+    placement, _ = scene.graph[f"s2: {HOSTILE_TITLE}"]
     eye = placement[:3, 3]
+    # Each place is drawn by one scene: the floor seen from s2 may be s1's to draw.
+    points = np.concatenate([trimesh.transform_points(scene.geometry[g].vertices, t)
+                             for t, g in (scene.graph[n] for n in scene.graph.nodes_geometry)])
     checked = 0
     for yaw, pitch in ((0, -30), (45, -40), (-120, -25), (170, -60)):
         col = int((yaw + 180) / 360 * 256)
