@@ -1,4 +1,4 @@
-"""A scene's surface as a textured mesh or as coloured points, for 3-D export (pure
+"""A scene's surface as a textured mesh (its nodes are the PLY's points), for 3-D export (pure
 numpy/OpenCV, no Qt).
 
 The depth map is subsampled on a grid of rows × 2·rows of its pixels (evenly spread, as
@@ -165,18 +165,6 @@ def _compact(points: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     index[used] = np.arange(len(used), dtype=np.int32)
     return SceneMesh(points[used].astype(np.float32), index[faces].reshape(-1, 3),
                      uv[used].astype(np.float32), filled)
-
-
-def scene_points(depth: np.ndarray, panorama: np.ndarray,
-                 max_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """At most `max_points` coloured points of the surface: (N×3 float32 glTF axes from
-    the viewpoint, N×3 uint8 RGB), one per grid node that is not sky, in its pixel's
-    colour (`panorama` is BGR, of the depth map's size)."""
-    depth = check_depth(depth, panorama.shape)
-    grid = Grid.sample(depth, rows_for_points(depth.shape[0], max_points))
-    finite = np.isfinite(grid.depth)
-    colours = panorama[grid.ys[:, None], grid.xs[None, :]][finite]
-    return grid.points()[finite], np.ascontiguousarray(colours[:, 2::-1])
 
 
 def proxy_depth(rows: int, camera_height: float) -> np.ndarray:

@@ -135,9 +135,14 @@ def kept_faces(corners: np.ndarray, own: int, viewers: list[Viewer], backdrop: B
     the nearest other scenes."""
     here = viewers[own].at
     centroid, normal, footprint, stretch = footprints(corners, here, grid_angle)
-    far = backdrop.beyond(centroid)
-    # The backdrop's owner keeps its far field whatever its stretch: it is pulled in.
-    keep = (stretch <= STRETCH) & ~far if own != backdrop.owner else (stretch <= STRETCH) | far
+    if own == backdrop.owner:
+        # Its far field whatever the stretch (it is pulled in), and every triangle that
+        # reaches past the backdrop, so it meets the others' surfaces without a gap.
+        far = backdrop.beyond(corners).any(axis=1)
+        keep = (stretch <= STRETCH) | far
+    else:
+        far = backdrop.beyond(centroid)
+        keep = (stretch <= STRETCH) & ~far
     near = np.argsort([np.linalg.norm(v.at - here) for v in viewers])
     for other in near[1:CANDIDATES + 1]:
         test = keep & ~far

@@ -5,7 +5,9 @@ Each scene with depth is one node, named "ID: title", at its viewpoint in world
 coordinates (glTF axes, floor at Y = 0; `editor/mesh.py`), with the scene's id, title,
 position and depth origin in the node's `extras`. Scenes without depth are left out, or
 with `proxies` stand as the floor proxy they are warped through (the unit sphere cut by
-the floor). The sky is left out. The budget (`max_triangles`, `max_points`) is the whole
+the floor). Each place is drawn once, by the scene that sees it best; stretched
+triangles and fins are cut and the far field stands on a backdrop (`geometry/one_surface.py`);
+the points are the kept surfaces' nodes. The sky is left out. The budget (`max_triangles`, `max_points`) is the whole
 world's, shared equally by its scenes. The texture is the scene's panorama as a JPEG (at
 most `texture_width` wide: GPUs of phones take 4096); materials are unlit
 (KHR_materials_unlit, optional: the panorama already holds its light), double-sided.
@@ -97,22 +99,24 @@ def _witnesses(world: World, surfaces, rows_for_share) -> list[one_surface.Viewe
 
 
 def scene_meshes(world: World, options: MeshOptions = MeshOptions(), progress=None,
-                 cancel=None):
+                 cancel=None, points: bool = False):
     """(scene, depth origin, mesh relative to its viewpoint) for each scene with a
     surface, each place drawn by one scene only (`geometry/one_surface.py`): two passes
-    over the scenes, the first for their depth as witnesses, the second for the meshes."""
-    count, surfaces = _surfaces(world, options.proxies, options.max_triangles,
-                                mesh.MIN_TRIANGLES, mesh.rows_for_triangles, "triangles")
-    viewers = _witnesses(world, surfaces, mesh.rows_for_triangles)
+    over the scenes, the first for their depth as witnesses, the second for the meshes.
+    The grids are the triangle budget's, or with `points` the point budget's."""
+    budget = (options.max_points, mesh.MIN_POINTS, mesh.rows_for_points, "points") if points \
+        else (options.max_triangles, mesh.MIN_TRIANGLES, mesh.rows_for_triangles, "triangles")
+    rows_for = budget[2]
+    count, surfaces = _surfaces(world, options.proxies, *budget)
+    viewers = _witnesses(world, surfaces, rows_for)
     backdrop = one_surface.Backdrop.round(np.array([v.at for v in viewers]))
-    _, surfaces = _surfaces(world, options.proxies, options.max_triangles,
-                            mesh.MIN_TRIANGLES, mesh.rows_for_triangles, "triangles")
+    _, surfaces = _surfaces(world, options.proxies, *budget)
     for n, (scene, depth, origin, share) in enumerate(surfaces):
         check_cancel(cancel)
-        surface = mesh.scene_mesh(depth, share)
+        rows = rows_for(depth.shape[0], share)
+        surface = mesh.scene_mesh(depth, 4 * rows * (rows - 1))   # that grid's triangles
         here = viewers[n].at
         placed = surface.vertices.astype(np.float64) + here
-        rows = mesh.rows_for_triangles(depth.shape[0], share)
         keep = one_surface.kept_faces(placed[surface.faces], n, viewers, backdrop,
                                       one_surface.grid_angle(rows), surface.filled)
         # The far field is the owner's; a triangle of another that reaches past the
@@ -181,19 +185,18 @@ def ply_bytes(world: World, options: MeshOptions = MeshOptions(), progress=None,
     import trimesh
 
     points, colours = [], []
-    count, surfaces = _surfaces(world, options.proxies, options.max_points, mesh.MIN_POINTS,
-                                mesh.rows_for_points, "points")
-    for n, (scene, depth, origin, share) in enumerate(surfaces):
-        check_cancel(cancel)
+    for scene, _, surface in scene_meshes(world, options, progress, cancel, points=True):
+        # The nodes of its kept surface (not a silhouette's closing patch), once each:
+        # the seam's repeated column has u past 1.
+        nodes = surface.subset(~surface.filled)
+        once = nodes.uv[:, 0] < 1.0
         pano = scene.panorama.get()
-        if depth.shape != pano.shape[:2]:  # a proxy is made at the grid's size
-            pano = cv2.resize(pano, depth.shape[::-1], interpolation=cv2.INTER_AREA)
-        p, c = mesh.scene_points(depth, pano, share)
-        points.append(p + mesh.viewpoint(scene.position, world.camera_height).astype(
-            np.float32))
-        colours.append(c)
-        if progress:
-            progress(n + 1, count)
+        h, w = pano.shape[:2]
+        col = np.minimum((nodes.uv[once, 0] * w).astype(np.int64), w - 1)
+        row = np.minimum((nodes.uv[once, 1] * h).astype(np.int64), h - 1)
+        points.append(nodes.vertices[once] + mesh.viewpoint(
+            scene.position, world.camera_height).astype(np.float32))
+        colours.append(np.ascontiguousarray(pano[row, col][:, 2::-1]))
     check_cancel(cancel)
     if not sum(map(len, points)):
         raise ExportError("no scene has a surface to export (all sky)")

@@ -71,9 +71,19 @@ def test_triangle_budget(render, budget):
 
 
 def test_points_carry_their_pixels_colour(render):
-    p, c = mesh.scene_points(render.depth, render.image, 20_000)
+    import io
+    import trimesh
+    from editor.ops import worlds
+    from editor.tours import MeshOptions, mesh_export
+    from editor.world.model import ImageRef
+    world = worlds.world_from_panorama(render.image)
+    world.update_scene("s1", depth=ImageRef(render.depth), depth_origin="exact")
+    cloud = trimesh.load(io.BytesIO(mesh_export.ply_bytes(world, MeshOptions(max_points=20_000))),
+                         file_type="ply")
+    p, c = np.asarray(cloud.vertices), np.asarray(cloud.colors)[:, :3]
     assert len(p) == len(c) <= 20_000 and c.dtype == np.uint8
-    x, y, z = world_axes(p.astype(np.float64)).T
+    assert len(np.unique(p, axis=0)) == len(p)  # each node once, the seam's too
+    x, y, z = world_axes(p - mesh.viewpoint((0.0, 0.0), HEIGHT)).T
     col = np.floor((np.degrees(np.arctan2(y, x)) + 180) / 360 * 512).astype(int) % 512
     row = np.floor((90 - np.degrees(np.arctan2(z, np.hypot(x, y)))) / 180 * 256).astype(int)
     assert (render.image[row, col][:, ::-1] == c).all()  # BGR in, RGB out
