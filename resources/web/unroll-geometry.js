@@ -139,20 +139,23 @@
     return {rows: rows, cols: cols, dist: dist, quad: quad};
   }
 
-  /* Triangles of a grid: kept quads between their nodes; a filled quad (cut between two
-   * surfaces) twice: closed at its nearest corner's distance (four vertices of its own),
-   * as the editor's mesh export closes it, so that from the viewpoint nothing shows
-   * through a silhouette, and between its own nodes, a rubber sheet behind that; a quad
-   * cut between a surface and the sky as a rubber sheet out to SHEET_SKY; the sky's own
-   * quads left to the sky sphere. The sheets are what a step aside sees in a disocclusion
-   * (the silhouette's edge stretched, as the editor's walk shows it), where the sky
-   * sphere would show the foreground again, looked up in the hole's direction. */
+  /* Triangles of a grid: kept quads between their nodes (the surface, first); then the
+   * stand-ins for what the scene never saw (`surface` counts the indices before them): a
+   * filled quad (cut between two surfaces) closed at its nearest corner's distance (four
+   * vertices of its own), as the editor's mesh export closes it, so that from the
+   * viewpoint nothing shows through a silhouette, and between its own nodes a rubber
+   * sheet behind that; a quad cut between a surface and the sky as a rubber sheet out to
+   * SHEET_SKY; the sky's own quads left to the sky sphere. The renderer draws the
+   * stand-ins only where no scene's surface is drawn: a step aside sees in a disocclusion
+   * the neighbour that saw the place, else the silhouette's edge stretched (as the
+   * editor's walk shows it), where the sky sphere would show the foreground again. */
   function surfaceMesh(grid) {
     var rows = grid.rows, cols = grid.cols, dirs = nodeDirections(rows), n = rows * cols;
     var filled = 0, k;
     for (k = 0; k < n; k++) if (grid.quad[k] === 1) filled++;
     var positions = new Float32Array(3 * (n + 4 * filled));
-    var indices = new Uint32Array(6 * (n + filled)), at = 0, extra = n;
+    var surface = new Uint32Array(6 * n), standIns = new Uint32Array(6 * (n + filled));
+    var atSurface = 0, atStandIn = 0, extra = n;
     for (k = 0; k < n; k++) {
       var d = isFinite(grid.dist[k]) ? grid.dist[k] : SHEET_SKY;
       for (var c = 0; c < 3; c++) positions[3 * k + c] = dirs[3 * k + c] * d;
@@ -163,14 +166,19 @@
         var corners = [i * cols + j, i * cols + jr, (i + 1) * cols + j, (i + 1) * cols + jr];
         var finite = corners.filter(function (node) { return isFinite(grid.dist[node]); }).length;
         if (!q && (finite === 0 || finite === 4)) continue;  // the sky, drawn by the sphere
-        at = quad(indices, at, corners);
+        if (q === 2) { atSurface = quad(surface, atSurface, corners); continue; }
+        atStandIn = quad(standIns, atStandIn, corners);
         if (q === 1) {
-          at = quad(indices, at, closeAtNearest(corners, grid.dist, dirs, positions, extra));
+          atStandIn = quad(standIns, atStandIn,
+                           closeAtNearest(corners, grid.dist, dirs, positions, extra));
           extra += 4;
         }
       }
     }
-    return {positions: positions, indices: indices.subarray(0, at), vertices: extra};
+    var indices = new Uint32Array(atSurface + atStandIn);
+    indices.set(surface.subarray(0, atSurface));
+    indices.set(standIns.subarray(0, atStandIn), atSurface);
+    return {positions: positions, indices: indices, surface: atSurface, vertices: extra};
   }
 
   /* The quad's two triangles, a c b and b c d, from `at` on. */
@@ -204,7 +212,7 @@
     }
     var indices = new Uint32Array(mesh.indices.length + fans.length);
     indices.set(mesh.indices); indices.set(fans, mesh.indices.length);
-    return {positions: positions, indices: indices, vertices: n + 2};
+    return {positions: positions, indices: indices, surface: indices.length, vertices: n + 2};
   }
 
   Unroll.geometry = {

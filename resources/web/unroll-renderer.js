@@ -17,6 +17,10 @@
   var G = Unroll.geometry;
   var PROXY_ROWS = 64;  // the floor proxy's grid (its error is far below a pixel)
   var NEAR = 0.01, FAR = 1e5, SKY = 1000;
+  // Linked scenes drawn with the current one (stepping, walking), and how far behind its
+  // own surface theirs are pushed: the window depth range starting at 0.03 moves a surface
+  // at distance d back by about 3 % of d (carried depth disagrees by less).
+  var NEIGHBOURS = 4, NEIGHBOUR_BEHIND = 0.03;
 
   var VS = [
     "attribute vec3 p;",
@@ -65,11 +69,14 @@
    * does not compile or link there (the viewer then draws in 2-D: unroll-flat). `events`:
    * lost() and restored(), the context going and coming back. */
   function create(canvas, world, events) {
-    var attributes = {preserveDrawingBuffer: true, xrCompatible: true};
+    // The stencil marks where a surface is drawn, so stand-ins fill only what none shows.
+    var attributes = {preserveDrawingBuffer: true, xrCompatible: true, stencil: true};
     var gl = canvas.getContext("webgl", attributes) ||
              canvas.getContext("experimental-webgl", attributes);
     if (!gl) return null;
     var programs = {}, shared = {}, textures = table(), meshes = table();
+    var positions = table();
+    world.scenes.forEach(function (s) { if (s.position) positions[s.id] = s.position; });
     var r = {webgl: true, canvas: canvas, gl: gl, near: NEAR, far: FAR, lost: false,
              source: null, maxTexture: gl.getParameter(gl.MAX_TEXTURE_SIZE), meshes: false};
 
@@ -100,8 +107,10 @@
       gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
       gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, wide ? mesh.indices : new Uint16Array(mesh.indices),
                     gl.STATIC_DRAW);
-      return {vbo: vbo, ibo: ibo, count: mesh.indices.length,
-              type: wide ? gl.UNSIGNED_INT : gl.UNSIGNED_SHORT};
+      var count = mesh.indices.length;
+      return {vbo: vbo, ibo: ibo, count: count,
+              surface: mesh.surface === undefined ? count : mesh.surface,
+              type: wide ? gl.UNSIGNED_INT : gl.UNSIGNED_SHORT, size: wide ? 4 : 2};
     }
 
     function release(mesh) { gl.deleteBuffer(mesh.vbo); gl.deleteBuffer(mesh.ibo); }
@@ -137,16 +146,33 @@
       });
     }
 
-    /* GPU resources of what is on screen only: the current scene and a walk's target. */
+    /* GPU resources of what is on screen only: the current scene, a walk's target and the
+     * neighbours drawn with them. */
     function keepOnly(id, place) {
       var keep = table(); keep[place.scene] = 1; if (place.walk) keep[place.walk.target] = 1;
       keep[id] = 1;
+      neighbours(place.scene).forEach(function (n) { keep[n.id] = 1; });
       Object.keys(textures).forEach(function (k) {
         if (!keep[k]) { gl.deleteTexture(textures[k]); delete textures[k]; }
       });
       Object.keys(meshes).forEach(function (k) {
         if (!keep[k]) { release(meshes[k]); delete meshes[k]; r.source.dropGrid(k); }
       });
+    }
+
+    /* The scenes linked from `id` that have depth and are loaded, with their offset from
+     * it (world units, its frame), nearest first, at most NEIGHBOURS. */
+    function neighbours(id) {
+      var here = positions[id];
+      if (!here || !r.source) return [];
+      return world.links.filter(function (l) {
+        return l.from === id && positions[l.to] && r.source.image(l.to) && r.source.grid(l.to);
+      }).map(function (l) {
+        var there = positions[l.to];
+        return {id: l.to, offset: [there[0] - here[0], there[1] - here[1]]};
+      }).sort(function (a, b) {
+        return Math.hypot(a.offset[0], a.offset[1]) - Math.hypot(b.offset[0], b.offset[1]);
+      }).slice(0, NEIGHBOURS);
     }
 
     function texture(id, place) {
@@ -171,44 +197,77 @@
       return meshes[id];
     }
 
-    function drawMesh(mesh, mvp, shift, scale) {
+    /* `part`: "surface" (what the scene saw), "standIns" (what it did not), else all. */
+    function drawMesh(mesh, mvp, shift, scale, part) {
       var s = programs.surface;
+      var first = part === "standIns" ? mesh.surface : 0;
+      var count = part === "surface" ? mesh.surface : mesh.count - first;
+      if (!count) return;
       gl.uniformMatrix4fv(s.uni.mvp, false, mvp);
       gl.uniform3f(s.uni.shift, shift[0], shift[1], shift[2]);
       gl.uniform1f(s.uni.scale, scale);
       gl.bindBuffer(gl.ARRAY_BUFFER, mesh.vbo);
       gl.vertexAttribPointer(s.p, 3, gl.FLOAT, false, 0, 0);
       gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, mesh.ibo);
-      gl.drawElements(gl.TRIANGLES, mesh.count, mesh.type, 0);
+      gl.drawElements(gl.TRIANGLES, count, mesh.type, first * mesh.size);
     }
 
-    /* One scene seen from `at` (its own frame): the sky at infinity behind its surface. */
-    function drawSurfaces(id, mvp, at, place) {
-      gl.depthRange(1, 1);  // the sky lies behind everything
-      drawMesh(shared.sky, mvp, [at[0], at[1], 0], SKY);
-      gl.depthRange(0, 1);
-      drawMesh(meshOf(id, place), mvp, [0, 0, 0], 1);
-    }
-
-    /* Scene `id` from `at`, over what is drawn with weight `alpha`. A blended scene first
-     * lays down its depth alone, so only its nearest surface is blended in, once. */
-    function drawScene(id, camera, at, alpha, place) {
-      var mvp = G.multiply(camera, G.translation(-at[0], -at[1], 0));
-      gl.useProgram(programs.surface.prog);
-      gl.enableVertexAttribArray(programs.surface.p);
+    function bindPanorama(id, place) {
       gl.activeTexture(gl.TEXTURE0);
       gl.bindTexture(gl.TEXTURE_2D, texture(id, place));
       gl.uniform1i(programs.surface.uni.pano, 0);
-      gl.clear(gl.DEPTH_BUFFER_BIT);
+    }
+
+    /* One scene seen from `at` (its own frame): the sky at infinity, its surface, with
+     * `others` the linked scenes' surfaces where they show what it did not see (pushed
+     * back by NEIGHBOUR_BEHIND of their distance, so that where both saw a place its own
+     * wins), and last its stand-ins only where no surface is drawn (the stencil's 0). */
+    function drawSurfaces(id, mvp, at, place, others) {
+      gl.depthRange(1, 1);  // the sky lies behind everything
+      drawMesh(shared.sky, mvp, [at[0], at[1], 0], SKY);
+      gl.depthRange(0, 1);
+      var own = meshOf(id, place);
+      gl.enable(gl.STENCIL_TEST);
+      gl.stencilFunc(gl.ALWAYS, 1, 0xff);
+      gl.stencilOp(gl.KEEP, gl.KEEP, gl.REPLACE);
+      drawMesh(own, mvp, [0, 0, 0], 1, "surface");
+      if (others.length) {
+        gl.depthRange(NEIGHBOUR_BEHIND, 1);
+        others.forEach(function (n) {
+          bindPanorama(n.id, place);
+          drawMesh(meshOf(n.id, place), G.multiply(mvp, G.translation(n.offset[0], n.offset[1], 0)),
+                   [0, 0, 0], 1, "surface");
+        });
+        gl.depthRange(0, 1);
+        bindPanorama(id, place);
+      }
+      gl.stencilFunc(gl.EQUAL, 0, 0xff);
+      gl.stencilOp(gl.KEEP, gl.KEEP, gl.KEEP);
+      drawMesh(own, mvp, [0, 0, 0], 1, "standIns");
+      gl.disable(gl.STENCIL_TEST);
+    }
+
+    /* Scene `id` from `at`, over what is drawn with weight `alpha`. A blended scene first
+     * lays down its depth alone, so only its nearest surface is blended in, once; the
+     * scene drawn whole is drawn with its neighbours' surfaces. */
+    function drawScene(id, camera, at, alpha, place) {
+      var mvp = G.multiply(camera, G.translation(-at[0], -at[1], 0));
+      var others = alpha < 1 || !r.meshes ? [] : neighbours(id);
+      if (alpha === 1) r.neighboursDrawn = others.length;
+      gl.useProgram(programs.surface.prog);
+      gl.enableVertexAttribArray(programs.surface.p);
+      bindPanorama(id, place);
+      gl.clear(gl.DEPTH_BUFFER_BIT | gl.STENCIL_BUFFER_BIT);
       if (alpha < 1) {
         gl.colorMask(false, false, false, false);
-        drawSurfaces(id, mvp, at, place);
+        drawSurfaces(id, mvp, at, place, others);
         gl.colorMask(true, true, true, true);
+        gl.clear(gl.STENCIL_BUFFER_BIT);
         gl.enable(gl.BLEND);
         gl.blendColor(0, 0, 0, alpha);
         gl.blendFunc(gl.CONSTANT_ALPHA, gl.ONE_MINUS_CONSTANT_ALPHA);
       }
-      drawSurfaces(id, mvp, at, place);
+      drawSurfaces(id, mvp, at, place, others);
       gl.disable(gl.BLEND);
     }
 

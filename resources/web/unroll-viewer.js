@@ -144,7 +144,12 @@
         if (sceneInHash() !== id) history.replaceState(null, "", "#scene=" + encodeURIComponent(id));
         ui.showScene(id);
         draw();  // at once: the first frame is there by the time the page has loaded
-        linksFrom(id).forEach(function (l) { if (scenes[l.to]) loader.load(l.to, function () {}); });
+        // The neighbours: a walk's next scene, and drawn with this one where it saw less.
+        linksFrom(id).forEach(function (l) {
+          if (scenes[l.to]) loader.load(l.to, function (ok) {
+            if (ok && ticket === navigation) redraw();
+          });
+        });
       });
     }
 
@@ -248,6 +253,7 @@
       return {scene: place.scene, yaw: view.yaw, pitch: view.pitch, hfov: view.hfov,
               eye: place.eye.slice(), walking: !!place.walk, maxTexture: renderer.maxTexture,
               webgl: renderer.webgl, depth: !!loader.grid(place.scene), frames: stats.frames,
+              neighbours: renderer.neighboursDrawn || 0,
               walkFrames: stats.walkFrames, drawn: stats.drawn, xr: xr.state(), loading: busy,
               settled: !busy && !pending && !place.walk};
     }

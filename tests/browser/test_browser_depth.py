@@ -91,6 +91,9 @@ def test_free_viewpoint_link_sees_through_the_depth(browser, depth_world, depth_
     try:
         page.page.wait_for_function("document.body.dataset.ready === '1'", timeout=20000)
         assert page.page.evaluate("UnrollViewer.state().depth")
+        # Drawn with its neighbour (the other scene with depth) once that has loaded.
+        page.page.wait_for_function("UnrollViewer.state().settled && "
+                                    "UnrollViewer.state().neighbours === 1", timeout=20000)
         assert not page.page.locator("#unroll-panel").is_visible()  # ui=0: no overlay
         assert not page.page.locator("button.unroll-hotspot").first.is_visible()
         shot = page.screenshot()
