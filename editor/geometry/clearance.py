@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equirect import column_yaws, directions, row_pitches
+from .equirect import column_yaws, row_pitches
 
 BODY = 0.03            # the camera's radius, in sphere radii: the margin kept from surfaces
 FLOOR_TOLERANCE = 0.02  # surfaces this close to the floor's height are the floor
@@ -69,28 +69,90 @@ class Obstacle:
         return max(0.0, self.distance - BODY)
 
 
+@dataclass(frozen=True)
+class _Nearest:
+    """Per column of the (sampled) depth, the nearest surface in the way of a move at the
+    camera's height, as the horizontal distance to it (inf: none) and its row."""
+
+    yaws: np.ndarray       # (W,) degrees
+    pitches: np.ndarray    # (H,) degrees
+    reach: np.ndarray      # (W,) horizontal distance to the nearest surface in the band
+    rows: np.ndarray       # (W,) its row
+
+
+def _nearest_per_column(depth: np.ndarray, camera_height: float, body: float) -> _Nearest:
+    """What blocks a move lies between just above the floor and just above the eye; in a
+    column (one azimuth) the surface nearest horizontally is the first any move meets
+    there: a move at an angle Δ from the column meets it `reach·cos Δ` along, if
+    `reach·|sin Δ|` is within the body's radius (the farther ones only later, if at all)."""
+    stride = max(1, math.ceil(depth.shape[1] / SAMPLE_WIDTH))
+    d = np.asarray(depth, np.float32)[::stride, ::stride]
+    h, w = d.shape
+    pitches = row_pitches(h)
+    rad = np.radians(pitches)[:, None]
+    seen_floor = floor_height(d)
+    floor = -camera_height if seen_floor is None else seen_floor
+    with np.errstate(invalid="ignore"):   # the sky is inf: inf × 0 is no surface
+        z = d * np.sin(rad).astype(np.float32)
+        across = d * np.cos(rad).astype(np.float32)
+        in_band = np.isfinite(d) & (z > floor + FLOOR_TOLERANCE) & (z < body) & (across > 1e-3)
+    across = np.where(in_band, across, np.inf)
+    rows = np.argmin(across, axis=0)
+    return _Nearest(column_yaws(w), pitches, across[rows, np.arange(w)], rows)
+
+
+def _along(nearest: _Nearest, yaw_deg: np.ndarray, body: float) -> np.ndarray:
+    """(len(yaw_deg), columns that see a surface): how far along a move towards each yaw
+    each column's nearest surface is met (inf: the move passes it)."""
+    seen = np.isfinite(nearest.reach)
+    reach, column = nearest.reach[seen], np.radians(nearest.yaws[seen])
+    move = np.radians(np.asarray(yaw_deg, np.float64))
+    # cos and sin of (column − move) from those of each (outer products, no trig per pair)
+    cc, sc, cm, sm = np.cos(column), np.sin(column), np.cos(move), np.sin(move)
+    along = reach * (np.outer(cm, cc) + np.outer(sm, sc))
+    lateral = reach * np.abs(np.outer(cm, sc) - np.outer(sm, cc))
+    return np.where((along > 1e-3) & (lateral < body), along, np.inf)
+
+
 def obstacle_ahead(depth: np.ndarray, yaw_deg: float, camera_height: float,
                    body: float = BODY) -> Obstacle | None:
     """The nearest surface in the way of a move towards `yaw_deg` (None: nothing within
     the depth's reach)."""
-    stride = max(1, math.ceil(depth.shape[1] / SAMPLE_WIDTH))
-    d = np.asarray(depth, np.float32)[::stride, ::stride]
-    h, w = d.shape
-    yaws = column_yaws(w)[None, :]
-    pitches = row_pitches(h)[:, None]
-    dirs = directions(yaws, pitches)
-    ux, uy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-    with np.errstate(invalid="ignore"):   # the sky is inf: inf × 0 is no surface
-        points = dirs * d[..., None]
-        x, y, z = points[..., 0], points[..., 1], points[..., 2]
-        along = x * ux + y * uy
-        lateral = np.abs(-x * uy + y * ux)
-        seen_floor = floor_height(d)
-        floor = -camera_height if seen_floor is None else seen_floor
-        blocking = np.isfinite(d) & (along > 1e-3) & (lateral < body) & \
-            (z > floor + FLOOR_TOLERANCE) & (z < body)
-    if not blocking.any():
+    nearest = _nearest_per_column(depth, camera_height, body)
+    along = _along(nearest, np.array([yaw_deg]), body)[0]
+    if not np.isfinite(along).any():
         return None
-    k = int(np.argmin(np.where(blocking, along, np.inf)))
-    r, c = divmod(k, w)
-    return Obstacle(float(along[r, c]), float(yaws[0, c]), float(pitches[r, 0]))
+    c = int(np.argmin(along))
+    column = np.flatnonzero(np.isfinite(nearest.reach))[c]
+    return Obstacle(float(along[c]), float(nearest.yaws[column]),
+                    float(nearest.pitches[nearest.rows[column]]))
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """The distance to the nearest surface in the way of a move towards every whole degree
+    of yaw (inf: nothing within the depth's reach), computed at once for a dial."""
+
+    distances: np.ndarray   # (360,): index k is yaw k°
+
+    @property
+    def frees(self) -> np.ndarray:
+        """(360,): how far the camera may move towards each whole degree (Obstacle.free)."""
+        return np.maximum(self.distances - BODY, 0.0)
+
+    def distance(self, yaw_deg: float) -> float:
+        """Towards `yaw_deg`: the nearer of its two whole degrees (a spawn checks the exact
+        yaw; between two degrees the nearer surface is the safer word)."""
+        k = math.floor(yaw_deg % 360.0)
+        return float(min(self.distances[k % 360], self.distances[(k + 1) % 360]))
+
+    def free(self, yaw_deg: float) -> float:
+        """How far the camera may move towards `yaw_deg` (Obstacle.free; inf: no limit)."""
+        return max(0.0, self.distance(yaw_deg) - BODY)
+
+
+def clearance(depth: np.ndarray, camera_height: float, body: float = BODY) -> Clearance:
+    """The free distance towards every whole degree: obstacle_ahead's answer for 360 yaws
+    for about the cost of one."""
+    along = _along(_nearest_per_column(depth, camera_height, body), np.arange(360.0), body)
+    return Clearance(along.min(axis=1, initial=np.inf))

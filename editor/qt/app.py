@@ -25,6 +25,7 @@ from .commands import (ConnectCommand, DisconnectCommand, RemoveSceneCommand, Se
                        SetWorldCommand, UpdateSceneCommand)
 from .compare import CompareDialog
 from .controllers.actions import editor_actions, install
+from .controllers.clearance import ClearanceController
 from .controllers.depth import DepthController
 from .controllers.session import WorldSession, recent_files
 from .controllers.spawn_memory import SpawnMemory
@@ -90,6 +91,7 @@ class MainWindow(QMainWindow):
         self.spawner = SpawnController(self.session, self.jobs, self.previews,
                                        self.spawn_panel.values, self.dialogs, self)
         self.depth = DepthController(self.session, self.jobs, self.dialogs, self)
+        self.clearance = ClearanceController(self.session, self.view_jobs, self.spawn_panel, self)
         self.spawn_memory = SpawnMemory(self.spawn_panel, self.session, self)
         self.actions = install(self, editor_actions(self))
         self._add_recent_menu()
@@ -130,6 +132,7 @@ class MainWindow(QMainWindow):
     def _connect(self) -> None:
         g, s, sp, push = self.grid, self.session, self.spawner, self.session.push
         g.currentChanged.connect(self.show_scene)
+        g.currentChanged.connect(self.clearance.show)
         g.cell_step = sp.cell_step
         g.hintChanged.connect(self.statusBar().showMessage)  # "" clears it
         g.spawnRequested.connect(sp.spawn_towards)
@@ -313,8 +316,7 @@ class MainWindow(QMainWindow):
             self.session.push(RemoveSceneCommand(self.world, sid))
 
     def _import_files(self, paths: list, cell) -> None:
-        added = self.session.import_files(paths, cell) if paths else []
-        if added:
+        if added := (self.session.import_files(paths, cell) if paths else []):
             self.grid.select(added[-1], center=True)
 
     # -- dialogs that need the panels ---------------------------------------------------------
@@ -393,9 +395,8 @@ class MainWindow(QMainWindow):
             event.ignore()
             return
         self._closed = True
-        self.jobs.shutdown()
-        self.previews.shutdown()
-        self.view_jobs.shutdown()
+        for jobs in (self.jobs, self.previews, self.view_jobs):
+            jobs.shutdown()
         self.session.shutdown()
         event.accept()
 
@@ -405,9 +406,8 @@ class MainWindow(QMainWindow):
         if self._closed:
             return
         self._closed = True
-        self.jobs.shutdown()
-        self.previews.shutdown()
-        self.view_jobs.shutdown()
+        for jobs in (self.jobs, self.previews, self.view_jobs):
+            jobs.shutdown()
         if self.undo_stack.count():
             self.session.autosave()
             self.session.wait_for_autosave()

@@ -7,19 +7,22 @@ commands or jobs.
 from __future__ import annotations
 
 import html
+import math
 from dataclasses import dataclass
 
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QDial, QDoubleSpinBox, QFormLayout,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDoubleSpinBox, QFormLayout,
                                QGroupBox, QHBoxLayout, QLabel, QLineEdit, QPushButton,
                                QSpinBox, QVBoxLayout, QWidget)
 from superqt import QLabeledDoubleSlider
 
+from ..geometry.clearance import Clearance
 from ..ops.fusion import SOURCE_MODES
 from ..world.model import DEFAULT_CAMERA_HEIGHT, Scene, World, cell_towards
 from ..world.spacing import TOLERANCE, spacing_in_use
 from ..geometry.reprojection import SPAWN_PROXIES
 from ..restoration.restore import RestoreSettings, backend_names, settings_used
+from .clearance_dial import ClearanceDial
 
 
 @dataclass(frozen=True)
@@ -59,10 +62,7 @@ class SpawnPanel(QGroupBox):
     def __init__(self, parent=None):
         super().__init__("Spawn a neighbour", parent)
         form = QFormLayout(self)
-        self.dial = QDial()
-        self.dial.setRange(0, 359)
-        self.dial.setWrapping(True)
-        self.dial.setNotchesVisible(True)
+        self.dial = ClearanceDial()
         self.dial.setFixedSize(84, 84)
         self.yaw_box = QDoubleSpinBox()
         self.yaw_box.setRange(0.0, 359.9)
@@ -82,6 +82,14 @@ class SpawnPanel(QGroupBox):
         self.step = _labeled_slider(0.05, 0.95, 0.35)
         self.step.setToolTip("Fraction of the sphere radius")
         form.addRow("Step", self.step)
+        self.free_note = QLabel()
+        self.free_note.setWordWrap(True)
+        self.free_note.setToolTip("How far the scene's depth lets a move go in this direction "
+                                  "before the camera meets a surface (the dial's green "
+                                  "outline, all around)")
+        form.addRow("", self.free_note)
+        self.clearance: Clearance | None = None   # the selected scene's (set_clearance)
+        self._clearance_unknown = ""               # what to say without one
         self.grid_note = QLabel()
         self.grid_note.setWordWrap(True)
         self.grid_note.setStyleSheet("color: gray;")
@@ -162,6 +170,7 @@ class SpawnPanel(QGroupBox):
                     self.height.valueChanged):
             sig.connect(lambda *_: self.paramsChanged.emit())
         self.step.valueChanged.connect(lambda *_: self._describe_grid())
+        self.step.valueChanged.connect(lambda *_: self._describe_clearance())
         self.preview.toggled.connect(self.previewToggled)
         self.button.clicked.connect(self.spawnClicked)
         self.browse.clicked.connect(self._browse)
@@ -187,6 +196,7 @@ class SpawnPanel(QGroupBox):
         if self._cardinal and not was_cardinal:
             self._follow_spacing()  # turning onto a grid direction: one cell's step
         self._describe_grid()
+        self._describe_clearance()
         self.paramsChanged.emit()
 
     @property
@@ -216,6 +226,34 @@ class SpawnPanel(QGroupBox):
         else:
             text = f"Off-grid: the grid spacing is {spacing:.2f}"
         self.grid_note.setText(text)
+
+    def set_clearance(self, clearance: Clearance | None, unknown: str = "") -> None:
+        """The selected scene's free distances; without them, `unknown` says why (nothing
+        said when it is empty)."""
+        self.clearance, self._clearance_unknown = clearance, unknown
+        self._describe_clearance()
+
+    def _describe_clearance(self) -> None:
+        """Say how far a move in the panel's direction may go, and warn when the step goes
+        further (the spawn would be refused)."""
+        c, step = self.clearance, self.step.value()
+        self.dial.show_clearance(c, step, self.step.maximum())
+        warn = False
+        if c is None:
+            text = self._clearance_unknown
+        elif math.isinf(c.distance(self.yaw)):
+            text = "Free ahead: nothing in the way as far as the depth reaches"
+        else:
+            free, surface = c.free(self.yaw), c.distance(self.yaw)
+            warn = step > free
+            text = (f"This step walks into a surface {surface:.2f} ahead: at most {free:.2f} "
+                    "is free" if warn else
+                    f"Free ahead: {free:.2f} (a surface at {surface:.2f})")
+        self.free_note.setText(text)
+        self.free_note.setVisible(bool(text))
+        self.free_note.setStyleSheet("color: #c0392b;" if warn else "color: gray;")
+        self.button.setToolTip("The spawn would be refused: shorten the step or turn"
+                               if warn else "")
 
     def set_yaw(self, yaw: float) -> None:
         self._set_yaw(yaw)

@@ -99,3 +99,20 @@ def test_a_spawns_carried_depth_has_nothing_under_the_floor():
     heights = result.depth * np.sin(np.radians(row_pitches(256 // 2)))[:, None]
     finite = np.isfinite(heights)
     assert (heights[finite] >= floor * 1.03).all()
+
+
+def test_the_clearance_all_around_is_obstacle_aheads_answer_for_every_degree():
+    from editor.geometry.clearance import clearance
+    depth = wall_world(0.4, 30.0)
+    around = clearance(depth, 0.5)
+    assert around.distances.shape == (360,)
+    for yaw in range(0, 360, 7):
+        ahead = obstacle_ahead(depth, float(yaw), 0.5)
+        if ahead is None:
+            assert np.isinf(around.distances[yaw])
+        else:
+            assert around.distances[yaw] == pytest.approx(ahead.distance, rel=1e-5)
+    assert around.distance(30.0) == pytest.approx(0.4, abs=0.01)
+    assert around.free(30.4) == pytest.approx(0.4 - BODY, abs=0.01)
+    assert np.isinf(around.distance(210.0)) and np.isinf(around.free(210.0))
+    assert (around.frees >= 0).all()
