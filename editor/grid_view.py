@@ -31,7 +31,7 @@ from .qt.bridge import WorldBridge
 from .qt.grid_menus import empty_cell_menu, ghost_menu, scene_menu
 from .qt.grid_detail import cache_as_thumbnail, card_towards, covering_rect, watch_jobs
 from .qt.offgrid_aim import OffGridAim
-from .qt.status import card_tooltip
+from .qt.status import card_tooltip, depth_warning
 from .world.model import CARDINALS, Scene, grid_step, yaw_of_cell_offset
 
 CELL = 160.0
@@ -41,6 +41,7 @@ THUMB_H = 68.0
 THUMBNAIL_ONLY = 0.6
 ACCENT = QColor(64, 156, 255)
 START = QColor(255, 190, 40)
+WARNING = QColor(255, 176, 64)   # the depth badge: its depth disagrees with its neighbours
 # Centre to centre, per axis, an off-grid card keeps this far from every other card: the
 # bounding rects stay 8 px apart (on-grid cards, a CELL apart, already are).
 CLEAR_X, CLEAR_Y = NODE_W + 16, NODE_H + 16
@@ -209,6 +210,9 @@ class SceneNode(QGraphicsObject):
             self._paint_star(painter, QPointF(rect.right() - 12, rect.top() + 12), 8)
         if scene.cell is None:
             self._paint_tag(painter, thumb_rect.topLeft() + QPointF(4, 4), "off-grid")
+        if depth_warning(self.grid.world, self.scene_id):   # the tooltip says what and why
+            self._paint_tag(painter, QPointF(thumb_rect.left() + 4, thumb_rect.bottom() - 18),
+                            "⚠ depth", WARNING)
 
     def _paint_thumbnail_only(self, painter: QPainter, rect: QRectF, scene: Scene,
                               selected: bool) -> None:
@@ -226,6 +230,11 @@ class SceneNode(QGraphicsObject):
         painter.drawRect(rect)
         if self.grid.world.start == self.scene_id:
             self._paint_star(painter, QPointF(rect.right() - 22, rect.top() + 22), 20)
+        if depth_warning(self.grid.world, self.scene_id):   # a corner, big enough to see
+            painter.setPen(Qt.NoPen)
+            painter.setBrush(WARNING)
+            painter.drawPolygon(QPolygonF([rect.bottomLeft(), rect.bottomLeft() - QPointF(0, 40),
+                                           rect.bottomLeft() + QPointF(40, 0)]))
 
     @staticmethod
     def _paint_star(painter: QPainter, centre: QPointF, r: float) -> None:
@@ -246,7 +255,8 @@ class SceneNode(QGraphicsObject):
         super().hoverEnterEvent(event)
 
     @staticmethod
-    def _paint_tag(painter: QPainter, top_left: QPointF, text: str) -> None:
+    def _paint_tag(painter: QPainter, top_left: QPointF, text: str,
+                   colour: QColor | None = None) -> None:
         """Light text on a dark pill, readable on any thumbnail (a bright sky included)."""
         font = QFont(painter.font())
         font.setPointSizeF(7.5)
@@ -258,7 +268,7 @@ class SceneNode(QGraphicsObject):
         painter.setPen(Qt.NoPen)
         painter.setBrush(QColor(16, 18, 22, 215))
         painter.drawRoundedRect(pill, pill.height() / 2, pill.height() / 2)
-        painter.setPen(QColor(240, 240, 240))
+        painter.setPen(colour or QColor(240, 240, 240))
         painter.drawText(pill, Qt.AlignCenter, text)
 
     # -- interaction -------------------------------------------------------------------------

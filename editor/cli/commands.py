@@ -129,6 +129,9 @@ def _add_depth_command(sub) -> None:
     p.add_argument("--replace", action="store_true",
                    help="with a world: estimate again scenes whose depth was estimated "
                         "before (given depth is never replaced)")
+    p.add_argument("--check", action="store_true",
+                   help="with a world: measure again how each scene's depth (every scene "
+                        "with depth, or --scene ID) agrees with its neighbours'; no model")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -577,7 +580,7 @@ def cmd_depth(args) -> int:
     from ..restoration.depth_model import estimate_depth, load_depth_model
     if Path(args.src).suffix.lower() == ".world":
         return _depth_of_world(args)
-    for flag in ("all", "scene", "replace"):
+    for flag in ("all", "scene", "replace", "check"):
         if getattr(args, flag):
             raise CliError(f"--{flag} goes with a world file (W.world)")
     if args.out is None:
@@ -619,6 +622,8 @@ def _depth_of_world(args) -> int:
     from ..restoration.depth_model import load_depth_model
     if args.out is not None:
         raise CliError(f"{args.out}: a world's depth is kept in the world; give no output")
+    if args.check:
+        return _check_world_depth(args)
     if not args.all and not args.scene:
         raise CliError("say which scenes: --all (every scene without depth) or --scene ID")
     spec = _depth_model_spec(args)
@@ -644,14 +649,59 @@ def _depth_of_world(args) -> int:
     return 0
 
 
+def _check_world_depth(args) -> int:
+    """`unroll depth W --check [--scene ID …]`: each scene's depth measured against its
+    neighbours' again and kept; those past the limit are said on stderr too."""
+    from ..world import document
+    from ..ops import world_depth
+    if args.all or args.replace or args.model:
+        raise CliError("--check measures the depth the scenes have: it goes without --all, "
+                       "--replace and --model")
+    args.world = args.src
+    with _opened(args) as (world, doc):
+        for sid in args.scene or ():
+            if world.scene(sid).depth is None:
+                raise CliError(f"{args.src}: scene {sid!r} has no depth to check")
+        ids = args.scene or [s.id for s in world.scenes.values() if s.depth is not None]
+        if not ids:
+            print(f"{args.src}: no scene has depth to check")
+            return 0
+        for sid in ids:
+            world_depth.record(world, sid)
+        _saved(document.save_world, world, doc.path, doc)
+    disagreeing = 0
+    for sid in ids:
+        check = world.scene(sid).lineage.depth_check
+        disagreeing += world_depth.flagged(check) is not None
+        print(printable(f"{sid}: {_agreement(check)}"))
+    if disagreeing:
+        print(f"{disagreeing} scene(s) disagree with their neighbours by more than "
+              f"{100 * world_depth.DISAGREEMENT_LIMIT:.0f} %", file=sys.stderr)
+    return 0
+
+
 def _agreement(check: dict) -> str:
     """"agrees with s1, s2 within 3.1 % (was 12.0 %)": a depth check for people."""
+    from ..ops.world_depth import flagged
     if check.get("disagreement") is None:
-        return "estimated (no neighbour with depth to agree with; scaled by the floor)"
+        if check.get("model"):
+            return "estimated (no neighbour with depth to agree with; scaled by the floor)"
+        return "no neighbour with depth sees enough of it to check it"
     before = check.get("disagreement_before")
+    if (off := flagged(check)) is not None:
+        return (f"disagrees with its neighbours: {100 * off:.0f} % (median, against "
+                f"{', '.join(check['references'])})")
     return (f"agrees with {', '.join(check['references'])} within "
             f"{100 * check['disagreement']:.1f} % (median)"
             + (f", {100 * before:.1f} % before alignment" if before is not None else ""))
+
+
+def _check_depth(world, scene):
+    """A new scene's depth checked against its neighbours' (kept in its lineage)."""
+    from ..ops import world_depth
+    if scene.depth is not None:
+        world_depth.record(world, scene.id)
+    return world.scene(scene.id)
 
 
 def cmd_scene(args) -> int:
@@ -729,6 +779,7 @@ def cmd_spawn(args) -> int:
                             f"{job.request.yaw:g}°, step {job.request.step:g} from "
                             f"{args.source})"), file=sys.stderr)
         scene = spawn.apply_spawn(world, job.run(), grid_neighbours=True)  # as the editor does
+        _check_depth(world, scene)
         _saved(document.save_world, world, doc.path, doc)
     print(scene.id)
     return 0
@@ -747,7 +798,7 @@ def cmd_add(args) -> int:
                 encoded=images.source_bytes(Path(args.image), pano))
         except spawn.PlaceTaken as exc:
             raise CliError(f"{args.world}: {exc}") from None
-        spawn.add_placed(world, scene, pairs)
+        _check_depth(world, spawn.add_placed(world, scene, pairs))
         _saved(document.save_world, world, doc.path, doc)
     print(scene.id)
     return 0
@@ -805,7 +856,7 @@ def cmd_grow(args) -> int:
                                            spawn_progress=step_progress
                                            if settings.backend == "diffusion" else None,
                                            sources=args.sources, blocked=blocked):
-                scene = spawn.add_placed(world, *grown.placed(world))
+                scene = _check_depth(world, spawn.add_placed(world, *grown.placed(world)))
                 made += 1
                 # Save after every scene: an interrupted grow resumes where it stopped.
                 _saved(document.save_world, world, doc.path, doc)
@@ -914,6 +965,7 @@ def cmd_import(args) -> int:
 
 def world_info(world) -> dict:
     """The stable JSON description of a world (`unroll info --json`)."""
+    from ..ops.world_depth import flagged
     scenes = []
     for s in world.scenes.values():
         w, h = s.size
@@ -929,6 +981,7 @@ def world_info(world) -> dict:
             "depth": (s.depth_origin or "exact") if s.depth is not None else None,
             "sources": [dict(src) for src in lin.sources],
             "depth_check": dict(lin.depth_check) or None,
+            "depth_disagrees": flagged(lin.depth_check) is not None,
         })
     links = [{"from": l.source, "to": l.target, "yaw": l.yaw, "distance": l.distance}
              for l in world.links.values()]

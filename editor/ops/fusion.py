@@ -111,6 +111,25 @@ def without_depth(view: SourceView) -> SourceView:
     return SourceView(view.id, view.position, view.panorama)
 
 
+def shrunk(view: SourceView, width: int) -> SourceView:
+    """`view` with its panorama (area-averaged) and depth (nearest: no surface is blended
+    with the sky or another behind it) at `width` at most (a preview, a depth check)."""
+    depth = smaller(view.depth, width, nearest=True)
+    return SourceView(view.id, view.position, ImageRef(smaller(view.panorama, width)),
+                      ImageRef(depth) if depth is not None else None)
+
+
+def smaller(ref: ImageRef | None, width: int, nearest: bool = False) -> np.ndarray | None:
+    """`ref`'s pixels at `width` at most (`nearest`: no blending, for a depth)."""
+    if ref is None:
+        return None
+    image = ref.get()
+    if image.shape[1] <= width:
+        return image
+    return cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_NEAREST
+                      if nearest else cv2.INTER_AREA)
+
+
 def reproject(source: SourceView, position, shape, geometry: WarpSettings,
               parent: bool = False) -> Reprojection:
     """`source` seen from `position` at the output `shape` (H, W), through what `geometry`

@@ -10,30 +10,13 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import cv2
 import numpy as np
 
 from . import fusion
-from ..world.model import ImageRef, World
+from ..world.model import World
 from .spawn import SpawnRequest, fuse_sources, prepare_spawn
 
 HOLE_COLOUR = (255, 0, 255)  # BGR magenta
-
-
-def _small(ref: ImageRef | None, width: int, nearest: bool = False):
-    if ref is None:
-        return None
-    image = ref.get()
-    if image.shape[1] <= width:
-        return image
-    return cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_NEAREST
-                      if nearest else cv2.INTER_AREA)
-
-
-def _shrunk(view: fusion.SourceView, width: int) -> fusion.SourceView:
-    depth = _small(view.depth, width, nearest=True)
-    return fusion.SourceView(view.id, view.position, ImageRef(_small(view.panorama, width)),
-                             ImageRef(depth) if depth is not None else None)
 
 
 def preview_job(world: World, request: SpawnRequest, width: int):
@@ -44,9 +27,9 @@ def preview_job(world: World, request: SpawnRequest, width: int):
     parent = fusion.SourceView(request.parent, job.origin, job.panorama, job.depth)
 
     def run(progress=None, cancel=None) -> np.ndarray:
-        req, small = job.request, _shrunk(parent, width)
+        req, small = job.request, fusion.shrunk(parent, width)
         if job.others:
-            fused = fuse_sources(small, tuple(_shrunk(o, width) for o in job.others), req,
+            fused = fuse_sources(small, tuple(fusion.shrunk(o, width) for o in job.others), req,
                                  cancel)
             image, holes = fused.image, fused.holes
         else:

@@ -14,6 +14,11 @@ pixels) is recorded in the scene's lineage, so `info` can show it.
 
 Scenes are estimated in order of their distance to the nearest scene that has depth, so
 every estimate has the best neighbours available when its turn comes.
+
+Any scene's depth — given, estimated or carried by a spawn — can be checked the same way
+(`measure`, `record`): each neighbour's depth warped to it, the median relative difference
+on the pixels both see, the median of those over the neighbours; past DISAGREEMENT_LIMIT
+the scene is flagged (`flagged`: `info`, the grid's cards).
 """
 
 from __future__ import annotations
@@ -35,6 +40,11 @@ MIN_SHARED = 0.02        # of the pixels: fewer shared ones make no fit (floor a
 FLOOR_WEIGHT = 0.25      # the floor witness counts a quarter of the shared pixels
 SAMPLES = 40_000         # pixels drawn for the fit
 TRIM = 0.2               # the worst fifth of the residuals are left out of the refit
+CHECK_WIDTH = 512        # a scene's agreement is measured at this width at most
+# A scene whose depth is off its neighbours' by more than this (median) is flagged. The demo
+# world grown two rings through exact depth: 0.27-0.40 %; estimates aligned to neighbours
+# (bench_world_depth): up to 7.6 %; unaligned ones 20-25 %; a depth scaled 10 % wrong: 9.7 %.
+DISAGREEMENT_LIMIT = 0.10
 
 
 @dataclass
@@ -134,24 +144,9 @@ def align(world: World, sid: str, raw: np.ndarray, camera_height: float,
           estimated: dict[str, np.ndarray] | None = None, cancel=None) -> SceneDepth:
     """`raw` (scene `sid`'s estimate) fitted to its neighbours' depth (the world's, or
     `estimated` this run) and to the floor."""
-    estimated = estimated or {}
-    scene = world.scene(sid)
-    refs = [s for _, s in nearest_first(
-        [s for s in world.scenes.values() if s.id != sid and s.panorama is not None
-         and (s.id in estimated or s.depth is not None)], scene.position)
-        if _ < fusion.MAX_DISTANCE][:NEIGHBOURS]
-    shape = raw.shape
-    seen_by: list[tuple[str, np.ndarray]] = []
-    for ref in refs:
-        check_cancel(cancel)
-        depth = estimated.get(ref.id)
-        source = fusion.SourceView(ref.id, ref.position, ref.panorama,
-                                   ImageRef(depth) if depth is not None else ref.depth)
-        warped = fusion.reproject(source, scene.position, shape, WarpSettings("depth"))
-        if warped.depth is not None:
-            seen_by.append((ref.id, warped.depth))
+    seen_by = neighbour_depths(world, sid, raw.shape, estimated, cancel)
     target, weight = _witnesses(raw, seen_by)
-    floor_target, floor_mask = _floor(shape, camera_height)
+    floor_target, floor_mask = _floor(raw.shape, camera_height)
     result = SceneDepth(sid, raw, [rid for rid, _ in seen_by])
     if weight.mean() < MIN_SHARED:
         return result   # no neighbour sees enough of it: the floor's scale stands
@@ -167,6 +162,31 @@ def align(world: World, sid: str, raw: np.ndarray, camera_height: float,
     result.depth, result.scale, result.shift = aligned.astype(np.float32), a, b
     result.after = after
     return result
+
+
+def neighbour_depths(world: World, sid: str, shape, estimated: dict[str, np.ndarray] | None = None,
+                     cancel=None, width: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """(id, depth) of up to NEIGHBOURS scenes near `sid` with depth (the world's, or
+    `estimated` this run), nearest first, each warped to `sid`'s viewpoint at `shape`
+    (from sources shrunk to `width` first, if given: a warp costs its source's size)."""
+    estimated = estimated or {}
+    scene = world.scene(sid)
+    refs = [s for _, s in nearest_first(
+        [s for s in world.scenes.values() if s.id != sid and s.panorama is not None
+         and (s.id in estimated or s.depth is not None)], scene.position)
+        if _ < fusion.MAX_DISTANCE][:NEIGHBOURS]
+    seen_by: list[tuple[str, np.ndarray]] = []
+    for ref in refs:
+        check_cancel(cancel)
+        depth = estimated.get(ref.id)
+        source = fusion.SourceView(ref.id, ref.position, ref.panorama,
+                                   ImageRef(depth) if depth is not None else ref.depth)
+        if width is not None:
+            source = fusion.shrunk(source, width)
+        warped = fusion.reproject(source, scene.position, shape, WarpSettings("depth"))
+        if warped.depth is not None:
+            seen_by.append((ref.id, warped.depth))
+    return seen_by
 
 
 def _witnesses(raw: np.ndarray, seen_by) -> tuple[np.ndarray, np.ndarray]:
@@ -214,6 +234,55 @@ def _fit(raw, target, weight, floor_target, floor_mask) -> tuple[float, float]:
         limit = np.quantile(residual, 1 - TRIM)
         w = np.where(residual <= limit, w, 0.0)
     return float(a), float(b)
+
+
+def measure(world: World, sid: str, cancel=None) -> dict:
+    """How well scene `sid`'s own depth (given, estimated or carried) agrees with its
+    neighbours' on the pixels both see, at CHECK_WIDTH: {"references": the neighbours that
+    see enough of it, "disagreement": the median over them of each one's median relative
+    difference (one wrong neighbour does not make the scene look wrong), None without
+    any}."""
+    depth = world.scene(sid).depth
+    if depth is None:
+        raise WorldError(f"scene {sid!r} has no depth to check")
+    own = fusion.smaller(depth, CHECK_WIDTH, nearest=True)
+    assert own is not None
+    found = {}
+    for rid, seen in neighbour_depths(world, sid, own.shape, cancel=cancel, width=CHECK_WIDTH):
+        target, weight = _witnesses(own, [(rid, seen)])
+        value = disagreement(own, target, weight > 0) if weight.mean() >= MIN_SHARED else None
+        if value is not None:
+            found[rid] = value
+    return {"references": list(found),
+            "disagreement": float(np.median(list(found.values()))) if found else None}
+
+
+def checked(lineage: Lineage, measured: dict) -> Lineage:
+    """`lineage` with a new measurement (`measure`) in its depth check; how an estimate
+    was made (model, scale, shift, the disagreement before alignment) stays."""
+    return replace(lineage, depth_check={**lineage.depth_check, **measured})
+
+
+def measure_new(world: World, scenes, cancel=None) -> dict[str, dict]:
+    """Scenes not yet in `world` (a snapshot: it is not changed) checked as if added, in
+    order (`measure`): id → check, for those with depth."""
+    copy = world.copy_structure()
+    for scene in scenes:
+        copy.add_scene(scene)
+    return {s.id: measure(copy, s.id, cancel) for s in scenes if s.depth is not None}
+
+
+def record(world: World, sid: str, cancel=None) -> dict:
+    """Measure scene `sid`'s agreement (`measure`) and keep it in its lineage."""
+    measured = measure(world, sid, cancel)
+    world.update_scene(sid, lineage=checked(world.scene(sid).lineage, measured))
+    return measured
+
+
+def flagged(check: dict | None) -> float | None:
+    """The disagreement of a depth check when it exceeds DISAGREEMENT_LIMIT, else None."""
+    value = (check or {}).get("disagreement")
+    return value if value is not None and value > DISAGREEMENT_LIMIT else None
 
 
 def disagreement(depth: np.ndarray, target: np.ndarray, where: np.ndarray) -> float | None:

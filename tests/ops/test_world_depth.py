@@ -112,7 +112,11 @@ def test_unroll_depth_all_estimates_every_scene_and_info_shows_the_agreement(
         assert check["model"] == "tiny.onnx" and "s1" in check["references"]
         assert isinstance(check["disagreement"], float)
     assert run(["info", str(path)]) == 0
-    assert "depth estimated: agrees with s1" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    for sid in ("s2", "s3", "s4"):   # the tiny model at 256 px is far off: some are flagged
+        said = "disagrees with its neighbours: " if world_depth.flagged(info[sid]["depth_check"]) \
+            else "agrees with s"
+        assert f"depth estimated: {said}" in out
 
     # Again: nothing left to do; --replace estimates the estimated ones, never s1.
     assert run(["depth", str(path), "--all", "--model", str(model)]) == 0
@@ -137,3 +141,65 @@ def test_unroll_depth_of_a_world_needs_a_model_and_a_choice(renders, tmp_path, c
     assert run(["depth", str(path), "--all", "--model", "not-installed"]) == 1
     assert "'not-installed' is neither an installed model nor a file" in \
         capsys.readouterr().err
+
+
+def grown_world(width=256):
+    """The demo world grown one ring through its exact depth (5 scenes, carried depth)."""
+    from editor.ops import grow, spawn, worlds
+    world = worlds.demo_world(width, supersample=1)
+    for g in grow.grow_scenes(world, "s1", 1, 0.35, "depth",
+                              settings=spawn.RestoreSettings(backend="none")):
+        spawn.add_placed(world, *g.placed(world))
+    return world
+
+
+def test_a_scene_whose_depth_is_scaled_wrong_is_flagged_and_an_exact_one_is_not():
+    world = grown_world()
+    for sid in world.scenes:
+        check = world_depth.record(world, sid)
+        assert check["disagreement"] is not None and check["disagreement"] < 0.02, sid
+        assert world_depth.flagged(world.scene(sid).lineage.depth_check) is None
+    wrong = world.scene("s3").depth.get() * 1.3       # a scale the model got wrong
+    world.update_scene("s3", depth=ImageRef(wrong.astype(np.float32)))
+    assert world_depth.flagged(world_depth.record(world, "s3")) == pytest.approx(0.3, abs=0.03)
+    # Its neighbours are not made to look wrong by it (the median over their neighbours).
+    assert world_depth.flagged(world_depth.record(world, "s1")) is None
+    assert world_depth.measure(world, "s1")["references"] == ["s2", "s3", "s4", "s5"]
+
+
+def test_unroll_depth_check_measures_every_scene_and_info_flags_the_wrong_one(tmp_path,
+                                                                             capsys):
+    from editor.cli.commands import run
+    from editor.world import document
+    world = grown_world()
+    world.update_scene("s3", depth=ImageRef((world.scene("s3").depth.get() * 1.3)
+                                            .astype(np.float32)))
+    path = tmp_path / "w.world"
+    document.save_world(world, path).close()
+    assert run(["depth", str(path), "--check"]) == 0
+    captured = capsys.readouterr()
+    assert "s1: agrees with s2, s3, s4, s5 within" in captured.out
+    assert "s3: disagrees with its neighbours: 3" in captured.out
+    assert "1 scene(s) disagree with their neighbours by more than 10 %" in captured.err
+    assert run(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "depth carried: disagrees with its neighbours: 3" in out
+    assert run(["info", str(path), "--json"]) == 0
+    scenes = {s["id"]: s for s in json.loads(capsys.readouterr().out)["scenes"]}
+    assert scenes["s3"]["depth_disagrees"] and not scenes["s1"]["depth_disagrees"]
+    assert scenes["s1"]["depth_check"]["references"] == ["s2", "s3", "s4", "s5"]
+    assert run(["depth", str(path), "--check", "--model", "x.onnx"]) == 1
+
+
+def test_a_spawn_on_the_command_line_checks_its_carried_depth(tmp_path):
+    from editor.cli.commands import run
+    from editor.ops import worlds
+    from editor.world import document
+    path = tmp_path / "w.world"
+    document.save_world(worlds.demo_world(256, supersample=1), path).close()
+    assert run(["spawn", str(path), "--from", "s1", "--yaw", "0", "--step", "0.3",
+                "--backend", "none"]) == 0
+    world, doc = document.open_world(path)
+    check = world.scene("s2").lineage.depth_check
+    doc.close()
+    assert check["references"] == ["s1"] and check["disagreement"] < 0.02

@@ -81,3 +81,46 @@ def test_a_new_depth_is_measured_again_and_its_undo_shows_the_old(qtbot, demo_wi
     assert np.isinf(panel.dial.clearance.distances).all()
     w.undo_stack.undo()
     assert panel.dial.clearance is first     # kept per depth: no new measurement
+
+
+def badge_pixels(node) -> int:
+    """How many pixels of the card's painting have the depth badge's colour."""
+    import numpy as np
+    from PySide6.QtGui import QImage, QPainter
+    rect = node.boundingRect()
+    image = QImage(int(rect.width()), int(rect.height()), QImage.Format_RGB32)
+    image.fill(0)
+    painter = QPainter(image)
+    painter.translate(-rect.left(), -rect.top())
+    node.paint(painter, None)
+    painter.end()
+    bits = image.constBits()
+    a = np.frombuffer(bits, np.uint8).reshape(image.height(), image.bytesPerLine())
+    bgra = a[:, :image.width() * 4].reshape(image.height(), image.width(), 4)
+    b, g, r = (bgra[..., k].astype(int) for k in range(3))
+    return int(((r > 200) & (g > 130) & (g < 200) & (b < 110)).sum())
+
+
+def test_a_spawn_checks_its_depth_and_a_disagreeing_scene_carries_a_badge(qtbot, demo_window):
+    from dataclasses import replace
+    from editor.qt.commands import UpdateSceneCommand
+    from editor.qt.status import card_tooltip
+    w = demo_window
+    w.spawn_panel.backend.setCurrentText("none")
+    w.spawner.spawn("s1", 0.0, 0.3)
+    qtbot.waitUntil(lambda: "s2" in w.world.scenes, timeout=30000)
+    check = w.world.scene("s2").lineage.depth_check
+    assert check["references"] == ["s1"] and check["disagreement"] < 0.02  # in the worker
+    node = w.grid.nodes["s2"]
+    assert badge_pixels(node) == 0 and "disagrees" not in card_tooltip(w.world, "s2")
+    lineage = w.world.scene("s2").lineage
+    wrong = replace(lineage, depth_check={**check, "disagreement": 0.14})
+    w.session.push(UpdateSceneCommand(w.world, "s2", "Check depth", lineage=wrong))
+    from editor.qt.grid_detail import cache_as_thumbnail
+    for zoomed_out in (True, False):          # a corner far out, a "⚠ depth" tag near
+        cache_as_thumbnail(node, zoomed_out)
+        assert badge_pixels(node) > 20
+    assert ("Its depth disagrees with its neighbours' (“Plaza”) by 14 % (median)"
+            in card_tooltip(w.world, "s2"))
+    w.undo_stack.undo()
+    assert badge_pixels(node) == 0

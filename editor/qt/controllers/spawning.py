@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
-from ...ops import grow, spawn
+from ...ops import grow, spawn, world_depth
 from ...world import images
 from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
 from ...base.errors import UnrollError
@@ -101,7 +101,14 @@ class SpawnController(QObject):
         what = f"new version of “{self.world.scene(job.replaces).title}”" if job.replaces else \
             f"yaw {request.yaw:.0f}°, step {request.step:.2f}"
         fused = f", fused from {1 + len(job.others)} scenes" if job.others else ""
-        return self.jobs.submit(f"Spawn from {parent.title} → {what}{fused}", job.run,
+        snapshot = self.world.copy_structure()
+
+        def run(progress, cancel):   # the new scene's depth checked in the worker too
+            result = job.run(progress, cancel)
+            new = [] if result.replaces else [spawn.make_spawned_scene(snapshot, result)]
+            return result, checks_by_place(snapshot, new, cancel)
+
+        return self.jobs.submit(f"Spawn from {parent.title} → {what}{fused}", run,
                                 kind="spawn", on_done=self._spawned, pending=pending)
 
     def _prepared(self, request: spawn.SpawnRequest):
@@ -118,7 +125,8 @@ class SpawnController(QObject):
             self.dialogs.error("Spawn", failure(exc))
             return None
 
-    def _spawned(self, result: spawn.SpawnResult) -> None:
+    def _spawned(self, done: tuple[spawn.SpawnResult, dict]) -> None:
+        result, checks = done
         if result.replaces is not None:
             replaced = spawn.replacement(self.world, result)
             if replaced is not None:
@@ -126,7 +134,7 @@ class SpawnController(QObject):
             return
         placed = spawn.place_spawn(self.world, result)
         if placed is not None:  # else the parent was deleted meanwhile
-            scene, pairs = placed
+            scene, pairs = with_check(*placed, checks)
             self.session.push(AddSceneCommand(self.world, scene, pairs, f"Spawn {scene.title}"))
 
     def _push_version(self, sid: str, changes: dict, pairs, text: str) -> None:
@@ -167,21 +175,23 @@ class SpawnController(QObject):
         snapshot, settings = self.world.copy_structure(), self._settings(values)
 
         def run(progress, cancel):
-            return list(grow.grow_scenes(snapshot, sid, rings, step, geometry.proxy,
-                                          geometry.camera_height, settings, progress, cancel,
-                                          sources=values.sources))
+            grown = list(grow.grow_scenes(snapshot, sid, rings, step, geometry.proxy,
+                                           geometry.camera_height, settings, progress, cancel,
+                                           sources=values.sources))
+            return grown, grown_checks(snapshot, grown, cancel)
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
                                 f"({planned} scenes)", run, kind="grow", on_done=self._grown)
 
-    def _grown(self, grown: list) -> None:
+    def _grown(self, done: tuple[list, dict]) -> None:
+        grown, checks = done
         stack = self.session.undo_stack
         stack.beginMacro(f"Grow {len(grown)} scenes")
         try:
             for g in grown:
                 placed = g.placed(self.world)  # None where the grid changed while it ran
                 if placed is not None:
-                    scene, pairs = placed
+                    scene, pairs = with_check(*placed, checks)
                     self.session.push(AddSceneCommand(self.world, scene, pairs,
                                                       f"Spawn {scene.title}"))
         finally:
@@ -297,3 +307,30 @@ class SpawnController(QObject):
         if job_id == self._preview_job and self.values().preview:
             self.previewReady.emit(sid, image)
         self.previews.clear_ended()
+
+
+def checks_by_place(snapshot, scenes: list, cancel=None) -> dict:
+    """The depth checks of new scenes (`world_depth.measure_new`) by where they stand: the
+    scene the editor places there may get another id than in the snapshot."""
+    measured = world_depth.measure_new(snapshot, scenes, cancel)
+    return {s.position: measured[s.id] for s in scenes if s.id in measured}
+
+
+def with_check(scene, pairs, checks: dict):
+    """A placed scene with the check of its depth measured in the worker (`checks_by_place`)
+    in its lineage, when one was made for its place."""
+    check = checks.get(scene.position)
+    if check is None:
+        return scene, pairs
+    return replace(scene, lineage=world_depth.checked(scene.lineage, check)), pairs
+
+
+def grown_checks(snapshot, grown: list, cancel=None) -> dict:
+    """The depth checks of a grow's scenes (`checks_by_place`), placed in turn on a copy of
+    the grow's snapshot as the editor will place them."""
+    copy, scenes = snapshot.copy_structure(), []
+    for g in grown:
+        placed = g.placed(copy)
+        if placed is not None:
+            scenes.append(spawn.add_placed(copy, *placed))
+    return checks_by_place(snapshot, scenes, cancel)
