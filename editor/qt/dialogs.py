@@ -93,6 +93,14 @@ class Dialogs:
         return path or None
 
     @_unless_quitting(None)
+    def surface_proxies(self, fmt: str, missing: list[str], total: int) -> bool | None:
+        """A 3-D export where the scenes titled `missing` have no depth: stand them as
+        their floor proxy (True) or leave them out (False); None: cancel (export_dialog)."""
+        from .export_dialog import SurfaceExportDialog
+        dialog = SurfaceExportDialog(fmt, missing, total, self.parent)
+        return dialog.proxies.isChecked() if dialog.exec() else None
+
+    @_unless_quitting(None)
     def text(self, title: str, label: str, value: str) -> str | None:
         text, ok = QInputDialog.getText(self.parent, title, label, text=value)
         return text if ok else None

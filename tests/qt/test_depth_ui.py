@@ -124,3 +124,37 @@ def test_a_spawn_checks_its_depth_and_a_disagreeing_scene_carries_a_badge(qtbot,
             in card_tooltip(w.world, "s2"))
     w.undo_stack.undo()
     assert badge_pixels(node) == 0
+
+
+def test_the_surface_export_dialog_offers_the_proxies_in_a_check_box(qtbot):
+    from editor.qt.export_dialog import PROXIES_LABEL, SurfaceExportDialog
+    none = SurfaceExportDialog("glb", ["Plaza", "Plaza → N"], 2)
+    qtbot.addWidget(none)
+    assert none.proxies.text() == PROXIES_LABEL and none.proxies.isChecked()
+    assert none.ok.isEnabled()
+    none.proxies.setChecked(False)                # nothing would be left to export
+    assert not none.ok.isEnabled() and not none.note.isHidden()
+    some = SurfaceExportDialog("ply", ["Plaza → N"], 3)
+    qtbot.addWidget(some)
+    assert not some.proxies.isChecked() and some.ok.isEnabled()
+    assert "1 of 3 scenes have no depth (“Plaza → N”)" in some.findChildren(
+        type(some.note))[0].text()
+
+
+@pytest.mark.parametrize("proxies", [True, False])
+def test_a_glb_of_a_world_partly_without_depth_takes_the_check_boxs_answer(
+        qtbot, demo_window, tmp_path, proxies):
+    import trimesh
+    from editor.qt.commands import AddSceneCommand
+    from editor.ops import placing
+    w = demo_window
+    pano = w.world.scene("s1").panorama.get()
+    scene, pairs = placing.place_known(w.world, pano, (0.35, 0.0), "No depth", "test", None)
+    w.session.push(AddSceneCommand(w.world, scene, pairs))
+    w.dialogs.proxies_answer = proxies
+    w.session.export(tmp_path / "w.glb", "glb")
+    qtbot.waitUntil(lambda: not w.jobs.active(), timeout=60000)
+    assert w.dialogs.proxies_asked[-1] == ("glb", ["No depth"], 2)
+    assert not w.dialogs.errors
+    nodes = [n for n in trimesh.load(tmp_path / "w.glb").graph.nodes_geometry]
+    assert len(nodes) == (2 if proxies else 1)

@@ -29,6 +29,8 @@ class ScriptedDialogs:
         self.infos: list = []
         self.paths: list = []
         self.confirm_answer = True
+        self.proxies_asked: list = []
+        self.proxies_answer: bool | None | str = "default"
 
     def error(self, title, text):
         self.errors.append((title, text))
@@ -57,6 +59,13 @@ class ScriptedDialogs:
 
     def information(self, title, text):
         self.infos.append((title, text))
+
+    def surface_proxies(self, fmt, missing, total):
+        """The 3-D export's check box as its dialog starts (checked: no scene has depth),
+        or `proxies_answer` when a test sets one (None: cancel)."""
+        self.proxies_asked.append((fmt, list(missing), total))
+        return self.proxies_answer if self.proxies_answer != "default" else \
+            len(missing) == total
 
 
 class SlowRestorer:

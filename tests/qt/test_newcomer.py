@@ -205,11 +205,11 @@ def test_a_re_heal_with_nothing_near_names_the_scene_by_title(qtbot, window):
 
 def test_a_surface_export_of_a_world_without_depth_offers_the_floor_instead(qtbot, window,
                                                                             tmp_path):
-    window.dialogs_script.confirm_answer = False
+    window.dialogs_script.proxies_answer = None          # the dialog cancelled
     assert window.session.export(tmp_path / "w.glb", "glb") is None
-    assert window.dialogs_script.confirms[-1] == "No depth"
+    assert window.dialogs_script.proxies_asked[-1] == ("glb", ["Start"], 1)
     assert not (tmp_path / "w.glb").exists()
-    window.dialogs_script.confirm_answer = True
+    window.dialogs_script.proxies_answer = "default"     # its box checked: no scene has depth
     window.session.export(tmp_path / "w.glb", "glb")
     wait_jobs(qtbot, window, 60000)
     assert (tmp_path / "w.glb").stat().st_size > 0

@@ -279,11 +279,12 @@ class WorldSession(QObject):
             self.dialogs.error("Export", "The world has no scenes.")
             return None
         options = MeshOptions()
-        if fmt in MODEL_FORMATS and all(s.depth is None for s in self.world.scenes.values()):
-            if not self.dialogs.confirm("No depth", "No scene has depth to build a surface "
-                                        "from. Export the floor under each scene instead?"):
+        missing = [s.title for s in self.world.scenes.values() if s.depth is None]
+        if fmt in MODEL_FORMATS and missing:
+            proxies = self.dialogs.surface_proxies(fmt, missing, len(self.world.scenes))
+            if proxies is None:
                 return None
-            options = MeshOptions(proxies=True)
+            options = MeshOptions(proxies=proxies)
         snapshot = self.world.copy_structure()
 
         def run(progress, cancel):
