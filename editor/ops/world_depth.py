@@ -17,7 +17,7 @@ every estimate has the best neighbours available when its turn comes.
 
 Any scene's depth — given, estimated or carried by a spawn — can be checked the same way
 (`measure`, `record`): each neighbour's depth warped to it, the median relative difference
-on the pixels both see, the median of those over the neighbours; past DISAGREEMENT_LIMIT
+on the pixels both see, the lower median of those over the neighbours; past DISAGREEMENT_LIMIT
 the scene is flagged (`flagged`: `info`, the grid's cards).
 """
 
@@ -43,7 +43,7 @@ TRIM = 0.2               # the worst fifth of the residuals are left out of the 
 CHECK_WIDTH = 512        # a scene's agreement is measured at this width at most
 # A scene whose depth is off its neighbours' by more than this (median) is flagged. The demo
 # world grown two rings through exact depth: 0.27-0.40 %; estimates aligned to neighbours
-# (bench_world_depth): up to 7.6 %; unaligned ones 20-25 %; a depth scaled 10 % wrong: 9.7 %.
+# (bench_world_depth): up to 7.6 %; unaligned ones 20-25 %; a depth scaled 10 % wrong: 9.6 %.
 DISAGREEMENT_LIMIT = 0.10
 
 
@@ -239,9 +239,9 @@ def _fit(raw, target, weight, floor_target, floor_mask) -> tuple[float, float]:
 def measure(world: World, sid: str, cancel=None) -> dict:
     """How well scene `sid`'s own depth (given, estimated or carried) agrees with its
     neighbours' on the pixels both see, at CHECK_WIDTH: {"references": the neighbours that
-    see enough of it, "disagreement": the median over them of each one's median relative
-    difference (one wrong neighbour does not make the scene look wrong), None without
-    any}."""
+    see enough of it, "disagreement": the lower median over them of each one's median
+    relative difference (of two, the smaller: one wrong neighbour does not make the scenes
+    around it look wrong), None without any}."""
     depth = world.scene(sid).depth
     if depth is None:
         raise WorldError(f"scene {sid!r} has no depth to check")
@@ -253,8 +253,9 @@ def measure(world: World, sid: str, cancel=None) -> dict:
         value = disagreement(own, target, weight > 0) if weight.mean() >= MIN_SHARED else None
         if value is not None:
             found[rid] = value
+    values = sorted(found.values())
     return {"references": list(found),
-            "disagreement": float(np.median(list(found.values()))) if found else None}
+            "disagreement": values[(len(values) - 1) // 2] if values else None}
 
 
 def checked(lineage: Lineage, measured: dict) -> Lineage:

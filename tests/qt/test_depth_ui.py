@@ -98,7 +98,7 @@ def badge_pixels(node) -> int:
     a = np.frombuffer(bits, np.uint8).reshape(image.height(), image.bytesPerLine())
     bgra = a[:, :image.width() * 4].reshape(image.height(), image.width(), 4)
     b, g, r = (bgra[..., k].astype(int) for k in range(3))
-    return int(((r > 200) & (g > 130) & (g < 200) & (b < 110)).sum())
+    return int(((r > 230) & (g > 160) & (g < 186) & (b > 45) & (b < 85)).sum())   # not the star
 
 
 def test_a_spawn_checks_its_depth_and_a_disagreeing_scene_carries_a_badge(qtbot, demo_window):
@@ -158,3 +158,24 @@ def test_a_glb_of_a_world_partly_without_depth_takes_the_check_boxs_answer(
     assert not w.dialogs.errors
     nodes = [n for n in trimesh.load(tmp_path / "w.glb").graph.nodes_geometry]
     assert len(nodes) == (2 if proxies else 1)
+
+
+def test_check_depth_measures_every_scene_and_badges_the_wrong_one(qtbot, demo_window):
+    import numpy as np
+    from editor.qt.commands import AddSceneCommand
+    from editor.ops import placing
+    from editor.geometry import synth
+    w = demo_window
+    for at, title, scale in (((0.0, 0.35), "East", 1.0), ((0.35, 0.0), "Too far", 1.3)):
+        render = synth.render_demo(*at, 256, supersample=1)
+        scene, pairs = placing.place_known(w.world, render.image, at, title, "test",
+                                           (render.depth * scale).astype(np.float32))
+        w.session.push(AddSceneCommand(w.world, scene, pairs))
+    w.actions["check_depth"].trigger()
+    qtbot.waitUntil(lambda: not w.jobs.active(), timeout=60000)
+    assert w.undo_stack.undoText() == "Check depth of 3 scene(s)"
+    assert w.world.scene("s3").lineage.depth_check["references"] == ["s1", "s2"]
+    badges = {sid: badge_pixels(node) for sid, node in w.grid.nodes.items()}
+    assert badges["s3"] > 20 and badges["s1"] == badges["s2"] == 0, badges
+    w.undo_stack.undo()
+    assert not w.world.scene("s3").lineage.depth_check

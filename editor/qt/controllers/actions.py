@@ -87,6 +87,10 @@ def editor_actions(w) -> list[Action]:
                w.depth.estimate_all_dialog,
                tip="Every scene without depth, nearest to known depth first, each aligned "
                    "to its neighbours (one undo step)"),
+        Action("check_depth", "&Depth", "&Check depth against neighbours",
+               lambda: w.depth.check_all(),
+               tip="Measure how each scene's depth agrees with its neighbours' where both "
+                   "see; a scene off by more than 10 % gets a badge in the grid"),
         Action("get_model", "&Depth", "&Get a model…", lambda: w.depth.get_model_dialog(),
                tip="Download a depth, inpainting or diffusion model from the catalogue",
                separator_before=True),

@@ -169,3 +169,40 @@ class DepthController(QObject):
                               f"{' and more' if len(kept) > 3 else ''} ({model.describe()})")
 
         return self.jobs.submit(title, run, kind="depth", on_done=done)
+
+    # -- checking ----------------------------------------------------------------------------
+    def check_all(self):
+        """Every scene's depth measured against its neighbours' again (`unroll depth
+        --check`), in a job; one undo step. Those past the limit get the grid's badge."""
+        from ...ops import world_depth
+        snapshot = self.session.world.copy_structure()
+        ids = [s.id for s in snapshot.scenes.values() if s.depth is not None]
+        if not ids:
+            self.dialogs.information("Check depth", "No scene has depth to check.")
+            return None
+
+        def run(progress, cancel):
+            measured = {}
+            for k, sid in enumerate(ids):
+                measured[sid] = world_depth.measure(snapshot, sid, cancel)
+                progress(k + 1, len(ids))
+            return measured
+
+        def done(measured):
+            world = self.session.world
+            # a scene deleted or given another depth meanwhile keeps what it had
+            same = [sid for sid in measured if sid in world.scenes
+                    and world.scene(sid).depth is snapshot.scene(sid).depth]
+            updates = [(sid, {"lineage": world_depth.checked(world.scene(sid).lineage,
+                                                             measured[sid])}) for sid in same]
+            if updates:
+                self.session.push(UpdateScenesCommand(world, f"Check depth of {len(updates)} "
+                                                      "scene(s)", updates))
+            off = [world.scene(sid).title for sid in same
+                   if world_depth.flagged(measured[sid]) is not None]
+            self.message.emit(f"Depth disagrees with its neighbours in {', '.join(off)}" if off
+                              else f"Depth checked: {len(same)} scene(s) agree with their "
+                              "neighbours")
+
+        return self.jobs.submit(f"Check depth of {len(ids)} scene(s)", run, kind="depth",
+                                on_done=done)
