@@ -17,8 +17,8 @@ every estimate has the best neighbours available when its turn comes.
 
 Any scene's depth — given, estimated or carried by a spawn — can be checked the same way
 (`measure`, `record`): each neighbour's depth warped to it, the median relative difference
-on the pixels both see, the lower median of those over the neighbours; past DISAGREEMENT_LIMIT
-the scene is flagged (`flagged`: `info`, the grid's cards).
+on the pixels both see, the lower median of those over the neighbours; past
+DISAGREEMENT_LIMIT the scene is flagged (`flagged`: `info`, the grid's cards).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ FLOOR_WEIGHT = 0.25      # the floor witness counts a quarter of the shared pixe
 SAMPLES = 40_000         # pixels drawn for the fit
 TRIM = 0.2               # the worst fifth of the residuals are left out of the refit
 CHECK_WIDTH = 512        # a scene's agreement is measured at this width at most
-# A scene whose depth is off its neighbours' by more than this (median) is flagged. The demo
+# A scene whose depth is off its neighbours' by more than this (`measure`) is flagged. The demo
 # world grown two rings through exact depth: 0.27-0.40 %; estimates aligned to neighbours
 # (bench_world_depth): up to 7.6 %; unaligned ones 20-25 %; a depth scaled 10 % wrong: 9.6 %.
 DISAGREEMENT_LIMIT = 0.10
@@ -164,8 +164,9 @@ def align(world: World, sid: str, raw: np.ndarray, camera_height: float,
     return result
 
 
-def neighbour_depths(world: World, sid: str, shape, estimated: dict[str, np.ndarray] | None = None,
-                     cancel=None, width: int | None = None) -> list[tuple[str, np.ndarray]]:
+def neighbour_depths(world: World, sid: str, shape,
+                     estimated: dict[str, np.ndarray] | None = None, cancel=None,
+                     width: int | None = None) -> list[tuple[str, np.ndarray]]:
     """(id, depth) of up to NEIGHBOURS scenes near `sid` with depth (the world's, or
     `estimated` this run), nearest first, each warped to `sid`'s viewpoint at `shape`
     (from sources shrunk to `width` first, if given: a warp costs its source's size)."""
