@@ -700,7 +700,11 @@ def _check_depth(world, scene):
     """A new scene's depth checked against its neighbours' (kept in its lineage)."""
     from ..ops import world_depth
     if scene.depth is not None:
-        world_depth.record(world, scene.id)
+        try:
+            world_depth.record(world, scene.id)
+        except (UnrollError, OSError) as exc:   # a neighbour's depth unreadable: it stands
+            print(printable(f"warning: {scene.id}'s depth was not checked: {exc}"),
+                  file=sys.stderr)
     return world.scene(scene.id)
 
 

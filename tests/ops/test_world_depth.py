@@ -203,3 +203,21 @@ def test_a_spawn_on_the_command_line_checks_its_carried_depth(tmp_path):
     check = world.scene("s2").lineage.depth_check
     doc.close()
     assert check["references"] == ["s1"] and check["disagreement"] < 0.02
+
+
+def test_a_spawn_on_the_command_line_stands_when_its_depth_cannot_be_checked(
+        tmp_path, capsys, monkeypatch):
+    from editor.base.errors import WorldFileError
+    from editor.cli.commands import run
+    from editor.world import document
+
+    def unreadable(*args, **kwargs):
+        raise WorldFileError("w.world", "the depth of s1 is damaged")
+
+    monkeypatch.setattr(world_depth, "record", unreadable)
+    path = tmp_path / "w.world"
+    document.save_world(worlds.demo_world(256, supersample=1), path).close()
+    assert run(["spawn", str(path), "--from", "s1", "--yaw", "0", "--step", "0.3",
+                "--backend", "none"]) == 0
+    assert "warning: s2's depth was not checked: w.world: the depth of s1 is damaged" in \
+        capsys.readouterr().err

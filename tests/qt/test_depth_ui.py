@@ -179,3 +179,18 @@ def test_check_depth_measures_every_scene_and_badges_the_wrong_one(qtbot, demo_w
     assert badges["s3"] > 20 and badges["s1"] == badges["s2"] == 0, badges
     w.undo_stack.undo()
     assert not w.world.scene("s3").lineage.depth_check
+
+
+def test_a_spawn_stands_when_its_depth_cannot_be_checked(qtbot, demo_window, monkeypatch):
+    from editor.base.errors import WorldFileError
+    from editor.ops import world_depth
+
+    def unreadable(*args, **kwargs):
+        raise WorldFileError("w.world", "the depth of s1 is damaged")
+
+    monkeypatch.setattr(world_depth, "measure_new", unreadable)
+    w = demo_window
+    w.spawn_panel.backend.setCurrentText("none")
+    w.spawner.spawn("s1", 0.0, 0.3)
+    qtbot.waitUntil(lambda: "s2" in w.world.scenes, timeout=30000)
+    assert not w.world.scene("s2").lineage.depth_check and not w.dialogs.errors

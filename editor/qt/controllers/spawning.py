@@ -9,6 +9,7 @@ stack with the operations of `editor.ops.spawn`. Each job carries its own comple
 
 from __future__ import annotations
 
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -27,6 +28,7 @@ from ...ops.preview import preview_job
 from ...warp import WarpParameterError
 
 PREVIEW_WIDTH = 1024
+log = logging.getLogger(__name__)
 
 
 class SpawnController(QObject):
@@ -312,7 +314,11 @@ class SpawnController(QObject):
 def checks_by_place(snapshot, scenes: list, cancel=None) -> dict:
     """The depth checks of new scenes (`world_depth.measure_new`) by where they stand: the
     scene the editor places there may get another id than in the snapshot."""
-    measured = world_depth.measure_new(snapshot, scenes, cancel)
+    try:
+        measured = world_depth.measure_new(snapshot, scenes, cancel)
+    except (UnrollError, OSError) as exc:   # a neighbour's depth unreadable: the spawn stands
+        log.warning("cannot check the new scenes' depth: %s", exc)
+        return {}
     return {s.position: measured[s.id] for s in scenes if s.id in measured}
 
 
