@@ -265,13 +265,19 @@ def checked(lineage: Lineage, measured: dict) -> Lineage:
     return replace(lineage, depth_check={**lineage.depth_check, **measured})
 
 
-def measure_new(world: World, scenes, cancel=None) -> dict[str, dict]:
+def measure_new(world: World, scenes, cancel=None, progress=None) -> dict[str, dict]:
     """Scenes not yet in `world` (a snapshot: it is not changed) checked as if added, in
-    order (`measure`): id → check, for those with depth."""
+    order (`measure`): id → check, for those with depth; `progress(done, total)`."""
     copy = world.copy_structure()
     for scene in scenes:
         copy.add_scene(scene)
-    return {s.id: measure(copy, s.id, cancel) for s in scenes if s.depth is not None}
+    with_depth = [s for s in scenes if s.depth is not None]
+    measured = {}
+    for k, scene in enumerate(with_depth):
+        measured[scene.id] = measure(copy, scene.id, cancel)
+        if progress:
+            progress(k + 1, len(with_depth))
+    return measured
 
 
 def record(world: World, sid: str, cancel=None) -> dict:

@@ -194,3 +194,16 @@ def test_a_spawn_stands_when_its_depth_cannot_be_checked(qtbot, demo_window, mon
     w.spawner.spawn("s1", 0.0, 0.3)
     qtbot.waitUntil(lambda: "s2" in w.world.scenes, timeout=30000)
     assert not w.world.scene("s2").lineage.depth_check and not w.dialogs.errors
+
+
+def test_a_grow_checks_the_depth_of_every_scene_it_makes(qtbot, demo_window):
+    w = demo_window
+    w.spawn_panel.backend.setCurrentText("none")
+    job = w.spawner.grow("s1", 1)
+    qtbot.waitUntil(lambda: not w.jobs.active(), timeout=120000)
+    assert job.done == job.total > 0
+    grown = [s for s in w.world.scenes.values() if s.id != "s1"]
+    assert len(grown) == 4
+    for scene in grown:
+        check = scene.lineage.depth_check
+        assert "s1" in check["references"] and check["disagreement"] < 0.02, scene.id

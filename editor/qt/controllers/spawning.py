@@ -177,10 +177,13 @@ class SpawnController(QObject):
         snapshot, settings = self.world.copy_structure(), self._settings(values)
 
         def run(progress, cancel):
+            # The bar's first 80 % the spawns, the rest their depth checks.
             grown = list(grow.grow_scenes(snapshot, sid, rings, step, geometry.proxy,
-                                           geometry.camera_height, settings, progress, cancel,
+                                           geometry.camera_height, settings,
+                                           lambda k, n: progress(4 * k, 5 * n), cancel,
                                            sources=values.sources))
-            return grown, grown_checks(snapshot, grown, cancel)
+            return grown, grown_checks(snapshot, grown, cancel, lambda k, n: progress(
+                4 * n + k, 5 * n))
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
                                 f"({planned} scenes)", run, kind="grow", on_done=self._grown)
@@ -311,11 +314,11 @@ class SpawnController(QObject):
         self.previews.clear_ended()
 
 
-def checks_by_place(snapshot, scenes: list, cancel=None) -> dict:
+def checks_by_place(snapshot, scenes: list, cancel=None, progress=None) -> dict:
     """The depth checks of new scenes (`world_depth.measure_new`) by where they stand: the
     scene the editor places there may get another id than in the snapshot."""
     try:
-        measured = world_depth.measure_new(snapshot, scenes, cancel)
+        measured = world_depth.measure_new(snapshot, scenes, cancel, progress)
     except (UnrollError, OSError) as exc:   # a neighbour's depth unreadable: the spawn stands
         log.warning("cannot check the new scenes' depth: %s", exc)
         return {}
@@ -331,7 +334,7 @@ def with_check(scene, pairs, checks: dict):
     return replace(scene, lineage=world_depth.checked(scene.lineage, check)), pairs
 
 
-def grown_checks(snapshot, grown: list, cancel=None) -> dict:
+def grown_checks(snapshot, grown: list, cancel=None, progress=None) -> dict:
     """The depth checks of a grow's scenes (`checks_by_place`), placed in turn on a copy of
     the grow's snapshot as the editor will place them."""
     copy, scenes = snapshot.copy_structure(), []
@@ -339,4 +342,4 @@ def grown_checks(snapshot, grown: list, cancel=None) -> dict:
         placed = g.placed(copy)
         if placed is not None:
             scenes.append(spawn.add_placed(copy, *placed))
-    return checks_by_place(snapshot, scenes, cancel)
+    return checks_by_place(snapshot, scenes, cancel, progress)
