@@ -1,10 +1,17 @@
-"""Viewer frame time: a 1280×720 view of a 4096×2048 panorama vs py360convert.e2p (the
-viewer's path: `interpolated=True`, a new pitch from a coarse trace).
+"""Viewer frame time: a 1280×720 view of a 4096×2048 panorama vs py360convert.e2p.
 
-Run: python benchmarks/bench_view.py   (needs `pip install py360convert`)
+The viewer's path is what PanoView does: the panorama made opaque BGRA once (its mip
+levels are, when a scene is shown), then each frame a ViewSampler (interpolated maps, a
+new pitch from a coarse trace; arrays reused). `perspective_view(…, interpolated=True)`
+on the BGR panorama, the same maps into fresh arrays, is timed too, and with PySide6 the
+whole repaint of a 1280×720 PanoView (frame, QImage, painting; offscreen).
+
+Run: QT_QPA_PLATFORM=offscreen python benchmarks/bench_view.py   (needs py360convert)
 """
 
+import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,35 +19,80 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, timeit  # noqa: E402
+from editor.geometry.perspective import ViewSampler, opaque_bgra  # noqa: E402
 from editor.warp import perspective_view  # noqa: E402
 
 
-def main():
-    rng = np.random.default_rng(0)
-    pano = rng.integers(0, 256, (2048, 4096, 3), dtype=np.uint8)
+def drags(render):
+    """Median ms a frame of `render(yaw, pitch)` turning, tilting, and both (a diagonal
+    drag: new yaw and pitch, now and then near the zenith)."""
     state = {"yaw": 0.0, "pitch": 10.0}
 
     def turn():  # dragging sideways: yaw changes, pitch stays
         state["yaw"] += 1.7
-        perspective_view(pano, state["yaw"], 10.0, 90.0, 1280, 720, interpolated=True)
+        render(state["yaw"], 10.0)
 
     def tilt():  # dragging up/down: a new pitch every frame
         state["pitch"] = (state["pitch"] + 0.7) % 60
-        perspective_view(pano, 30.0, state["pitch"], 90.0, 1280, 720, interpolated=True)
+        render(30.0, state["pitch"])
 
-    def tilt_and_turn():  # a diagonal drag: new yaw and pitch, now and then near the zenith
+    def tilt_and_turn():
         state["yaw"] += 1.3
         state["pitch"] = (state["pitch"] + 1.9) % 170 - 85
-        perspective_view(pano, state["yaw"], state["pitch"], 90.0, 1280, 720,
-                         interpolated=True)
+        render(state["yaw"], state["pitch"])
 
-    ours_turn = timeit(turn, repeat=30, warmup=3)[0]
-    ours_tilt = timeit(tilt, repeat=30, warmup=3)[0]
-    ours_diag = timeit(tilt_and_turn, repeat=60, warmup=3)[0]
+    return [timeit(fn, repeat=n, warmup=3)[0] * 1000
+            for fn, n in ((turn, 30), (tilt, 30), (tilt_and_turn, 60))]
+
+
+def widget_drags(pano):
+    """drags() of a whole PanoView repaint, or None without PySide6."""
+    try:
+        import os
+        os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+        from PySide6.QtWidgets import QApplication
+        from editor.pano_view import PanoView
+    except ImportError:
+        return None
+    app = QApplication.instance() or QApplication([])
+    view = PanoView()
+    view.resize(1280, 720)
+    view.set_panorama(pano)
+    view.show()
+    app.processEvents()
+
+    def render(yaw, pitch):
+        view.set_view(yaw, pitch, 90.0)
+        view.repaint()
+
+    figures = drags(render)
+    view.close()
+    return figures
+
+
+def main():
+    load = os.getloadavg()[0]
+    rng = np.random.default_rng(0)
+    pano = rng.integers(0, 256, (2048, 4096, 3), dtype=np.uint8)
+    t = time.perf_counter()
+    opaque = opaque_bgra(pano)
+    made = (time.perf_counter() - t) * 1000
+    sampler = ViewSampler()
+    ours = drags(lambda yaw, pitch: sampler.view(opaque, yaw, pitch, 90.0, 1280, 720))
+    func = drags(lambda yaw, pitch: perspective_view(pano, yaw, pitch, 90.0, 1280, 720,
+                                                     interpolated=True))
+    widget = widget_drags(pano)
     print(f"perspective view 1280×720 of 4096×2048, hfov 90° — {machine()}")
-    print(f"  editor.warp.perspective_view, turning   {ours_turn * 1000:7.2f} ms/frame")
-    print(f"  editor.warp.perspective_view, tilting   {ours_tilt * 1000:7.2f} ms/frame")
-    print(f"  editor.warp.perspective_view, tilting and turning {ours_diag * 1000:7.2f} ms/frame")
+    print(f"  ms a frame: turning / tilting / tilting and turning (load average "
+          f"{load:.1f} before, {os.getloadavg()[0]:.1f} now)")
+    print(f"  the viewer's path (ViewSampler, BGRA made once in {made:.0f} ms)"
+          f"  {ours[0]:6.2f} / {ours[1]:6.2f} / {ours[2]:6.2f}")
+    print(f"  perspective_view(interpolated=True), BGR, fresh arrays"
+          f"  {func[0]:6.2f} / {func[1]:6.2f} / {func[2]:6.2f}")
+    if widget is not None:
+        print(f"  PanoView 1280×720, the whole repaint (offscreen)"
+              f"        {widget[0]:6.2f} / {widget[1]:6.2f} / {widget[2]:6.2f}")
+    ours_turn, ours_tilt, ours_diag = ours
     try:
         import py360convert
     except ImportError:
@@ -69,9 +121,10 @@ def main():
     print(f"  py360convert.e2p, turning               {ref * 1000:7.2f} ms/frame")
     print(f"  py360convert.e2p, the same view again   {same * 1000:7.2f} ms/frame")
     print(f"  py360convert.e2p, tilting and turning   {ref_diag * 1000:7.2f} ms/frame")
-    print(f"  ratio: turning {ref / ours_turn:.0f}× faster, tilting {ref / ours_tilt:.0f}× faster "
-          f"than e2p turning; tilting and turning {ref_diag / ours_diag:.0f}× faster than e2p "
-          f"doing the same (target ≥ 10×, < 16 ms/frame)")
+    print(f"  the viewer's path: turning {ref * 1000 / ours_turn:.0f}× faster, tilting "
+          f"{ref * 1000 / ours_tilt:.0f}× faster than e2p turning; tilting and turning "
+          f"{ref_diag * 1000 / ours_diag:.0f}× faster than e2p doing the same (target ≥ 10×, "
+          f"< 16 ms/frame; load average {os.getloadavg()[0]:.1f} now)")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from PySide6.QtWidgets import QSizePolicy, QWidget
 from .geometry import walk
 from .geometry.equirect import directions
 from .world.model import Hotspot
-from .geometry.perspective import perspective_coords, view_directions
+from .geometry.perspective import ViewSampler, opaque_bgra, perspective_coords, view_directions
 from .restoration.restore import missing_detail
 
 MAX_RENDER_WIDTH = 1600
@@ -31,7 +31,16 @@ WALK_SECONDS = 0.9
 ACCENT = QColor(64, 156, 255)
 
 
-def _to_qimage(a: np.ndarray) -> QImage:
+def _to_qimage(a: np.ndarray, copy: bool = True) -> QImage:
+    """A QImage of a BGR or BGRA frame. The colour channels of an opaque BGRA frame (what
+    render_frame gives) are shown as they are, RGB32; `copy=False` then shares the pixels
+    (the caller keeps the array alive while the image is drawn)."""
+    full = a.base
+    if (a.ndim == 3 and a.shape[2] == 3 and a.strides[1:] == (4, 1)
+            and isinstance(full, np.ndarray) and full.shape == a.shape[:2] + (4,)
+            and full.flags.c_contiguous):
+        image = QImage(full.data, a.shape[1], a.shape[0], full.strides[0], QImage.Format_RGB32)
+        return image.copy() if copy else image
     a = np.ascontiguousarray(a)
     if a.ndim == 3 and a.shape[2] == 4:
         return QImage(a.data, a.shape[1], a.shape[0], a.strides[0], QImage.Format_ARGB32).copy()
@@ -91,7 +100,7 @@ class Levels:
     def of(cls, pano: np.ndarray, stretch: np.ndarray | None = None,
            depth: np.ndarray | None = None) -> "Levels":
         shaded, span = depth_overlay(depth) if depth is not None else (None, (1.0, 1.0))
-        return cls(_pyramid(pano), _pyramid(stretch_overlay(stretch)) if stretch is not None
+        return cls(image_pyramid(pano), _pyramid(stretch_overlay(stretch)) if stretch is not None
                    else [], _pyramid(grid_overlay(pano.shape[0])),
                    _pyramid(shaded) if shaded is not None else [], span)
 
@@ -123,6 +132,8 @@ class PanoView(QWidget):
         self._drag: tuple | None = None
         self._hover: str | None = None
         self._frame: QImage | None = None
+        self._pixels: np.ndarray | None = None
+        self._sampler = ViewSampler()
         self._frame_key = None
         self._walk: dict | None = None
         self._timer = QTimer(self)
@@ -159,7 +170,8 @@ class PanoView(QWidget):
 
     @property
     def panorama(self) -> np.ndarray | None:
-        return self._levels[0] if self._levels else None
+        """The panorama shown, full size (BGR)."""
+        return _colour(self._levels[0]) if self._levels else None
 
     @property
     def has_stretch(self) -> bool:
@@ -219,7 +231,13 @@ class PanoView(QWidget):
                 if enabled and levels]
 
     def render_frame(self) -> np.ndarray | None:
-        """The current view as a BGR array (what paintEvent shows, minus vector overlays)."""
+        """The current view as a BGR array (what paintEvent shows, minus vector overlays); of
+        opaque BGRA levels (image_pyramid's), a view of the BGRA frame's colour channels."""
+        return self._render(shared=False)
+
+    def _render(self, shared: bool) -> np.ndarray | None:
+        """render_frame's frame; `shared`: in the sampler's arrays (paintEvent's: valid
+        until the next render but one), else a fresh array."""
         if not self._levels:
             return None
         if self.flat:
@@ -228,8 +246,9 @@ class PanoView(QWidget):
         i = self._level_index(w, self.hfov)
         pano = self._levels[i]
         # Interpolated: a drag's new pitch each frame costs a coarse trace (≤ 0.6 px).
-        u, v = perspective_coords(pano.shape, self.yaw, self.pitch, self.hfov, w, h, True)
-        frame = cv2.remap(pano, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        u, v = self._sampler.coords(pano.shape, self.yaw, self.pitch, self.hfov, w, h)
+        frame = self._sampler.sample(pano, u, v) if shared \
+            else cv2.remap(pano, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         for levels in self._overlays():
             overlay = levels[min(i, len(levels) - 1)]
             if overlay.shape[:2] != pano.shape[:2]:
@@ -239,7 +258,7 @@ class PanoView(QWidget):
                 ou, ov = u, v
             frame = _blend(frame, cv2.remap(overlay, ou, ov, cv2.INTER_LINEAR,
                                             borderMode=cv2.BORDER_WRAP))
-        return frame
+        return _colour(frame)
 
     def _flat_frame(self) -> np.ndarray:
         """The whole panorama, rolled so that the view's yaw is in the middle."""
@@ -248,7 +267,7 @@ class PanoView(QWidget):
         frame = cv2.resize(pano, (w, w // 2), interpolation=cv2.INTER_AREA)
         for levels in self._overlays():
             frame = _blend(frame, cv2.resize(levels[0], (w, w // 2), interpolation=cv2.INTER_AREA))
-        return np.roll(frame, -int(round(self.yaw / 360.0 * w)), axis=1)
+        return _colour(np.roll(frame, -int(round(self.yaw / 360.0 * w)), axis=1))
 
     def _image_rect(self) -> QRectF:
         if self.flat:
@@ -276,7 +295,8 @@ class PanoView(QWidget):
                self.render_size())
         if key != self._frame_key:
             t = time.perf_counter()
-            self._frame = _to_qimage(self.render_frame())
+            self._pixels = self._render(shared=True)  # kept: the image shares its pixels
+            self._frame = _to_qimage(self._pixels, copy=False)
             self.last_frame_ms = (time.perf_counter() - t) * 1000
             self._frame_key = key
         p.setRenderHint(QPainter.SmoothPixmapTransform)
@@ -473,7 +493,7 @@ class PanoView(QWidget):
         rw, rh = max(16, int(w * scale)), max(16, int(h * scale))
         rays = view_directions(self.yaw, self.pitch, self.hfov, rw, rh)
         src = self._levels[self._level_index(rw, self.hfov)]
-        dst = _pyramid(target_pano)
+        dst = image_pyramid(target_pano)
         dst = next((l for l in dst if l.shape[1] <= src.shape[1] * 1.01), dst[-1])
         plan = walk.plan_walk(src, dst, rays, yaw, distance, source_proxy, target_proxy)
         self._walk = {"plan": plan, "t0": time.perf_counter(), "seconds": seconds,
@@ -508,7 +528,21 @@ def _pyramid(image: np.ndarray, min_width: int = 256) -> list[np.ndarray]:
     return levels
 
 
+def image_pyramid(image: np.ndarray) -> list[np.ndarray]:
+    """The mip levels a PanoView draws a panorama from (opaque BGRA: see opaque_bgra)."""
+    return _pyramid(opaque_bgra(image))
+
+
+def _colour(frame: np.ndarray) -> np.ndarray:
+    """The BGR channels of an opaque BGRA frame (a view); other frames as they are."""
+    return frame[..., :3] if frame.ndim == 3 and frame.shape[2] == 4 else frame
+
+
 def _blend(frame: np.ndarray, overlay_bgra: np.ndarray) -> np.ndarray:
+    """`frame` (BGR, or opaque BGRA: its alpha stays) under a BGRA overlay."""
     alpha = overlay_bgra[..., 3:4].astype(np.float32) / 255.0
-    out = frame.astype(np.float32) * (1 - alpha) + overlay_bgra[..., :3].astype(np.float32) * alpha
-    return np.clip(out, 0, 255).astype(np.uint8)
+    colour = frame[..., :3].astype(np.float32) * (1 - alpha) \
+        + overlay_bgra[..., :3].astype(np.float32) * alpha
+    out = frame.copy()
+    out[..., :3] = np.clip(colour, 0, 255).astype(np.uint8)
+    return out

@@ -9,7 +9,9 @@ analysis such as the depth model's views keeps the exact trace) they are traced 
 the corners of COARSE × COARSE blocks and interpolated bilinearly between them (the
 map is smooth there), and traced exactly in the bands of rows where interpolation would
 be poor: found by tracing the blocks' centres too and comparing, which catches the
-pole, where longitude turns fast, and the column straight behind it, where it wraps.
+pole, where longitude turns fast and colatitude has the tip of a cone, and the column
+straight behind it, where it wraps. An error counts by how far it moves the point on the
+sphere (a longitude error by the cosine of the latitude: near the pole a column is short).
 """
 
 from __future__ import annotations
@@ -61,28 +63,35 @@ def view_directions(yaw_deg: float, pitch_deg: float, hfov_deg: float,
 BAND = 64  # rows per band, so temporaries stay small and are reused
 
 
-COARSE = 16        # px between exactly traced samples of a new pitch's map
+COARSE = 8         # px between exactly traced samples of a new pitch's map (16 traced every
+                   # row of a view near the pole, where colatitude's cone makes blocks poor)
 TOLERANCE = 0.15  # px, at a block's middle: where interpolation errs more, rows are traced
 
 
 def _traced(xs, ys, pitch_deg: float, focal: float, width: int, height: int,
-            pano_w: int, pano_h: int, behind_from_zero: np.ndarray | None = None):
+            pano_w: int, pano_h: int):
     """Exact source coordinates (u, v) at view pixel positions xs (columns) × ys (rows),
-    yaw 0. Rows flagged in `behind_from_zero` take longitude in [0, 2π) instead of
-    (−π, π]: they look past the pole, so their wrap (straight behind) moves out of the
-    way of the interpolation; remap wraps longitude either way."""
+    yaw 0. Rows past the pole (looking backwards) take longitude in (π/2, 3π/2), u in
+    (W/2, 3W/2): their wrap, straight behind, is then not in them and they interpolate;
+    _yaw0_coords wraps them. Per row the forward component has one sign, so arctan of a
+    ratio does (numpy's arctan2 costs three times as much)."""
     f32 = np.float32
     right = ((np.asarray(xs, f32) + f32(0.5 - width / 2.0)) / f32(focal))[None, :]
     up = ((f32(height / 2.0 - 0.5) - np.asarray(ys, f32)) / f32(focal))[:, None]
     p = math.radians(pitch_deg)
     fwd = f32(math.cos(p)) - up * f32(math.sin(p))
+    fwd[fwd == 0] = f32(1e-30)  # the row through the pole: longitude ±π/2 there
     vert = f32(math.sin(p)) + up * f32(math.cos(p))
-    lon = np.arctan2(right, fwd)
-    if behind_from_zero is not None:
-        lon = np.where(behind_from_zero[:, None] & (lon < 0), lon + f32(2 * math.pi), lon)
-    u = lon * f32(pano_w / (2 * math.pi)) + f32(pano_w / 2.0 - 0.5)
-    v = f32(pano_h / 2.0 - 0.5) - np.arctan2(vert, np.sqrt(fwd * fwd + right * right)) * f32(
-        pano_h / math.pi)
+    u = np.arctan(right / fwd)
+    u *= f32(pano_w / (2 * math.pi))
+    u += np.where(fwd < 0, f32(pano_w - 0.5), f32(pano_w / 2.0 - 0.5))
+    flat = fwd * fwd + right * right  # squared horizontal length
+    np.sqrt(flat, out=flat)
+    with np.errstate(divide="ignore"):  # straight up or down: ±inf, latitude ±π/2
+        np.divide(vert, flat, out=flat)
+    v = np.arctan(flat, out=flat)
+    v *= f32(-pano_h / math.pi)
+    v += f32(pano_h / 2.0 - 0.5)
     return u, v
 
 
@@ -101,71 +110,155 @@ def _exact_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h):
     return u, v
 
 
-def _interpolated_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h):
-    """The same coordinates from a traced COARSE grid, bilinear between its samples, and
-    traced exactly in every band of rows where that would be off by more than TOLERANCE."""
-    step = COARSE
+def _interpolated_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h, out=None):
+    """The same coordinates from a traced grid of samples about COARSE apart, bilinear
+    between them, and traced exactly in every band of rows where that would be off by
+    more than TOLERANCE (on the sphere, in pixels of the panorama's equator). `out`: two
+    float32 height×width arrays to write into."""
     focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    p = math.radians(pitch_deg)
-
-    def past_pole(ys):
-        return (math.cos(p) - ((height / 2.0 - ys - 0.5) / focal) * math.sin(p)) < 0
-
-    # cv2.resize by `step` puts sample k at pixel k·step + step/2 − 0.5; with the samples
-    # at view pixels (k − 1)·step + step/2 − 0.5, view pixel x is resized pixel x + step,
-    # and a sample lies beyond each edge, so nothing is clamped.
-    n_x, n_y = width // step + 3, height // step + 3
-    xs = (np.arange(n_x) - 1) * step + step / 2 - 0.5
-    ys = (np.arange(n_y) - 1) * step + step / 2 - 0.5
-    u_c, v_c = _traced(xs, ys, pitch_deg, focal, width, height, pano_w, pano_h, past_pole(ys))
-    crop = (slice(step, step + height), slice(step, step + width))
-    u = cv2.resize(u_c, (n_x * step, n_y * step), interpolation=cv2.INTER_LINEAR)[crop]
-    v = cv2.resize(v_c, (n_x * step, n_y * step), interpolation=cv2.INTER_LINEAR)[crop]
-    # Where is interpolation poor? Trace the middle of every block (between samples at
-    # (k − 1)·step + step/2 − 0.5) and compare.
-    ix = np.arange(step - 1, width, step)
-    iy = np.arange(step - 1, height, step)
-    u_m, v_m = _traced(ix, iy, pitch_deg, focal, width, height, pano_w, pano_h, past_pole(iy))
-    du = np.abs((u[iy][:, ix] - u_m + pano_w / 2.0) % pano_w - pano_w / 2.0)
-    dv = np.abs(v[iy][:, ix] - v_m)
+    n_x, n_y = -(-width // COARSE), -(-height // COARSE)
+    sx, sy = width / n_x, height / n_y
+    # cv2.resize from n samples to `width` pixels puts sample k at pixel (k + ½)·s − ½;
+    # the pixels nearer an edge than the first sample are clamped (traced below).
+    xs, ys = (np.arange(n_x) + 0.5) * sx - 0.5, (np.arange(n_y) + 0.5) * sy - 0.5
+    u_c, v_c = _traced(xs, ys, pitch_deg, focal, width, height, pano_w, pano_h)
+    u_out, v_out = out if out is not None else (None, None)
+    u = cv2.resize(u_c, (width, height), dst=u_out, interpolation=cv2.INTER_LINEAR)
+    v = cv2.resize(v_c, (width, height), dst=v_out, interpolation=cv2.INTER_LINEAR)
+    # Where is interpolation poor? Trace the middle of every block and compare it with the
+    # mean of the block's corners (what bilinear gives there).
+    u_m, v_m = _traced(xs[:-1] + sx / 2, ys[:-1] + sy / 2, pitch_deg, focal, width, height,
+                       pano_w, pano_h)
+    du = np.abs((u_c[:-1, :-1] + u_c[1:, :-1] + u_c[:-1, 1:] + u_c[1:, 1:]) / 4 - u_m
+                + pano_w / 2.0) % pano_w - pano_w / 2.0
+    du = np.abs(du) * np.sin(np.float32(math.pi / pano_h) * (v_m + np.float32(0.5)))  # cos(lat)
+    dv = np.abs((v_c[:-1, :-1] + v_c[1:, :-1] + v_c[:-1, 1:] + v_c[1:, 1:]) / 4 - v_m)
     poor = ((du > TOLERANCE) | (dv > TOLERANCE)).any(axis=1)
     poor = poor | np.r_[poor[1:], False] | np.r_[False, poor[:-1]]  # and their neighbours
-    for band in np.flatnonzero(poor):  # block j spans rows (j − 1/2)·step … (j + 1/2)·step
-        r0, r1 = max(0, band * step - step // 2), min(height, band * step + step + step // 2)
+    exact = np.zeros(height + 2, np.int8)  # rows to trace, with a row clear at each end
+    edge_y, edge_x = math.ceil(sy / 2 - 0.5), math.ceil(sx / 2 - 0.5)  # clamped rows, columns
+    exact[1:1 + edge_y] = exact[1 + height - edge_y:1 + height] = 1
+    for band in np.flatnonzero(poor):  # block j spans rows (j + ½)·sy − ½ … (j + 3/2)·sy − ½
+        exact[1 + int((band + 0.5) * sy - 0.5):2 + math.ceil((band + 1.5) * sy - 0.5)] = 1
+    edges = np.flatnonzero(np.diff(exact[:height + 2]))  # each run of rows traced once
+    for r0, r1 in zip(edges[::2], edges[1::2]):
         u[r0:r1], v[r0:r1] = _traced(np.arange(width), np.arange(r0, r1), pitch_deg, focal,
                                      width, height, pano_w, pano_h)
+    rows = np.arange(height)
+    for cols in (slice(0, edge_x), slice(width - edge_x, width)):
+        u[:, cols], v[:, cols] = _traced(np.arange(width)[cols], rows, pitch_deg, focal,
+                                         width, height, pano_w, pano_h)
+    return u, v
+
+
+def _interpolates(width: int, height: int) -> bool:
+    return width >= 4 * COARSE and height >= 4 * COARSE  # smaller: nothing to gain
+
+
+def _yaw0_maps(pitch_deg, hfov_deg, width, height, pano_w, pano_h, interpolated, out=None):
+    """The source coordinates of a view at yaw 0 (`out`: arrays u, v and a bool scratch
+    array, all height×width, to write into when interpolated)."""
+    if interpolated and _interpolates(width, height):
+        u, v = _interpolated_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h,
+                                    out[:2] if out is not None else None)
+    else:
+        u, v = _exact_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h)
+    # Rows past the pole ran to [W, 2W) (np.remainder costs more than the whole trace).
+    w = np.float32(pano_w)
+    behind = np.greater_equal(u, w, out=out[2] if out is not None else None)
+    np.subtract(u, w, out=u, where=behind)
+    np.clip(v, 0.0, np.float32(pano_h - 1), out=v)
     return u, v
 
 
 @lru_cache(maxsize=8)
 def _yaw0_coords(pitch_deg: float, hfov_deg: float, width: int, height: int,
                  pano_w: int, pano_h: int, interpolated: bool = False):
-    if interpolated and width >= 4 * COARSE and height >= 4 * COARSE:
-        u, v = _interpolated_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h)
-        u, v = np.ascontiguousarray(u), np.ascontiguousarray(v)
-    else:  # too small to gain anything
-        u, v = _exact_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h)
-    # Rows past the pole ran to [W, 2W) (np.remainder costs more than the whole trace).
-    np.subtract(u, np.float32(pano_w), out=u, where=u >= pano_w)
-    np.clip(v, 0.0, np.float32(pano_h - 1), out=v)
+    u, v = _yaw0_maps(pitch_deg, hfov_deg, width, height, pano_w, pano_h, interpolated)
     u.flags.writeable = False
     v.flags.writeable = False
     return u, v
+
+
+def _turned(u0: np.ndarray, yaw_deg: float, pano_w: int, out=None, wrapped=None) -> np.ndarray:
+    """Yaw-0 longitudes u0 turned by `yaw_deg`, in [0, W) (into `out`, with the bool array
+    `wrapped` for scratch, when given)."""
+    u = np.add(u0, np.float32((yaw_deg % 360.0) * pano_w / 360.0), out=out)  # in [0, 2W)
+    w = np.float32(pano_w)
+    wrapped = np.greater_equal(u, w, out=wrapped)
+    np.subtract(u, w, out=u, where=wrapped)
+    return u
+
+
+def _key(pano_shape, pitch_deg, hfov_deg, width, height,
+         interpolated) -> tuple[float, float, int, int, int, int, bool]:
+    _check_view(hfov_deg, width, height)
+    pitch_deg = float(np.clip(pitch_deg, -90.0, 90.0))
+    return (round(pitch_deg, 4), round(float(hfov_deg), 4), int(width), int(height),
+            int(pano_shape[1]), int(pano_shape[0]), bool(interpolated))
 
 
 def perspective_coords(pano_shape, yaw_deg: float, pitch_deg: float, hfov_deg: float,
                        width: int, height: int, interpolated: bool = False):
     """Source pixel coordinates (u in [0, W), v) of a view into a panorama of `pano_shape`;
     `interpolated`: a new pitch costs a coarse trace (within 0.6 px; the viewer's drag)."""
-    _check_view(hfov_deg, width, height)
-    pano_h, pano_w = pano_shape[:2]
-    pitch_deg = float(np.clip(pitch_deg, -90.0, 90.0))
-    u0, v = _yaw0_coords(round(pitch_deg, 4), round(float(hfov_deg), 4), int(width), int(height),
-                         pano_w, pano_h, bool(interpolated))
-    u = u0 + np.float32((yaw_deg % 360.0) * pano_w / 360.0)   # in [0, 2W)
-    w = np.float32(pano_w)
-    np.subtract(u, w, out=u, where=u >= w)
-    return u, v
+    key = _key(pano_shape, pitch_deg, hfov_deg, width, height, interpolated)
+    u0, v = _yaw0_coords(*key)
+    return _turned(u0, yaw_deg, key[4]), v
+
+
+class ViewSampler:
+    """Views drawn again and again (the viewer's drag: a new yaw or pitch each frame), the
+    same as perspective_coords/perspective_view(interpolated=True), into arrays it keeps:
+    a fresh frame-sized array's pages fault in on first touch (about 1 ms each here, and
+    a frame needs five). The last pitch's yaw-0 maps are kept too. A frame it returns is
+    valid until the next call but one (frames alternate between two arrays)."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._maps: list[np.ndarray] = []    # yaw-0 u, v; u turned; bool scratch
+        self._frames: list[np.ndarray] = []
+
+    def coords(self, pano_shape, yaw_deg: float, pitch_deg: float, hfov_deg: float,
+               width: int, height: int):
+        """perspective_coords(…, interpolated=True), in the sampler's arrays."""
+        key = _key(pano_shape, pitch_deg, hfov_deg, width, height, True)
+        shape = (key[3], key[2])
+        if not self._maps or self._maps[0].shape != shape:
+            self._maps = [np.empty(shape, np.float32) for _ in range(3)] + [np.empty(shape, bool)]
+            self._key = None
+        u0, v, u, scratch = self._maps
+        if key != self._key:
+            _yaw0_maps(*key, out=(u0, v, scratch))
+            self._key = key
+        return _turned(u0, yaw_deg, key[4], u, scratch), v
+
+    def view(self, pano: np.ndarray, yaw_deg: float, pitch_deg: float, hfov_deg: float,
+             width: int, height: int) -> np.ndarray:
+        """perspective_view(…, interpolated=True), in one of the sampler's two frames."""
+        check_panorama(pano)
+        return self.sample(pano, *self.coords(pano.shape, yaw_deg, pitch_deg, hfov_deg,
+                                              width, height))
+
+    def sample(self, pano: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """`pano` at (u, v) (coords'), in one of the sampler's two frames."""
+        shape = u.shape + pano.shape[2:]
+        if not self._frames or self._frames[0].shape != shape \
+                or self._frames[0].dtype != pano.dtype:
+            self._frames = [np.empty(shape, pano.dtype) for _ in range(2)]
+        self._frames.reverse()
+        return _sampled(pano, u, v, self._frames[0])
+
+
+def opaque_bgra(image: np.ndarray) -> np.ndarray:
+    """An 8-bit BGR (or grey) panorama as opaque BGRA, what the viewer samples: OpenCV's
+    remap has a vector path for four 8-bit channels and none for three (about twice as
+    fast here), and Qt shows the frames without converting them. Others are returned as
+    they are."""
+    if image.dtype != np.uint8 or (image.ndim == 3 and image.shape[2] not in (1, 3)):
+        return image
+    code = cv2.COLOR_BGR2BGRA if image.ndim == 3 and image.shape[2] == 3 else cv2.COLOR_GRAY2BGRA
+    return cv2.cvtColor(image, code)
 
 
 def perspective_view(pano: np.ndarray, yaw_deg: float, pitch_deg: float, hfov_deg: float,
@@ -175,8 +268,13 @@ def perspective_view(pano: np.ndarray, yaw_deg: float, pitch_deg: float, hfov_de
     check_panorama(pano)
     u, v = perspective_coords(pano.shape, yaw_deg, pitch_deg, hfov_deg, width, height,
                               interpolated)
-    # Longitude wraps through BORDER_WRAP; v is clamped, so rows never wrap pole to pole.
-    out = cv2.remap(pano, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-    if pano.ndim == 3 and out.ndim == 2:
-        out = out[:, :, None]
-    return out
+    return _sampled(pano, u, v)
+
+
+def _sampled(pano: np.ndarray, u: np.ndarray, v: np.ndarray, out=None) -> np.ndarray:
+    """`pano` at (u, v), bilinear (into `out` when given). Longitude wraps through
+    BORDER_WRAP; v is clamped, so rows never wrap pole to pole."""
+    frame = cv2.remap(pano, u, v, cv2.INTER_LINEAR, dst=out, borderMode=cv2.BORDER_WRAP)
+    if pano.ndim == 3 and frame.ndim == 2:
+        frame = frame[:, :, None]
+    return frame

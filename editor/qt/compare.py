@@ -22,7 +22,7 @@ from PySide6.QtWidgets import (QButtonGroup, QCheckBox, QDialog, QHBoxLayout, QL
 
 from ..world.images import fit_width
 from .jobs import Job, JobManager, JobState
-from ..pano_view import Levels, PanoView, _pyramid, grid_overlay, stretch_overlay
+from ..pano_view import Levels, PanoView, _pyramid, grid_overlay, image_pyramid, stretch_overlay
 from ..restoration.restore import check_cancel
 
 PREVIEW_WIDTH = 2048
@@ -59,9 +59,9 @@ def compare_levels(distorted: np.ndarray, restored: np.ndarray, stretch: np.ndar
         if stretch is not None else []
     check_cancel(cancel)
     grid = _pyramid(grid_overlay(distorted.shape[0]))
-    first = Levels(_pyramid(distorted), overlay, grid)
+    first = Levels(image_pyramid(distorted), overlay, grid)
     check_cancel(cancel)
-    return first, Levels(_pyramid(restored), overlay, grid)
+    return first, Levels(image_pyramid(restored), overlay, grid)
 
 
 class WipeView(PanoView):
@@ -78,14 +78,14 @@ class WipeView(PanoView):
         self._second = second.image if second is not None else []
         self.set_levels(first)
 
-    def render_frame(self):
-        frame = super().render_frame()
+    def _render(self, shared: bool):
+        frame = super()._render(shared)
         if frame is None or not self._second:
             return frame
         first = self._levels
         self._levels = self._second
         try:
-            other = super().render_frame()
+            other = super()._render(shared)
         finally:
             self._levels = first
         if self.flip_mode:

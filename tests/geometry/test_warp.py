@@ -327,17 +327,44 @@ def test_any_move_gives_finite_maps_and_a_positive_stretch(yaw, step, floor, hei
 
 
 @pytest.mark.parametrize("pitch", [0.0, 10.0, 33.3, 60.0, 75.0, 89.0, 90.0, -50.0, -89.5])
-@pytest.mark.parametrize("hfov,size", [(90.0, (1280, 720)), (120.0, (800, 500)),
+@pytest.mark.parametrize("hfov,size", [(90.0, (1280, 720)), (120.0, (800, 500)), (75.0, (333, 201)),
                                        (40.0, (640, 480))])
 def test_a_new_pitch_s_interpolated_coordinates_match_the_exact_trace(pitch, hfov, size):
     """Coarse samples interpolated, traced exactly where that errs (the pole, the seam
-    behind it): within 0.6 px of a full trace everywhere, longitude taken round the seam."""
+    behind it): within 0.6 px of a full trace everywhere on the sphere (a longitude error
+    times the cosine of the latitude), longitude taken round the seam. The viewer's
+    ViewSampler gives the same maps."""
     from editor.geometry import perspective
     w, h = size
     u, v = perspective.perspective_coords((2048, 4096), 0.0, pitch, hfov, w, h,
                                           interpolated=True)
     ue, ve = perspective._exact_coords(pitch, hfov, w, h, 4096, 2048)
-    du = np.abs((u - ue + 2048) % 4096 - 2048)
-    dv = np.abs(v - np.clip(ve, 0, 2047))
+    ve = np.clip(ve, 0, 2047)
+    du = np.abs((u - ue + 2048) % 4096 - 2048) * np.sin(np.pi * (ve + 0.5) / 2048)
+    dv = np.abs(v - ve)
     assert max(du.max(), dv.max()) < 0.6
-    assert u.min() >= -0.5 and u.max() < 4096
+    assert u.min() >= -0.5 and u.max() < 4096 and v.min() >= 0 and v.max() <= 2047
+    sampler = perspective.ViewSampler()
+    sampler.coords((2048, 4096), 120.0, -pitch / 2, hfov, w, h)  # its arrays, reused
+    su, sv = sampler.coords((2048, 4096), 0.0, pitch, hfov, w, h)
+    assert np.array_equal(su, u) and np.array_equal(sv, v)
+
+
+@pytest.fixture(scope="module")
+def demo_1024():
+    return synth.render_demo(0, 0, 1024).image
+
+
+@pytest.mark.parametrize("yaw,pitch", [(0, 0), (100, 45), (250, 75), (30, 90), (170, -90),
+                                       (300, -60), (45, 61)])
+def test_the_viewer_s_frames_match_the_exact_view(demo_1024, yaw, pitch):
+    """The viewer's fast path (interpolated maps, opaque BGRA, reused arrays) draws what
+    the exact trace does: under a tenth of a grey level on average, a few at worst (an
+    edge's pixel), and the pole (the middle of a view straight up or down) as sharp."""
+    from editor.geometry.perspective import ViewSampler, opaque_bgra, perspective_view
+    fast = ViewSampler().view(opaque_bgra(demo_1024), yaw, pitch, 90, 640, 360)
+    assert fast.shape == (360, 640, 4) and (fast[..., 3] == 255).all()
+    exact = perspective_view(demo_1024, yaw, pitch, 90, 640, 360)
+    diff = np.abs(fast[..., :3].astype(int) - exact.astype(int))
+    assert diff.mean() < 0.1 and diff.max() <= 6
+    assert diff[150:210, 290:350].max() <= 2  # round the middle: the pole at ±90°
