@@ -25,7 +25,7 @@ from PySide6.QtCore import QLineF, QPointF, QRectF, QSizeF, Qt, Signal
 from PySide6.QtGui import (QColor, QCursor, QFont, QImage, QPainter, QPainterPath, QPen,
                            QPixmap, QPolygonF)
 from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject,
-                               QGraphicsPolygonItem, QGraphicsScene, QGraphicsView, QWidget)
+                               QGraphicsPathItem, QGraphicsScene, QGraphicsView, QWidget)
 
 from .qt.bridge import WorldBridge
 from .qt.grid_menus import empty_cell_menu, ghost_menu, scene_menu
@@ -120,6 +120,7 @@ class SceneNode(QGraphicsObject):
         self.thumbnail_only = False  # zoomed out past THUMBNAIL_ONLY (grid_detail)
         self.unit = 1.0  # drawn at this scale (and the item scaled back): grid_detail
         self._pixmap: QPixmap | None = None
+        self._bounds: tuple[float, QRectF] = (0.0, QRectF())  # (unit, boundingRect)
         self.setFlag(QGraphicsItem.ItemIsSelectable, scene_id is not None)
         self.setFlag(QGraphicsItem.ItemIsMovable, scene_id is not None)
         self.setAcceptHoverEvents(True)
@@ -137,9 +138,12 @@ class SceneNode(QGraphicsObject):
         return self._press_pos is not None
 
     def boundingRect(self) -> QRectF:
-        u = self.unit
-        return QRectF((-NODE_W / 2 - 4) * u, (-NODE_H / 2 - 4) * u, (NODE_W + 8) * u,
-                      (NODE_H + 8) * u)
+        # Asked twice per card and frame: made once per unit.
+        if self._bounds[0] != self.unit:
+            u = self.unit
+            self._bounds = (u, QRectF((-NODE_W / 2 - 4) * u, (-NODE_H / 2 - 4) * u,
+                                      (NODE_W + 8) * u, (NODE_H + 8) * u))
+        return self._bounds[1]
 
     def invalidate(self) -> None:
         self._pixmap = None
@@ -295,37 +299,53 @@ class SceneNode(QGraphicsObject):
             self.grid.activated.emit(self.scene_id)
 
 
-class LinkItem(QGraphicsLineItem):
-    """An edge between two scenes; an arrowhead (a child item) marks a one-way link. No
-    Python paint: a large world's hundreds of links are drawn by Qt alone."""
+class LinkItem:
+    """An edge between two scenes, a → b (one-way: an arrowhead at its middle). Not an item
+    of its own: LinkLayer draws them all."""
 
     def __init__(self, a: str, b: str):
-        super().__init__()
         self.a, self.b = a, b
-        self.setZValue(1)
-        self.setPen(QPen(QColor(150, 160, 175), 2.5, Qt.SolidLine, Qt.RoundCap))
-        self._arrow: QGraphicsPolygonItem | None = None
-
-    @property
-    def one_way(self) -> bool:
-        return self._arrow is not None
+        self.line = QLineF()
+        self.one_way = False
 
     def place(self, line: QLineF, one_way: bool) -> None:
-        self.setLine(line)
-        if not one_way:
-            if self._arrow is not None:
-                self._arrow.setParentItem(None)
-                if self.scene() is not None:
-                    self.scene().removeItem(self._arrow)
-                self._arrow = None
-            return
-        if self._arrow is None:
-            self._arrow = QGraphicsPolygonItem(self)
-            self._arrow.setBrush(self.pen().color())
-            self._arrow.setPen(Qt.NoPen)
-        mid, ang = line.pointAt(0.5), math.atan2(line.dy(), line.dx())
-        self._arrow.setPolygon(QPolygonF([mid + QPointF(8 * math.cos(ang + d), 8 * math.sin(ang + d))
-                                          for d in (0.0, 2.5, -2.5)]))
+        self.line, self.one_way = QLineF(line), one_way
+
+    def arrow(self) -> QPolygonF:
+        mid, ang = self.line.pointAt(0.5), math.atan2(self.line.dy(), self.line.dx())
+        return QPolygonF([mid + QPointF(8 * math.cos(ang + d), 8 * math.sin(ang + d))
+                          for d in (0.0, 2.5, -2.5)])
+
+
+LINK_COLOUR = QColor(150, 160, 175)
+
+
+class LinkLayer:
+    """Every link as two path items, the lines and the arrowheads: hundreds of items cost
+    a paint each (some 10–20 µs apiece here) whenever the view pans or zooms, one path
+    does not. Their shapes are the links' strokes and arrowheads, where a line item's
+    was: a right-click on a link is not one on an empty cell."""
+
+    def __init__(self, scene: QGraphicsScene):
+        self.lines = QGraphicsPathItem()
+        self.lines.setPen(QPen(LINK_COLOUR, 2.5, Qt.SolidLine, Qt.RoundCap))
+        self.arrows = QGraphicsPathItem()
+        self.arrows.setPen(Qt.NoPen)
+        self.arrows.setBrush(LINK_COLOUR)
+        for item in (self.lines, self.arrows):
+            item.setZValue(1)
+            scene.addItem(item)
+
+    def draw(self, links) -> None:
+        lines, arrows = QPainterPath(), QPainterPath()
+        for link in links:
+            lines.moveTo(link.line.p1())
+            lines.lineTo(link.line.p2())
+            if link.one_way:
+                arrows.addPolygon(link.arrow())
+                arrows.closeSubpath()
+        self.lines.setPath(lines)
+        self.arrows.setPath(arrows)
 
 
 class GhostCell(QGraphicsObject):
@@ -435,8 +455,7 @@ class GridMinimap(QWidget):
 
         p.setPen(QPen(QColor(130, 135, 145), 1))
         for item in self.grid.links.values():
-            line = item.line()
-            p.drawLine(at(line.p1()), at(line.p2()))
+            p.drawLine(at(item.line.p1()), at(item.line.p2()))
         current = self.grid.current()
         start = self.grid.world.start
         r = max(1.5, min(5.0, NODE_W * scale / 2))
@@ -534,6 +553,7 @@ class GridView(QGraphicsView):
         self._bridge = bridge
         self.aim.forget()
         self.scene().clear()
+        self.link_layer = LinkLayer(self.scene())
         self.nodes, self.links, self.placeholders, self.ghosts = {}, {}, {}, []
         self._invalidate_content()
         self._rubber = None
@@ -543,7 +563,8 @@ class GridView(QGraphicsView):
             self._add_node(sid, layout=False)
         self._layout()
         for a, b in bridge.world.links:
-            self._sync_link(a, b)
+            self._sync_link(a, b, draw=False)
+        self.link_layer.draw(self.links.values())
         self._refresh_scene_rect()
 
     def _connections(self):
@@ -586,6 +607,7 @@ class GridView(QGraphicsView):
         for key, item in self.links.items():
             if key & moved:
                 self._place_link(item)
+        self.link_layer.draw(self.links.values())
 
     @staticmethod
     def _place(node: SceneNode, pos: QPointF) -> set[str]:
@@ -636,21 +658,17 @@ class GridView(QGraphicsView):
             for n in self.nodes.values():
                 n.update()
 
-    def _sync_link(self, a: str, b: str) -> None:
+    def _sync_link(self, a: str, b: str, draw: bool = True) -> None:
         key = frozenset((a, b))
         ab, ba = (a, b) in self.world.links, (b, a) in self.world.links
-        item = self.links.get(key)
         if not ab and not ba:
-            if item is not None:
-                self.scene().removeItem(item)
-                del self.links[key]
-            return
-        if item is None:
-            item = LinkItem(a, b)
-            self.scene().addItem(item)
-            self.links[key] = item
-        item.a, item.b = (a, b) if ab else (b, a)
-        self._place_link(item, one_way=not (ab and ba))
+            self.links.pop(key, None)
+        else:
+            item = self.links.setdefault(key, LinkItem(a, b))
+            item.a, item.b = (a, b) if ab else (b, a)
+            self._place_link(item, one_way=not (ab and ba))
+        if draw:
+            self.link_layer.draw(self.links.values())
 
     def _place_link(self, item: LinkItem, one_way: bool | None = None) -> None:
         na, nb = self.nodes.get(item.a), self.nodes.get(item.b)
@@ -801,12 +819,13 @@ class GridView(QGraphicsView):
             self._refresh_minimap()
 
     def _refresh_detail(self) -> None:
-        """Zoomed out past THUMBNAIL_ONLY, every card keeps a small picture of itself
-        (thumbnail only), so zooming and panning a large world blits instead of painting
-        each card in Python again; zoomed in, cards paint themselves (titles sharp)."""
+        """Zoomed out past THUMBNAIL_ONLY, every card keeps a small picture of itself, blitted
+        unfiltered (alike at that size, several times cheaper), not painted in Python again
+        as a large world zooms and pans; zoomed in, cards paint themselves (titles sharp)."""
         low = self.transform().m11() < THUMBNAIL_ONLY
         if low != self._low_detail:
             self._low_detail = low
+            self.setRenderHint(QPainter.SmoothPixmapTransform, not low)
             for node in self.nodes.values():
                 self._set_detail(node)
 

@@ -757,6 +757,27 @@ def test_arrow_keys_walk_the_grid_selection(qtbot, window):
     assert window.grid.current() == "s3"
 
 
+def test_links_are_drawn_as_one_path_that_follows_the_world(qtbot, window, small_demo_pano):
+    """All links in one path item (and one-way arrowheads in another), redrawn as links
+    come and go; a click on a link finds it, as one on a line item did."""
+    from editor.world.model import ImageRef, Lineage, Scene
+    world = window.world
+    for i, cell in ((2, (1, 0)), (3, (2, 0))):
+        world.add_scene(Scene(f"s{i}", f"scene {i}", (0.35 * (i - 1), 0.0), cell, "",
+                              Lineage(), ImageRef(small_demo_pano)))
+    world.connect("s1", "s2")
+    world.add_link("s2", "s3")
+    grid = window.grid
+    layer = grid.link_layer
+    assert layer.lines.path().elementCount() == 4  # two lines: a move and a line each
+    assert layer.arrows.path().elementCount() > 0 and grid.links[frozenset(("s2", "s3"))].one_way
+    middle = (grid.nodes["s1"].pos() + grid.nodes["s2"].pos()) / 2
+    grid.centerOn(middle)
+    assert grid.itemAt(grid.mapFromScene(middle)) is layer.lines
+    world.remove_link("s2", "s3")
+    assert layer.lines.path().elementCount() == 2 and layer.arrows.path().isEmpty()
+
+
 def test_minimap_moves_the_view(qtbot, window):
     for yaw in (0.0, 90.0, 180.0):
         window.spawner.spawn("s1", yaw, 0.3)
