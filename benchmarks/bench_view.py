@@ -45,8 +45,31 @@ def drags(render):
             for fn, n in ((turn, 30), (tilt, 30), (tilt_and_turn, 60))]
 
 
+def mouse_drag(view, frames: int = 60) -> float:
+    """Median ms a frame of a diagonal mouse drag across `view`, through Qt's events: the
+    yaw turns 1.3° and the pitch 1.9° a move, swept between −85 and 85° and back."""
+    from PySide6.QtCore import QPoint, Qt
+    from PySide6.QtTest import QTest
+    deg = view.hfov / view.width()
+    x, y = view.width() / 2, view.height() / 2
+    QTest.mousePress(view, Qt.LeftButton, Qt.NoModifier, QPoint(int(x), int(y)))
+    pitch, step, times = view.pitch, 1.9, []
+    for _ in range(frames + 3):
+        if abs(pitch + step) > 85:
+            step = -step
+        pitch += step
+        x, y = x - 1.3 / deg, y + step / deg
+        t = time.perf_counter()
+        QTest.mouseMove(view, QPoint(round(x), round(y)))
+        view.repaint()
+        times.append(time.perf_counter() - t)
+    QTest.mouseRelease(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x), round(y)))
+    return float(np.median(times[3:])) * 1000
+
+
 def widget_drags(pano):
-    """drags() of a whole PanoView repaint, or None without PySide6."""
+    """drags() of a whole PanoView repaint and a mouse drag's (its frames at DRAG_SCALE),
+    or None without PySide6."""
     try:
         import os
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
@@ -66,6 +89,8 @@ def widget_drags(pano):
         view.repaint()
 
     figures = drags(render)
+    view.set_view(0.0, 0.0, 90.0)
+    figures.append(mouse_drag(view))
     view.close()
     return figures
 
@@ -92,6 +117,8 @@ def main():
     if widget is not None:
         print(f"  PanoView 1280×720, the whole repaint (offscreen)"
               f"        {widget[0]:6.2f} / {widget[1]:6.2f} / {widget[2]:6.2f}")
+        print(f"  PanoView 1280×720, a diagonal mouse drag (frames at half size, the full "
+              f"one when it stops)  {widget[3]:6.2f}")
     ours_turn, ours_tilt, ours_diag = ours
     try:
         import py360convert

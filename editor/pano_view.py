@@ -28,6 +28,8 @@ from .restoration.restore import missing_detail
 MAX_RENDER_WIDTH = 1600
 WALK_RENDER_WIDTH = 800
 WALK_SECONDS = 0.9
+DRAG_SCALE = 0.5   # a dragged view's frames, at this fraction of the size (a quarter of
+SETTLE_MS = 150    # the pixels); the full frame once the drag stops or rests this long
 ACCENT = QColor(64, 156, 255)
 
 
@@ -134,6 +136,10 @@ class PanoView(QWidget):
         self._frame: QImage | None = None
         self._pixels: np.ndarray | None = None
         self._sampler = ViewSampler()
+        self._settle = QTimer(self)  # runs while a drag moves the view: frames are smaller
+        self._settle.setSingleShot(True)
+        self._settle.setInterval(SETTLE_MS)
+        self._settle.timeout.connect(self.update)
         self._frame_key = None
         self._walk: dict | None = None
         self._timer = QTimer(self)
@@ -235,14 +241,14 @@ class PanoView(QWidget):
         opaque BGRA levels (image_pyramid's), a view of the BGRA frame's colour channels."""
         return self._render(shared=False)
 
-    def _render(self, shared: bool) -> np.ndarray | None:
-        """render_frame's frame; `shared`: in the sampler's arrays (paintEvent's: valid
-        until the next render but one), else a fresh array."""
+    def _render(self, shared: bool, size: tuple[int, int] | None = None) -> np.ndarray | None:
+        """render_frame's frame, `size` (default render_size()); `shared`: in the sampler's
+        arrays (paintEvent's: valid until the next render but one), else a fresh array."""
         if not self._levels:
             return None
         if self.flat:
             return self._flat_frame()
-        w, h = self.render_size()
+        w, h = size or self.render_size()
         i = self._level_index(w, self.hfov)
         pano = self._levels[i]
         # Interpolated: a drag's new pitch each frame costs a coarse trace (≤ 0.6 px).
@@ -290,12 +296,16 @@ class PanoView(QWidget):
             p.setPen(QColor(150, 150, 150))
             p.drawText(self.rect(), Qt.AlignCenter, self.placeholder_text)
             return
+        size = full = self.render_size()
+        if self._settle.isActive() and not self.flat:  # a drag is moving the view
+            size = (max(16, int(full[0] * DRAG_SCALE)), max(16, int(full[1] * DRAG_SCALE)))
         key = (self.yaw, self.pitch, self.hfov, self.flat, self.show_stretch, self.show_grid,
-               self.show_depth,
-               self.render_size())
+               self.show_depth, size)
         if key != self._frame_key:
             t = time.perf_counter()
-            self._pixels = self._render(shared=True)  # kept: the image shares its pixels
+            self._pixels = self._render(True, size)  # kept: the image shares its pixels
+            if size != full:  # enlarged here: Qt's filtered scaling costs more than the frame
+                self._pixels = _enlarged(self._pixels, full)
             self._frame = _to_qimage(self._pixels, copy=False)
             self.last_frame_ms = (time.perf_counter() - t) * 1000
             self._frame_key = key
@@ -436,6 +446,8 @@ class PanoView(QWidget):
                 deg = 360.0 / max(1, self._image_rect().width())
                 self.set_view(yaw0 - d.x() * deg)
             else:
+                if self._drag[3]:
+                    self._settle.start()
                 deg = self.hfov / max(1, self.width())
                 self.set_view(yaw0 - d.x() * deg, pitch0 + d.y() * deg)
             return
@@ -447,6 +459,9 @@ class PanoView(QWidget):
 
     def mouseReleaseEvent(self, e):
         drag, self._drag = self._drag, None
+        if self._settle.isActive():
+            self._settle.stop()
+            self.update()  # the full frame
         if drag is not None and not drag[3]:
             target = self.hotspot_at(e.position())
             if target is not None:
@@ -531,6 +546,14 @@ def _pyramid(image: np.ndarray, min_width: int = 256) -> list[np.ndarray]:
 def image_pyramid(image: np.ndarray) -> list[np.ndarray]:
     """The mip levels a PanoView draws a panorama from (opaque BGRA: see opaque_bgra)."""
     return _pyramid(opaque_bgra(image))
+
+
+def _enlarged(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """`frame` (render_frame's) at `size`, bilinear."""
+    base = frame.base
+    whole = base if isinstance(base, np.ndarray) and base.shape == frame.shape[:2] + (4,) \
+        else frame
+    return _colour(cv2.resize(whole, size, interpolation=cv2.INTER_LINEAR))
 
 
 def _colour(frame: np.ndarray) -> np.ndarray:

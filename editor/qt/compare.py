@@ -78,14 +78,14 @@ class WipeView(PanoView):
         self._second = second.image if second is not None else []
         self.set_levels(first)
 
-    def _render(self, shared: bool):
-        frame = super()._render(shared)
+    def _render(self, shared: bool, size=None):
+        frame = super()._render(shared, size)
         if frame is None or not self._second:
             return frame
         first = self._levels
         self._levels = self._second
         try:
-            other = super()._render(shared)
+            other = super()._render(shared, size)
         finally:
             self._levels = first
         if self.flip_mode:

@@ -407,6 +407,33 @@ def test_pano_view_renders_the_perspective_view(qtbot, small_demo_pano):
                                                   interpolated=True))
 
 
+def test_a_dragged_view_draws_smaller_frames_and_the_full_one_when_it_stops(qtbot,
+                                                                           small_demo_pano):
+    from PySide6.QtCore import QPoint
+    from editor.pano_view import DRAG_SCALE
+    view = PanoView()
+    qtbot.addWidget(view)
+    view.resize(400, 240)
+    view.set_panorama(small_demo_pano)
+    view.show()
+    qtbot.waitExposed(view)
+    full = view.render_size()
+    small = (int(full[0] * DRAG_SCALE), int(full[1] * DRAG_SCALE))
+    qtbot.mousePress(view, Qt.LeftButton, pos=QPoint(200, 120))
+    qtbot.mouseMove(view, QPoint(230, 140))
+    view.grab()
+    assert view._frame_key[-1] == small and view._frame.width() == full[0]  # enlarged
+    assert view.yaw != 0.0 and view.pitch != 0.0
+    qtbot.waitUntil(lambda: view.grab() is not None and view._frame_key[-1] == full,
+                    timeout=3000)  # held still: the full frame
+    qtbot.mouseMove(view, QPoint(260, 150))
+    view.grab()
+    assert view._frame_key[-1] == small
+    qtbot.mouseRelease(view, Qt.LeftButton, pos=QPoint(260, 150))
+    view.grab()
+    assert view._frame_key[-1] == full
+
+
 def test_projection_agrees_with_the_rendered_rays(qtbot):
     from editor.geometry.equirect import directions
     view = PanoView()
