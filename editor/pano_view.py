@@ -3,8 +3,9 @@
 Drag to look, wheel to zoom the field of view, arrow keys to turn, +/- to zoom,
 Space toggles the flat equirectangular view. Hotspots (one per linked scene)
 are drawn on the floor where the neighbour stands; clicking one emits
-`hotspotActivated`. Frames are rendered on the CPU by
-`editor.warp.perspective_view` from a mip level that matches the zoom.
+`hotspotActivated`. Frames are rendered on the CPU by a ViewSampler (perspective_view's
+maps, into arrays it keeps) from an opaque BGRA mip level that matches the zoom; while a
+drag moves the view they are drawn at DRAG_SCALE and enlarged, then in full.
 """
 
 from __future__ import annotations
