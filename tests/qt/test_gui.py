@@ -416,6 +416,33 @@ def test_pano_view_renders_the_perspective_view(qtbot, small_demo_pano):
                                                   interpolated=True))
 
 
+def test_a_dragged_view_draws_smaller_frames_and_the_full_one_when_it_stops(qtbot,
+                                                                           small_demo_pano):
+    from PySide6.QtCore import QPoint
+    from editor.pano_view import DRAG_SCALE
+    view = PanoView()
+    qtbot.addWidget(view)
+    view.resize(400, 240)
+    view.set_panorama(small_demo_pano)
+    view.show()
+    qtbot.waitExposed(view)
+    full = view.render_size()
+    small = (int(full[0] * DRAG_SCALE), int(full[1] * DRAG_SCALE))
+    qtbot.mousePress(view, Qt.LeftButton, pos=QPoint(200, 120))
+    qtbot.mouseMove(view, QPoint(230, 140))
+    view.grab()
+    assert view._frame_key[-1] == small and view._frame.width() == full[0]  # enlarged
+    assert view.yaw != 0.0 and view.pitch != 0.0
+    qtbot.waitUntil(lambda: view.grab() is not None and view._frame_key[-1] == full,
+                    timeout=3000)  # held still: the full frame
+    qtbot.mouseMove(view, QPoint(260, 150))
+    view.grab()
+    assert view._frame_key[-1] == small
+    qtbot.mouseRelease(view, Qt.LeftButton, pos=QPoint(260, 150))
+    view.grab()
+    assert view._frame_key[-1] == full
+
+
 def test_projection_agrees_with_the_rendered_rays(qtbot):
     from editor.geometry.equirect import directions
     view = PanoView()
@@ -764,6 +791,27 @@ def test_arrow_keys_walk_the_grid_selection(qtbot, window):
     qtbot.keyClick(window.grid, Qt.Key_Down)
     qtbot.keyClick(window.grid, Qt.Key_Right)
     assert window.grid.current() == "s3"
+
+
+def test_links_are_drawn_as_one_path_that_follows_the_world(qtbot, window, small_demo_pano):
+    """All links in one path item (and one-way arrowheads in another), redrawn as links
+    come and go; a click on a link finds it, as one on a line item did."""
+    from editor.world.model import ImageRef, Lineage, Scene
+    world = window.world
+    for i, cell in ((2, (1, 0)), (3, (2, 0))):
+        world.add_scene(Scene(f"s{i}", f"scene {i}", (0.35 * (i - 1), 0.0), cell, "",
+                              Lineage(), ImageRef(small_demo_pano)))
+    world.connect("s1", "s2")
+    world.add_link("s2", "s3")
+    grid = window.grid
+    layer = grid.link_layer
+    assert layer.lines.path().elementCount() == 4  # two lines: a move and a line each
+    assert layer.arrows.path().elementCount() > 0 and grid.links[frozenset(("s2", "s3"))].one_way
+    middle = (grid.nodes["s1"].pos() + grid.nodes["s2"].pos()) / 2
+    grid.centerOn(middle)
+    assert grid.itemAt(grid.mapFromScene(middle)) is layer.lines
+    world.remove_link("s2", "s3")
+    assert layer.lines.path().elementCount() == 2 and layer.arrows.path().isEmpty()
 
 
 def test_minimap_moves_the_view(qtbot, window):
