@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .depth_warp import check_depth, kept_quads
+from .depth_warp import check_depth, cut_edges, kept_quads
 from .equirect import column_yaws, directions, row_pitches
 from .reprojection import proxy_hits
 from ..warp import Proxy
@@ -120,6 +120,35 @@ def surface_quads(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return keep, fill
 
 
+# A cut quad with one corner across the jump keeps the triangle of the other three, so a
+# silhouette runs along the depth edge (diagonally through quads), not in a staircase of
+# whole quads. Its code names the triangle: its corners of the quad's a b / c d.
+HALVES = {1: (0, 2, 1), 2: (1, 2, 3), 3: (0, 2, 3), 4: (0, 3, 1)}   # a c b, b c d, a c d, a d b
+
+
+def kept_halves(depth: np.ndarray) -> np.ndarray:
+    """For the quads of a rows × cols depth grid (the right column wrapping round) that
+    the depth test cuts: which triangle (HALVES' code, 0 none) has its two sides uncut and
+    three finite corners — a surface piece the quad's far corner is not part of."""
+    logd = np.log(depth)
+    finite = np.isfinite(depth)
+    cut_v = cut_edges(logd, 0)                                              # left sides
+    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1)       # top sides
+    top, bottom, left, right = cut_h[:-1], cut_h[1:], cut_v, np.roll(cut_v, -1, axis=1)
+    fr = np.roll(finite, -1, axis=1)
+    a, b, c, d = finite[:-1], fr[:-1], finite[1:], fr[1:]
+    halves = np.zeros(top.shape, np.uint8)
+    for code, (ok_sides, cut_sides, corners) in {
+            1: ((top, left), (right, bottom), (a, b, c)),
+            2: ((right, bottom), (top, left), (b, c, d)),
+            3: ((left, bottom), (top, right), (a, c, d)),
+            4: ((top, right), (left, bottom), (a, b, d))}.items():
+        fits = ~ok_sides[0] & ~ok_sides[1] & (cut_sides[0] | cut_sides[1])
+        fits &= corners[0] & corners[1] & corners[2] & (halves == 0)
+        halves[fits] = code
+    return halves
+
+
 def scene_mesh(depth: np.ndarray, max_triangles: int) -> SceneMesh:
     """The surface a depth map (H×2H ray distances, inf = sky) describes, in at most
     `max_triangles` triangles."""
@@ -142,6 +171,8 @@ def scene_mesh(depth: np.ndarray, max_triangles: int) -> SceneMesh:
         a = (i * (cols + 1) + j).astype(np.int32)  # top left; b top right, c, d below
         return np.stack([a, a + 1, a + cols + 1, a + cols + 2], axis=1)
 
+    halves = kept_halves(grid.depth)
+    half_faces = [corners(halves == code)[:, list(order)] for code, order in HALVES.items()]
     filled = corners(fill)
     nearest = distance[filled].min(axis=1)
     points = np.concatenate([rays * distance[:, None],
@@ -153,8 +184,11 @@ def scene_mesh(depth: np.ndarray, max_triangles: int) -> SceneMesh:
     # turning right from north faces east), so a, c, b runs counter-clockwise.
     a, b, c, d = quads.T
     filled_quads = np.arange(len(quads)) >= len(quads) - len(filled)
-    return _compact(points, np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)]),
-                    uv, np.concatenate([filled_quads, filled_quads]))
+    halves_faces = np.concatenate(half_faces)
+    return _compact(points, np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1),
+                                            halves_faces]),
+                    uv, np.concatenate([filled_quads, filled_quads,
+                                        np.zeros(len(halves_faces), bool)]))
 
 
 def _compact(points: np.ndarray, faces: np.ndarray, uv: np.ndarray,

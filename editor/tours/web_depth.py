@@ -7,7 +7,10 @@ red the high byte and green the low byte of log2 distance, coded as the world fi
 it (`editor.world.depth`: 2^-10 … 2^17, 65535 = the sky). Blue tells which quads make the
 surface, so the browser cuts the mesh exactly where the editor does
 (`mesh.surface_quads`, the depth warp's test): the quad whose top-left node this pixel is
-is kept (255), filled at its nearer corners' distance (128), or left open (0).
+is kept (255), filled at its nearer corners' distance (128), or left open (0), plus 8 × the
+triangle of a cut quad that is kept (`mesh.kept_halves`, 1–4: a c b, b c d, a c d, a d b),
+so the browser's silhouettes run along the depth edge too (a viewer that does not know the
+halves reads 128 + 8k as filled and 8k as open, as before).
 
 The grid is the depth map point-sampled on rows × 2·rows of its own pixels
 (`mesh.Grid.sample`), so every node is a distance the scene really has, never a blend
@@ -21,17 +24,17 @@ import cv2
 import numpy as np
 
 from ..world.depth import INFINITY_CODE, LOG_MAX, LOG_MIN
-from ..geometry.mesh import Grid, surface_quads
+from ..geometry.mesh import Grid, kept_halves, surface_quads
 
 MIN_WIDTH, MAX_WIDTH = 256, 1024   # the grid's width (nodes round the horizon)
 FRACTION = 4                       # …else a quarter of the panorama's
-KEPT, FILLED = 255, 128
+KEPT, FILLED, HALF = 255, 128, 8
 
 
 def encoding() -> dict:
     """The coding above, for the bundle's world data: the viewer reads it from there."""
     return {"log_min": LOG_MIN, "log_max": LOG_MAX, "infinity": INFINITY_CODE,
-            "kept": KEPT, "filled": FILLED}
+            "kept": KEPT, "filled": FILLED, "half": HALF}
 
 
 def grid_width(pano_width: int, depth_width: int) -> int:
@@ -52,6 +55,7 @@ def encode(depth: np.ndarray, width: int) -> bytes:
     keep, fill = surface_quads(grid)
     quads = np.zeros(grid.shape, np.uint8)
     quads[:-1][fill] = FILLED
+    quads[:-1] += HALF * np.where(keep, 0, kept_halves(grid)).astype(np.uint8)
     quads[:-1][keep] = KEPT
     bgr = np.stack([quads, (code & 0xFF).astype(np.uint8), (code >> 8).astype(np.uint8)], -1)
     ok, buf = cv2.imencode(".png", bgr)

@@ -14,6 +14,9 @@
   "use strict";
   var PI = Math.PI;
   var SHEET_SKY = 1000;  // where the sky's nodes of a rubber sheet lie (world units)
+  // A cut quad's kept triangle by its code (editor/geometry/mesh.py's HALVES): corners of
+  // the quad's a b / c d, wound as its two triangles a c b and b c d are.
+  var HALVES = [null, [0, 2, 1], [1, 2, 3], [0, 2, 3], [0, 3, 1]];
 
   // -- 4×4 matrices, column-major as WebGL and WebXR take them ------------------------------
   function multiply(a, b) {
@@ -113,14 +116,19 @@
    * so no number of it is copied here. Blue is read to the nearer of its codes. */
   function depthGrid(rgba, width, height, coding) {
     var n = width * height, dist = new Float32Array(n), quad = new Uint8Array(n);
+    var half = new Uint8Array(n);
     var scale = (coding.log_max - coding.log_min) / (coding.infinity - 1);
     var kept = (coding.kept + coding.filled) / 2, filled = coding.filled / 2;
     for (var k = 0; k < n; k++) {
       var code = rgba[4 * k] * 256 + rgba[4 * k + 1], b = rgba[4 * k + 2];
       dist[k] = code === coding.infinity ? Infinity : Math.pow(2, code * scale + coding.log_min);
       quad[k] = b > kept ? 2 : b > filled ? 1 : 0;
+      // A cut quad's kept triangle: 8 × its code over the quad's own (older bundles: 0).
+      if (coding.half && quad[k] < 2) {
+        half[k] = Math.min(4, Math.round((b - (quad[k] ? coding.filled : 0)) / coding.half));
+      }
     }
-    return {rows: height, cols: width, dist: dist, quad: quad};
+    return {rows: height, cols: width, dist: dist, quad: quad, half: half};
   }
 
   /* The floor proxy's grid: what the editor warps and walks through without depth. */
@@ -167,6 +175,12 @@
         var finite = corners.filter(function (node) { return isFinite(grid.dist[node]); }).length;
         if (!q && (finite === 0 || finite === 4)) continue;  // the sky, drawn by the sphere
         if (q === 2) { atSurface = quad(surface, atSurface, corners); continue; }
+        var h = grid.half ? grid.half[i * cols + j] : 0;
+        if (h) {  // the silhouette runs through this quad: its near triangle is surface
+          var t = HALVES[h];
+          surface[atSurface] = corners[t[0]]; surface[atSurface + 1] = corners[t[1]];
+          surface[atSurface + 2] = corners[t[2]]; atSurface += 3;
+        }
         atStandIn = quad(standIns, atStandIn, corners);
         if (q === 1) {
           atStandIn = quad(standIns, atStandIn,

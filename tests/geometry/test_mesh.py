@@ -119,7 +119,9 @@ def test_cut_quads_between_surfaces_are_closed_at_the_nearer_one(render):
     finite = np.isfinite(grid.depth)
     right = np.roll(finite, -1, axis=1)
     surface_quads = finite[:-1] & finite[1:] & right[:-1] & right[1:]
-    assert len(m.faces) == 2 * surface_quads.sum()
+    # (and the cut quads' triangles along the edge, once more: mesh.kept_halves)
+    halves = (mesh.kept_halves(grid.depth) > 0) & ~mesh.surface_quads(grid.depth)[0]
+    assert len(m.faces) == 2 * surface_quads.sum() + halves.sum()
     h, w = render.depth.shape
     x = np.floor(m.uv[:, 0] * w).astype(int) % w
     y = np.floor(m.uv[:, 1] * h).astype(int)

@@ -60,13 +60,14 @@ def test_web_bundle_gives_the_viewer_what_it_must_agree_on(tmp_path, tour_world)
     """The camera height and the depth coding reach the viewer in the world data, so its
     scripts copy no number of Python's (no `|| 0.3` beside it)."""
     from editor.world.depth import INFINITY_CODE, LOG_MAX, LOG_MIN
-    from editor.tours.web_depth import FILLED, KEPT
+    from editor.tours.web_depth import FILLED, HALF, KEPT
     tour_world.set_camera_height(0.25)
     out = tours.export_world(tour_world, tmp_path / "tour", "web")
     _, data = web_world_json(out)
     assert data["camera_height"] == 0.25
     assert data["depth_encoding"] == {"log_min": LOG_MIN, "log_max": LOG_MAX,
-                                      "infinity": INFINITY_CODE, "kept": KEPT, "filled": FILLED}
+                                      "infinity": INFINITY_CODE, "kept": KEPT, "filled": FILLED,
+                                      "half": HALF}
     viewer = "".join((out / name).read_text() for name in unroll_web.VIEWER_SCRIPTS)
     assert "|| 0." not in viewer
 
@@ -180,7 +181,7 @@ def test_web_bundle_ships_depth_and_reads_it_back(tmp_path, tour_world):
     quad, in one PNG); scenes without depth ship none; the import gets the depth back at
     the tour's resolution."""
     from editor.geometry import synth
-    from editor.geometry.mesh import Grid, surface_quads
+    from editor.geometry.mesh import Grid, kept_halves, surface_quads
     from editor.world.model import ImageRef
     from editor.tours import web_depth
     depth = synth.render_demo(0.0, 0.0, 256).depth
@@ -206,7 +207,9 @@ def test_web_bundle_ships_depth_and_reads_it_back(tmp_path, tour_world):
     assert web_depth.decode(huge) is None and web_depth.decode(b"GIF89a" + png) is None
     keep, fill = surface_quads(grid)
     assert ((rgb[:-1, :, 2] == web_depth.KEPT) == keep).all()
-    assert ((rgb[:-1, :, 2] == web_depth.FILLED) == fill).all()
+    halves = np.where(keep, 0, kept_halves(grid))
+    assert ((rgb[:-1, :, 2] == web_depth.FILLED + web_depth.HALF * halves) == fill).all()
+    assert (rgb[:-1, :, 2][~keep & ~fill] == web_depth.HALF * halves[~keep & ~fill]).all()
     assert fill.any() and keep.mean() > 0.3
     world = tours.import_tour(out)
     back = world.scenes["s1"].depth.get()
