@@ -209,6 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, help="default: the world's grid spacing, else 0.35")
     _add_warp_options(p, need_step=False, spawning=True)
     _add_restore_options(p)
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="spawns at once, each in a worker process (default 1; with --ray, "
+                        "the cluster's CPUs); the same world for any K")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run the spawns as tasks on the Ray cluster at ADDRESS, or `local`: "
+                        "a Ray started here (needs the ray extra: pip install -e '.[ray]')")
 
     _add_fusion_commands(sub)
 
@@ -782,9 +788,12 @@ def cmd_grow(args) -> int:
     tqdm = _tqdm()
 
     from ..world import document
-    from ..ops import grow, spawn
+    from ..ops import grow_plan, grow_runner, spawn
+    from ..ops.model_files import models_for
     if args.rings < 0:
         raise CliError("--rings must be ≥ 0")
+    if args.workers is not None and args.workers < 1:
+        raise CliError("--workers must be ≥ 1")
     with _opened(args) as (world, doc):
         asked = args.step if args.step is not None else grid_step(world)
         step, geometry = spawn.check_spawn(asked, args.proxy, args.camera_height, world)
@@ -792,36 +801,48 @@ def cmd_grow(args) -> int:
         if centre is None:
             raise CliError(f"{args.world}: the world has no scenes to grow from")
         settings = _spawn_settings(args, world)
-        total = len(grow.plan_grow(world, centre, args.rings))
-        bar = tqdm(total=total, desc="growing", unit="scene", file=sys.stderr, disable=not total)
-        made = 0
+        elsewhere = args.ray is not None or (args.workers or 1) > 1
+        schedule = grow_plan.GrowSchedule(world, centre, args.rings, step, geometry.proxy,
+                                          geometry.camera_height, settings, args.sources,
+                                          models=models_for(settings) if elsewhere else ())
+        bar = tqdm(total=schedule.total, desc="growing", unit="scene", file=sys.stderr,
+                   disable=not schedule.total)
+
         def step_progress(done, steps):
             bar.set_postfix_str(f"step {done}/{steps}")
 
-        blocked: list[str] = []
+        def progress(p):
+            last = f", last {p.seconds:.1f} s" if p.seconds is not None else ""
+            bar.set_postfix_str(f"{len(p.in_flight)} in flight{last}")
+
+        def place(grown):
+            spawn.add_placed(world, *grown.placed(world))
+            # Saved after every scene: an interrupted grow resumes where it stopped.
+            _saved(document.save_world, world, doc.path, doc)
+            world.scene_at(grown.step.parent_cell).panorama.release()
+            bar.update()
+
+        executor = grow_runner.executor_for(
+            args.workers or (0 if args.ray else 1), args.ray, settings=settings,
+            spawn_progress=step_progress if settings.backend == "diffusion" else None)
         try:
-            for grown in grow.grow_scenes(world, centre, args.rings, step, geometry.proxy,
-                                           geometry.camera_height, settings,
-                                           spawn_progress=step_progress
-                                           if settings.backend == "diffusion" else None,
-                                           sources=args.sources, blocked=blocked):
-                scene = spawn.add_placed(world, *grown.placed(world))
-                made += 1
-                # Save after every scene: an interrupted grow resumes where it stopped.
-                _saved(document.save_world, world, doc.path, doc)
-                world.scene_at(grown.step.parent_cell).panorama.release()
-                bar.update()
-                bar.set_postfix_str(scene.id)
+            report = grow_runner.run_grow(schedule, executor, place, progress)
         finally:
             bar.close()  # a failed grow too: its bar would stay open
-    for why in blocked:
+    for why in report.blocked:
         print(printable(f"skipped {why}"), file=sys.stderr)
-    others = total - made - len(blocked)
+    for why in report.failures():
+        print(printable(f"failed {why} (tried {1 + grow_runner.RETRIES} times)"),
+              file=sys.stderr)
+    others = report.planned - report.made - len(report.blocked) - len(report.failed)
     skipped = f" ({others} place(s) held by off-grid scenes or beyond a skipped one)" \
         if others > 0 else ""
-    walled = f", {len(blocked)} skipped: a surface in the way" if blocked else ""
-    print(f"{made} new scene(s){skipped}{walled}; the world has {len(world.scenes)}")
-    return 0
+    walled = f", {len(report.blocked)} skipped: a surface in the way" if report.blocked else ""
+    failed = f", {len(report.failed)} failed (a rerun tries them again)" if report.failed \
+        else ""
+    print(f"{report.made} new scene(s){skipped}{walled}{failed}; the world has "
+          f"{len(world.scenes)}")
+    return 1 if report.failed else 0
 
 
 def cmd_export(args) -> int:

@@ -1,7 +1,7 @@
 """Growing a grid breadth-first (no Qt here): `plan_grow` lists the missing cells around a
-scene, `grow_scenes` yields their spawns one by one from a snapshot (the CLI saves after
-each, the editor collects them into one undo step), each fused with the scenes within reach
-(existing ones and those the grow made before it).
+scene, `grow_scenes` yields their spawns one by one from a snapshot, each fused with the
+scenes within reach (existing ones and those of earlier rings the grow made:
+`editor.ops.grow_plan`); `editor.ops.grow_runner` runs them side by side.
 """
 
 from __future__ import annotations
@@ -9,12 +9,9 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, replace
 
-from . import fusion
-from ..world.model import CARDINALS, ImageRef, World, WorldError, offset
-from ..world.spacing import TOLERANCE
-from ..geometry.reprojection import WarpSettings
+from ..world.model import CARDINALS, World, WorldError
 from ..restoration.restore import RestoreSettings, check_cancel
-from .spawn import SpawnRequest, SpawnResult, occupant, place_spawn, spawn_scene
+from .spawn import SpawnResult, place_spawn
 
 
 @dataclass(frozen=True)
@@ -22,6 +19,7 @@ class GrowStep:
     parent_cell: tuple[int, int]
     cell: tuple[int, int]
     yaw: float
+    ring: int = 1   # 4-neighbour moves from the centre (its parent is one ring nearer)
 
 
 def plan_grow(world: World, start: str, rings: int) -> list[GrowStep]:
@@ -48,7 +46,7 @@ def plan_grow(world: World, start: str, rings: int) -> list[GrowStep]:
                 continue
             seen.add(nxt)
             if nxt not in filled:
-                steps.append(GrowStep(cell, nxt, float(yaw)))
+                steps.append(GrowStep(cell, nxt, float(yaw), dist + 1))
             queue.append((nxt, dist + 1))
     return steps
 
@@ -79,56 +77,23 @@ class Grown:
 def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str = "sphere",
                 camera_height: float | None = None, settings: RestoreSettings | None = None,
                 progress=None, cancel=None, spawn_progress=None, sources: str = "parent",
-                blocked: list[str] | None = None):
-    """Yield a `Grown` per missing cell within `rings` of `centre`, breadth first.
+                blocked: list[str] | None = None, fuses: str = "rings"):
+    """Yield a `Grown` per missing cell within `rings` of `centre`, breadth first, one at a
+    time in this process (`editor.ops.grow_runner` runs them side by side: the same scenes).
 
     Reads only the world's panoramas (as planned at the start), so it runs on a snapshot
-    in a worker; the scenes it made so far feed the next steps, as parents and, with
-    `sources="near"`, as sources fused with every scene within reach.
+    in a worker; the scenes it made feed the next steps as parents and, with
+    `sources="near"`, as sources (those of earlier rings: `editor.ops.grow_plan`).
     """
-    if world.grid_spacing is not None and abs(step - world.grid_spacing) > TOLERANCE:
-        raise WorldError(f"this world's grid spacing is {world.grid_spacing:g}: a grow "
-                         f"spawns onto cells, so at that step, not {step:g}")
-    plan = plan_grow(world, centre, rings)
-    step = world.grid_spacing if world.grid_spacing is not None else step
-    views = {s.cell: fusion.source_view(s) for s in world.scenes.values()
-             if s.cell is not None and s.panorama is not None}
-    off_grid = [fusion.source_view(s) for s in world.scenes.values()
-                if s.cell is None and s.panorama is not None]
-    settings = settings or RestoreSettings()
-    asked = WarpSettings.asked(proxy, camera_height)
-    for k, g in enumerate(plan):
-        check_cancel(cancel)
-        parent = world.scene_at(g.parent_cell)
-        source = views.get(g.parent_cell)
-        if source is None:
-            continue  # its parent's cell was skipped (below)
-        target = offset(source.position, g.yaw, step)
-        if occupant(world, target, None, step) is not None:
-            continue  # someone stands there off-grid
-        depth = source.depth.get() if source.depth is not None else None
-        if depth is not None:
-            from ..geometry.clearance import obstacle_ahead
-            obstacle = obstacle_ahead(depth, g.yaw, world.camera_height)   # the depth's own floor
-            if obstacle is not None and step > obstacle.free:
-                if blocked is not None:
-                    blocked.append(f"{cell_label(g.cell)}: a surface {obstacle.distance:.2f} "
-                                   f"ahead of its parent's place (at most {obstacle.free:.2f})")
-                continue
-        geometry = asked.for_parent(depth is not None)
-        request = SpawnRequest(parent.id if parent is not None else "?", g.yaw, step,
-                               geometry.proxy, geometry.camera_height, settings, cell=g.cell,
-                               depth_sources=geometry.depth_sources)
-        others: tuple[fusion.SourceView, ...] = ()
-        if sources == "near":
-            others = tuple(fusion.nearest(
-                [v for c, v in views.items() if c != g.parent_cell] + off_grid, target,
-                fusion.reach_for(step), with_depth=geometry.depth_sources))
-        result = spawn_scene(source.panorama.get(), request, spawn_progress, cancel, depth,
-                             others, source.position)
-        views[g.cell] = fusion.SourceView(  # named by its cell until it is placed
-            cell_label(g.cell), target, ImageRef(result.panorama),
-            ImageRef(result.depth) if result.depth is not None else None)
-        if progress:
-            progress(k + 1, len(plan))
-        yield Grown(g, result)
+    from .grow_plan import GrowSchedule   # (it builds on this module)
+    schedule = GrowSchedule(world, centre, rings, step, proxy, camera_height,
+                            settings or RestoreSettings(), sources, fuses,
+                            blocked if blocked is not None else [])
+    while tasks := schedule.ready():
+        for task in tasks:
+            check_cancel(cancel)
+            schedule.finished(task.cell, task.run(spawn_progress, cancel))
+            if progress:
+                progress(schedule.settled_count, schedule.total)
+            yield from schedule.placeable()
+    yield from schedule.placeable()

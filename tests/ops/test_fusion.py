@@ -203,18 +203,25 @@ def test_a_loop_of_four_spawns_ends_consistent_with_its_start():
 def test_grow_fuses_each_new_scene_with_the_scenes_around_it():
     # Steps of 0.35: a rock 0.43 west of the plaza's centre stops a step of 0.4 (the move
     # would walk into it; see tests/geometry/test_clearance.py).
-    world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.35), (1, 0)))
-    grown = list(grow.grow_scenes(world, "s1", 1, 0.35, "auto", 0.3, CLASSICAL,
-                                   sources="near"))
-    assert len(grown) == 3  # N, S, W of s1 (E is s2)
-    for g in grown:
-        scene, pairs = g.placed(world)
-        spawn.add_placed(world, scene, pairs)
-        ids = [s["id"] for s in scene.lineage.sources]
-        assert ids[0] == "s1" and "s2" in ids and len(set(ids)) == len(ids)
-    # The west scene (0, -0.4) had the north one, made by this grow, within reach.
-    west = world.scene_at((-1, 0))
-    assert world.scene_at((0, -1)).id in [s["id"] for s in west.lineage.sources]
+    def grown_world(fuses):
+        world = scene_world(("s1", (0.0, 0.0), (0, 0)), ("s2", (0.0, 0.35), (1, 0)))
+        grown = list(grow.grow_scenes(world, "s1", 1, 0.35, "auto", 0.3, CLASSICAL,
+                                       sources="near", fuses=fuses))
+        assert len(grown) == 3  # N, S, W of s1 (E is s2)
+        for g in grown:
+            scene, pairs = g.placed(world)
+            spawn.add_placed(world, scene, pairs)
+            ids = [s["id"] for s in scene.lineage.sources]
+            assert ids[0] == "s1" and "s2" in ids and len(set(ids)) == len(ids)
+        return world, [s["id"] for s in world.scene_at((-1, 0)).lineage.sources]
+
+    # The west scene (0, -0.35) has the north one, made by this grow, within reach: fused
+    # when every scene made before counts; not when only earlier rings do (the same ring
+    # runs side by side).
+    world, west = grown_world("made")
+    assert world.scene_at((0, -1)).id in west
+    world, west = grown_world("rings")
+    assert west == ["s1", "s2"]
 
 
 def test_lineage_sources_are_checked_when_read(tmp_path):
