@@ -1,0 +1,42 @@
+"""`unroll grow --workers`: Ctrl+C stops every worker and keeps every finished scene."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = dict(os.environ, PYTHONPATH=str(ROOT))
+
+
+def unroll(*args):
+    return subprocess.run([sys.executable, "-m", "editor", *map(str, args)],
+                          capture_output=True, text=True, env=ENV, timeout=300)
+
+
+def test_ctrl_c_during_a_parallel_grow_exits_130_with_the_finished_scenes_saved(tmp_path):
+    w = tmp_path / "g.world"
+    assert unroll("new", w, "--demo", "--width", 512).returncode == 0
+    p = subprocess.Popen([sys.executable, "-m", "editor", "grow", str(w), "--rings", "3",
+                          "--backend", "classical", "--workers", "2"], env=ENV,
+                         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+    seen = b""
+    while b" 2/24 " not in seen:   # the bar: two scenes placed and saved
+        chunk = os.read(p.stderr.fileno(), 4096)
+        assert chunk, seen.decode(errors="replace")
+        seen += chunk
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    err = (seen + err).decode(errors="replace")
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    saved = json.loads(unroll("info", w, "--json").stdout)["scenes"]
+    assert 3 <= len(saved) < 25
+    # A rerun resumes: the rest, not again what was saved; then nothing is left.
+    r = unroll("grow", w, "--rings", 3, "--backend", "classical", "--workers", 2)
+    assert r.returncode == 0, r.stderr
+    after = json.loads(unroll("info", w, "--json").stdout)["scenes"]
+    assert after[:len(saved)] == saved and len(after) > len(saved)
+    assert unroll("grow", w, "--rings", 3, "--backend", "classical").stdout.startswith("0 new")
