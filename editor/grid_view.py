@@ -487,6 +487,7 @@ class GridView(QGraphicsView):
         self.nodes: dict[str, SceneNode] = {}
         self.links: dict[frozenset, LinkItem] = {}
         self.placeholders: dict[int, SceneNode] = {}
+        self.in_flight: dict[tuple, SceneNode] = {}   # (job id, cell): a grow's cells
         self.ghosts: list[GhostCell] = []
         self._content: QRectF | None = None  # content_rect, until the layout changes
         self.content_version = 0
@@ -535,6 +536,7 @@ class GridView(QGraphicsView):
         self.aim.forget()
         self.scene().clear()
         self.nodes, self.links, self.placeholders, self.ghosts = {}, {}, {}, []
+        self.in_flight = {}
         self._invalidate_content()
         self._rubber = None
         for sig, slot in self._connections():
@@ -573,7 +575,7 @@ class GridView(QGraphicsView):
             else:
                 taken.append(cell_to_pos(scene.cell))
                 moved |= self._place(node, taken[-1])
-        for _, node in sorted(self.placeholders.items()):
+        for node in self._placeholder_nodes():
             if node.pending.cell is None:
                 # Relative to its parent's card, which is placed by now.
                 floating.append((node, lambda node=node: self._pending_pos(node.pending)))
@@ -667,7 +669,7 @@ class GridView(QGraphicsView):
         the view moves); kept until the layout changes."""
         if self._content is None:
             self._content = covering_rect(
-                [*self.nodes.values(), *self.placeholders.values(), *self.ghosts],
+                [*self.nodes.values(), *self._placeholder_nodes(), *self.ghosts],
                 NODE_W + 8, NODE_H + 8)
         return self._content
 
@@ -702,7 +704,7 @@ class GridView(QGraphicsView):
         if scene is None or scene.cell is None:
             return
         taken = {s.cell for s in self.world.scenes.values()}
-        taken |= {p.pending.cell for p in self.placeholders.values()}
+        taken |= {p.pending.cell for p in self._placeholder_nodes()}
         for dc, dr in CARDINALS.values():
             cell = (scene.cell[0] + dc, scene.cell[1] + dr)
             if cell not in taken:
@@ -769,6 +771,11 @@ class GridView(QGraphicsView):
         self._layout()
         self._update_ghosts()
 
+    def _placeholder_nodes(self) -> list[SceneNode]:
+        """Every placeholder, a spawn's (by job) and a grow's (by job and cell), in order."""
+        return [n for _, n in sorted(self.placeholders.items())] + \
+            [n for _, n in sorted(self.in_flight.items())]
+
     def set_placeholder_progress(self, job_id: int, fraction: float) -> None:
         node = self.placeholders.get(job_id)
         if node is not None:
@@ -780,6 +787,25 @@ class GridView(QGraphicsView):
         if node is not None:
             self.scene().removeItem(node)
             self._layout()
+        self.set_in_flight(job_id, ())
+        self._update_ghosts()
+
+    def set_in_flight(self, job_id: int, pending) -> None:
+        """The placeholders of a job making several scenes at once: one per `Pending`."""
+        keys = [k for k in self.in_flight if k[0] == job_id]
+        wanted = {(job_id, p.cell): p for p in pending}
+        if set(keys) == set(wanted):
+            return
+        for key in keys:
+            if key not in wanted:
+                self.scene().removeItem(self.in_flight.pop(key))
+        for key, p in wanted.items():
+            if key not in self.in_flight:
+                node = SceneNode(self, None, p.title)
+                node.pending = p
+                self.scene().addItem(node)
+                self.in_flight[key] = node
+        self._layout()
         self._update_ghosts()
 
     # -- navigation --------------------------------------------------------------------------

@@ -61,7 +61,11 @@ def watch_jobs(grid, jobs) -> None:
 
     def changed(job_id):
         job = jobs.jobs.get(job_id)
-        if job is not None and job_id in grid.placeholders and job.total:
+        if job is None:
+            return
+        if "in_flight" in job.meta:   # a grow: a placeholder for every cell in flight
+            grid.set_in_flight(job_id, job.meta["in_flight"])
+        if job_id in grid.placeholders and job.total:
             grid.set_placeholder_progress(job_id, job.done / job.total)
 
     jobs.jobAdded.connect(added)

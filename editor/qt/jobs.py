@@ -100,8 +100,12 @@ class JobManager(QObject):
             return
         self._report.emit(job.id, "started", time.perf_counter())
 
-        def progress(done, total):
-            self._report.emit(job.id, "progress", (int(done), int(total)))
+        def progress(done, total, in_flight=None):
+            # `in_flight`: what a job making many scenes at once is making now (the grid's
+            # placeholders for it), as a tuple of `Pending`.
+            self._report.emit(job.id, "progress", (int(done), int(total),
+                                                   None if in_flight is None else
+                                                   tuple(in_flight)))
 
         try:
             result = job.fn(progress, job.cancel_event.is_set)
@@ -124,7 +128,9 @@ class JobManager(QObject):
         if what == "started":
             job.state, job.started = JobState.RUNNING, payload
         elif what == "progress":
-            job.done, job.total = payload
+            job.done, job.total, in_flight = payload
+            if in_flight is not None:
+                job.meta["in_flight"] = in_flight
         else:
             job.ended_at = time.perf_counter()
             if what == "finished":

@@ -12,9 +12,10 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from PySide6.QtCore import QObject, QTimer, Signal
+from PySide6.QtCore import QObject, QSettings, QTimer, Signal
 
-from ...ops import grow, spawn
+from ...ops import grow, grow_plan, grow_runner, spawn
+from ...ops.model_files import models_for
 from ...world import images
 from ..commands import AddSceneCommand, ConnectCommand, UpdateSceneCommand
 from ...base.errors import UnrollError
@@ -27,6 +28,14 @@ from ...ops.preview import preview_job
 from ...warp import WarpParameterError
 
 PREVIEW_WIDTH = 1024
+GROW_WORKERS = "grow/workers"   # the user's setting: spawns at once (0: automatic)
+
+
+def grow_workers(backend: str) -> int:
+    """Spawns a grow runs at once: the setting, else as many as cores (one for diffusion)."""
+    asked = QSettings("Unroll", "Unroll").value(GROW_WORKERS, 0, int)
+    return asked if asked and asked > 0 else \
+        grow_runner.default_workers(resolve_backend(backend))
 
 
 class SpawnController(QObject):
@@ -150,7 +159,8 @@ class SpawnController(QObject):
             self.grow(sid, rings)
 
     def grow(self, sid: str, rings: int):
-        """Spawn every missing cell within `rings` moves, in one job and one undo step."""
+        """Spawn every missing cell within `rings` moves, side by side (`grow_workers`), in
+        one job and one undo step; each cell in flight shows as a placeholder."""
         try:
             planned = len(grow.plan_grow(self.world, sid, rings))
         except Exception as exc:  # noqa: BLE001 — e.g. an off-grid centre
@@ -164,17 +174,33 @@ class SpawnController(QObject):
         step, geometry = spawn.check_spawn(
             self.cell_step(), values.proxy, values.camera_height, self.world,
             None if values.proxy == "auto" else self.world.scene(sid))
-        snapshot, settings = self.world.copy_structure(), self._settings(values)
+        settings = self._settings(values)
+        try:
+            schedule = grow_plan.GrowSchedule(self.world.copy_structure(), sid, rings, step,
+                                              geometry.proxy, geometry.camera_height,
+                                              settings, values.sources)
+        except UnrollError as exc:
+            self.dialogs.error("Grow", failure(exc))
+            return None
+        workers = grow_workers(settings.backend)
 
         def run(progress, cancel):
-            return list(grow.grow_scenes(snapshot, sid, rings, step, geometry.proxy,
-                                          geometry.camera_height, settings, progress, cancel,
-                                          sources=values.sources))
+            if workers > 1:
+                schedule.models = models_for(settings)
+            executor = grow_runner.executor_for(workers, cancel=cancel)
+            grown: list = []
+
+            def tell(p):
+                progress(p.settled, p.total, [Pending("", 0.0, 1.0, c, "Growing…")
+                                              for c in p.in_flight])
+            report = grow_runner.run_grow(schedule, executor, grown.append, tell, cancel)
+            return grown, report
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
                                 f"({planned} scenes)", run, kind="grow", on_done=self._grown)
 
-    def _grown(self, grown: list) -> None:
+    def _grown(self, done) -> None:
+        grown, report = done
         stack = self.session.undo_stack
         stack.beginMacro(f"Grow {len(grown)} scenes")
         try:
@@ -186,6 +212,11 @@ class SpawnController(QObject):
                                                       f"Spawn {scene.title}"))
         finally:
             stack.endMacro()
+        if report.failed:
+            cell, why = report.failed[0]
+            more = f" (and {len(report.failed) - 1} more)" if len(report.failed) > 1 else ""
+            self.message.emit(f"The cell at {cell[0]}, {cell[1]} could not be grown{more}: "
+                              f"{why}")
 
     # -- re-running restoration --------------------------------------------------------------
     def rerun_restoration(self, sid: str):

@@ -1,0 +1,54 @@
+"""The editor's grow runs its spawns side by side in worker processes: every cell in flight
+is a placeholder on the grid, and cancelling stops all of them."""
+
+import multiprocessing
+
+import pytest
+
+pytest.importorskip("PySide6")
+from PySide6.QtCore import QSettings  # noqa: E402
+
+from editor.qt.controllers.spawning import GROW_WORKERS, grow_workers  # noqa: E402
+from editor.qt.jobs import JobState  # noqa: E402
+from tests.qt.test_gui import wait_jobs, window  # noqa: E402,F401 — the fixture
+
+
+@pytest.fixture
+def two_workers():
+    settings = QSettings("Unroll", "Unroll")
+    settings.setValue(GROW_WORKERS, 2)
+    yield
+    settings.remove(GROW_WORKERS)
+
+
+def test_the_setting_and_its_default():
+    assert grow_workers("diffusion") == 1   # one GPU, or every core for one model
+    settings = QSettings("Unroll", "Unroll")
+    settings.setValue(GROW_WORKERS, 3)
+    try:
+        assert grow_workers("classical") == 3
+    finally:
+        settings.remove(GROW_WORKERS)
+
+
+def test_a_parallel_grow_shows_every_cell_in_flight(qtbot, window, two_workers):  # noqa: F811
+    seen = []
+    window.jobs.jobChanged.connect(lambda _: seen.append(len(window.grid.in_flight)))
+    job = window.spawner.grow("s1", 1)
+    qtbot.waitUntil(lambda: len(window.grid.in_flight) == 2, timeout=30000)
+    cells = {key[1] for key in window.grid.in_flight}
+    assert cells <= {(0, -1), (1, 0), (0, 1), (-1, 0)}
+    wait_jobs(qtbot, window, 60000)
+    assert job.state == JobState.FINISHED and not window.grid.in_flight
+    assert len(window.world.scenes) == 5 and window.undo_stack.count() == 1
+    assert max(seen) == 2   # never more than the workers
+
+
+def test_cancelling_a_parallel_grow_stops_every_worker(qtbot, window, two_workers):  # noqa: F811
+    job = window.spawner.grow("s1", 2)
+    qtbot.waitUntil(lambda: len(window.grid.in_flight) == 2, timeout=30000)
+    window.jobs.cancel(job.id)
+    wait_jobs(qtbot, window, 30000)
+    assert job.state == JobState.CANCELLED
+    assert set(window.world.scenes) == {"s1"} and not window.grid.in_flight
+    qtbot.waitUntil(lambda: not multiprocessing.active_children(), timeout=10000)
