@@ -118,7 +118,7 @@ class GrowSchedule:
     blocked: list[str] = field(default_factory=list)   # why a cell was skipped: a wall
     models: tuple[ModelFile, ...] = ()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         world = self.world
         if world.grid_spacing is not None and abs(self.step - world.grid_spacing) > TOLERANCE:
             raise WorldError(f"this world's grid spacing is {world.grid_spacing:g}: a grow "

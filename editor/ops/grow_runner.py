@@ -88,6 +88,7 @@ class InlineExecutor:
 def _worker_started(threads: int) -> None:
     # Ctrl+C is the owner's to handle: it stops the workers itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ["UNROLL_THREADS"] = str(threads)   # onnxruntime's (onnx_session)
     import cv2
     cv2.setNumThreads(threads)
 

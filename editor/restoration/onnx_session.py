@@ -167,7 +167,8 @@ def available_providers() -> list[str]:
 def _session_options():
     import onnxruntime as ort
     so = ort.SessionOptions()
-    so.intra_op_num_threads = os.cpu_count() or 2
+    # A grow's worker process gets its share of the cores (UNROLL_THREADS), not all of them.
+    so.intra_op_num_threads = int(os.environ.get("UNROLL_THREADS") or 0) or os.cpu_count() or 2
     so.inter_op_num_threads = 1
     so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no idle spinning
     # Fatal only: a failure reaches the user as our one line; onnxruntime's own log of it
