@@ -75,7 +75,8 @@ def grow_once(path: Path, *extra) -> float:
     return time.perf_counter() - t0
 
 
-def speed(width: int, backend: str, ray: bool) -> None:
+def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
+    """Each way `repeat` times, taking turns (the machine's load moves under all alike)."""
     print(f"speed: unroll grow --rings 2 at {width}, --backend {backend} "
           f"(load before: {load()})")
     with tempfile.TemporaryDirectory() as tmp:
@@ -84,13 +85,18 @@ def speed(width: int, backend: str, ray: bool) -> None:
         runs = [("--workers 1", ["--workers", "1"]), ("--workers 2", ["--workers", "2"])]
         if ray:
             runs.append(("--ray local", ["--ray", "local", "--workers", "2"]))
-        times = {}
-        for label, extra in runs:
-            path = Path(tmp) / f"{label.split()[-1]}.world"
-            shutil.copy(base, path)
-            times[label] = grow_once(path, "--backend", backend, *extra)
-            print(f"  {label:12s} {times[label]:6.1f} s   "
-                  f"{times['--workers 1'] / times[label]:.2f}× (load after: {load()})")
+        times: dict = {label: [] for label, _ in runs}
+        for k in range(repeat):
+            for label, extra in runs:
+                path = Path(tmp) / f"{label.split()[-1]}-{k}.world"
+                shutil.copy(base, path)
+                times[label].append(grow_once(path, "--backend", backend, *extra))
+                print(f"  {label:12s} {times[label][-1]:6.1f} s (load after: {load()})",
+                      flush=True)
+        one = statistics.median(times["--workers 1"])
+        for label, seconds in times.items():
+            print(f"  {label:12s} median {statistics.median(seconds):6.1f} s   "
+                  f"{one / statistics.median(seconds):.2f}×")
     self_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     print(f"  peak memory: the owner {self_mb:.0f} MB (every run in this process), "
@@ -98,14 +104,17 @@ def speed(width: int, backend: str, ray: bool) -> None:
 
 
 def ray_overhead(width: int) -> None:
-    """A task that returns at once, with a 2-ring cell's inputs (6 sources), on Ray."""
+    """A task that returns at once, empty and with a ring-2 cell's inputs (the parent and 5
+    other sources, panorama and depth each), on Ray."""
+    from dataclasses import replace
     from editor.ops.grow_ray import RayExecutor
     world = demo_world(width)
-    tasks = grow_plan.GrowSchedule(world, "s1", 1, 0.35, "auto", None,
-                                   RestoreSettings(backend="classical"), "near").ready()
-    task = tasks[0]
+    task = grow_plan.GrowSchedule(world, "s1", 1, 0.35, "auto", None,
+                                  RestoreSettings(backend="classical"), "near").ready()[0]
+    task = replace(task, others=tuple((f"o{k}", (0.0, 0.0), task.panorama, task.depth)
+                                      for k in range(5)))
     inputs = task.panorama.nbytes + sum(a.nbytes + (d.nbytes if d is not None else 0)
-                                        for _, _, a, d in task.others)
+                                        for _, _, a, d in task.others) + task.depth.nbytes
     executor = RayExecutor("local", 2, task_fn=_nothing)
     try:
         for f in [executor.submit(task) for _ in range(4)]:
@@ -114,7 +123,7 @@ def ray_overhead(width: int) -> None:
             t0 = time.perf_counter()
             for f in [executor.submit(t) for _ in range(20)]:
                 f.result()
-            print(f"  Ray per task ({label}{f', {inputs / 1e6:.1f} MB' if t is task else ''}):"
+            print(f"  Ray per task ({label}{f', {inputs / 1e6:.0f} MB' if t is task else ''}):"
                   f" {(time.perf_counter() - t0) / 20 * 1000:.1f} ms (2 at once)")
     finally:
         executor.close()
@@ -178,6 +187,7 @@ def main():
     ap.add_argument("--width", type=int, default=1024)
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--skip", default="", help="comma-separated: quality, speed, ray, save")
+    ap.add_argument("--repeat", type=int, default=3, help="speed: runs of each, in turn")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
     print(machine())
@@ -190,7 +200,7 @@ def main():
     if "quality" not in skip:
         quality(args.width, RestoreSettings(backend=args.backend))
     if "speed" not in skip:
-        speed(args.width, args.backend, have_ray)
+        speed(args.width, args.backend, have_ray, args.repeat)
     if have_ray:
         ray_overhead(args.width)
     if "save" not in skip:

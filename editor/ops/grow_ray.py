@@ -59,6 +59,8 @@ class RayExecutor:
     """Tasks on the cluster at `address` ("local": a Ray started here, with the machine's
     cores, ended with the grow); `workers` at most at once (default: the cluster's CPUs)."""
 
+    runs_here = False
+
     def __init__(self, address: str, workers: int | None = None,
                  task_fn: Callable = run_task, settings: RestoreSettings | None = None):
         ray = self.ray = import_ray()

@@ -51,6 +51,7 @@ class GrowReport:
 
 class Executor(Protocol):
     workers: int
+    runs_here: bool   # in this process: a task runs as it is submitted
 
     def submit(self, task: SpawnTask) -> Future: ...
     def cancel_all(self) -> None: ...
@@ -61,6 +62,7 @@ class InlineExecutor:
     """One task at a time, in this process (the cancel reaches inside the spawn)."""
 
     workers = 1
+    runs_here = True
 
     def __init__(self, task_fn: Callable = run_task, cancel=None, spawn_progress=None):
         self.task_fn, self.cancel, self.spawn_progress = task_fn, cancel, spawn_progress
@@ -96,6 +98,8 @@ def _worker_started(threads: int) -> None:
 class ProcessExecutor:
     """`workers` processes on this machine (spawned: safe beside Qt's threads), the cores
     shared among them; a pool a worker's crash broke is made again."""
+
+    runs_here = False
 
     def __init__(self, workers: int, task_fn: Callable = run_task):
         self.workers, self.task_fn = workers, task_fn
@@ -158,16 +162,19 @@ def run_grow(schedule: GrowSchedule, executor: Executor, on_grown: Callable[[Gro
                                                               in_flight.values()),
                                   seconds, schedule.settled_count))
 
+    def refill() -> None:
+        queue.extend(schedule.ready())
+        started = bool(queue) and len(in_flight) < executor.workers
+        while queue and len(in_flight) < executor.workers:
+            task = queue.pop(0)
+            in_flight[executor.submit(task)] = (task, 0)
+        if started:
+            tell()
+
     try:
         while True:
             check_cancel(cancel)
-            queue += schedule.ready()
-            started = bool(queue) and len(in_flight) < executor.workers
-            while queue and len(in_flight) < executor.workers:
-                task = queue.pop(0)
-                in_flight[executor.submit(task)] = (task, 0)
-            if started:
-                tell()
+            refill()
             if not in_flight:
                 break
             finished, _ = wait(list(in_flight), timeout=0.2, return_when=FIRST_COMPLETED)
@@ -186,6 +193,8 @@ def run_grow(schedule: GrowSchedule, executor: Executor, on_grown: Callable[[Gro
                     continue
                 schedule.finished(task.cell, result)
                 done, seconds = done + 1, result.seconds
+            if not executor.runs_here:
+                refill()   # the freed workers start before this process places and saves
             for grown in schedule.placeable():
                 on_grown(grown)
                 report.made += 1
