@@ -81,7 +81,8 @@ def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
           f"(load before: {load()})")
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "base.world"
-        document.save_world(demo_world(width), base).close()
+        before = demo_world(width)
+        document.save_world(before, base).close()
         runs = [("--workers 1", ["--workers", "1"]), ("--workers 2", ["--workers", "2"])]
         if ray:
             runs.append(("--ray local", ["--ray", "local", "--workers", "2"]))
@@ -94,6 +95,8 @@ def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
                 print(f"  {label:12s} {times[label][-1]:6.1f} s (load after: {load()})",
                       flush=True)
         one = statistics.median(times["--workers 1"])
+        print(f"  the plan allows 2 workers {plan_bound(before, Path(tmp) / '1-0.world', 2):.2f}×"
+              " (from the spawn times of the first --workers 1 run)")
         for label, seconds in times.items():
             print(f"  {label:12s} median {statistics.median(seconds):6.1f} s   "
                   f"{one / statistics.median(seconds):.2f}×")
@@ -101,6 +104,25 @@ def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     print(f"  peak memory: the owner {self_mb:.0f} MB (every run in this process), "
           f"the largest worker {child_mb:.0f} MB")
+
+
+def plan_bound(before: World, grown_path: Path, workers: int) -> float:
+    """The speed-up the plan itself allows `workers` (their waits kept, this process's
+    own work and the machine's other load left out), from the spawn times a grow recorded
+    in its scenes' lineage: list scheduling in the plan's order."""
+    world, doc = document.open_world(grown_path)
+    doc.close()
+    cost = {s.cell: s.lineage.seconds or 0.0 for s in world.scenes.values()
+            if s.lineage.source == "spawn"}
+    cells = [p for p in grow_plan.plan_cells(before, "s1", 2, 0.35, "near")
+             if p.step.cell in cost]
+    ends: dict = {}
+    free = [0.0] * workers
+    for p in cells:
+        k = min(range(workers), key=free.__getitem__)
+        start = max([free[k], *(ends.get(c, 0.0) for c in p.waits_for)])
+        ends[p.step.cell] = free[k] = start + cost[p.step.cell]
+    return sum(cost.values()) / max(ends.values())
 
 
 def ray_overhead(width: int) -> None:
