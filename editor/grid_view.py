@@ -29,7 +29,8 @@ from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject
 
 from .qt.bridge import WorldBridge
 from .qt.grid_menus import empty_cell_menu, ghost_menu, scene_menu
-from .qt.grid_detail import cache_as_thumbnail, card_towards, covering_rect, watch_jobs
+from .qt.grid_detail import (cache_as_thumbnail, card_towards, covering_rect,
+                             placeholder_order, watch_jobs)
 from .qt.offgrid_aim import OffGridAim
 from .qt.status import card_tooltip
 from .world.model import CARDINALS, Scene, grid_step, yaw_of_cell_offset
@@ -486,8 +487,7 @@ class GridView(QGraphicsView):
         self.setFocusPolicy(Qt.StrongFocus)
         self.nodes: dict[str, SceneNode] = {}
         self.links: dict[frozenset, LinkItem] = {}
-        self.placeholders: dict[int, SceneNode] = {}
-        self.in_flight: dict[tuple, SceneNode] = {}   # (job id, cell): a grow's cells
+        self.placeholders: dict = {}   # by job id; a grow's by (job id, cell)
         self.ghosts: list[GhostCell] = []
         self._content: QRectF | None = None  # content_rect, until the layout changes
         self.content_version = 0
@@ -536,7 +536,6 @@ class GridView(QGraphicsView):
         self.aim.forget()
         self.scene().clear()
         self.nodes, self.links, self.placeholders, self.ghosts = {}, {}, {}, []
-        self.in_flight = {}
         self._invalidate_content()
         self._rubber = None
         for sig, slot in self._connections():
@@ -575,7 +574,7 @@ class GridView(QGraphicsView):
             else:
                 taken.append(cell_to_pos(scene.cell))
                 moved |= self._place(node, taken[-1])
-        for node in self._placeholder_nodes():
+        for _, node in sorted(self.placeholders.items(), key=placeholder_order):
             if node.pending.cell is None:
                 # Relative to its parent's card, which is placed by now.
                 floating.append((node, lambda node=node: self._pending_pos(node.pending)))
@@ -669,7 +668,7 @@ class GridView(QGraphicsView):
         the view moves); kept until the layout changes."""
         if self._content is None:
             self._content = covering_rect(
-                [*self.nodes.values(), *self._placeholder_nodes(), *self.ghosts],
+                [*self.nodes.values(), *self.placeholders.values(), *self.ghosts],
                 NODE_W + 8, NODE_H + 8)
         return self._content
 
@@ -704,7 +703,7 @@ class GridView(QGraphicsView):
         if scene is None or scene.cell is None:
             return
         taken = {s.cell for s in self.world.scenes.values()}
-        taken |= {p.pending.cell for p in self._placeholder_nodes()}
+        taken |= {p.pending.cell for p in self.placeholders.values()}
         for dc, dr in CARDINALS.values():
             cell = (scene.cell[0] + dc, scene.cell[1] + dr)
             if cell not in taken:
@@ -763,7 +762,7 @@ class GridView(QGraphicsView):
         """Show a placeholder for every job that carries a `pending=Pending(...)`."""
         watch_jobs(self, jobs)
 
-    def add_placeholder(self, job_id: int, pending: Pending) -> None:
+    def add_placeholder(self, job_id, pending: Pending) -> None:
         node = SceneNode(self, None, pending.title)
         node.pending = pending
         self.scene().addItem(node)
@@ -771,41 +770,17 @@ class GridView(QGraphicsView):
         self._layout()
         self._update_ghosts()
 
-    def _placeholder_nodes(self) -> list[SceneNode]:
-        """Every placeholder, a spawn's (by job) and a grow's (by job and cell), in order."""
-        return [n for _, n in sorted(self.placeholders.items())] + \
-            [n for _, n in sorted(self.in_flight.items())]
-
     def set_placeholder_progress(self, job_id: int, fraction: float) -> None:
         node = self.placeholders.get(job_id)
         if node is not None:
             node.progress = fraction
             node.update()
 
-    def remove_placeholder(self, job_id: int) -> None:
+    def remove_placeholder(self, job_id) -> None:
         node = self.placeholders.pop(job_id, None)
         if node is not None:
             self.scene().removeItem(node)
             self._layout()
-        self.set_in_flight(job_id, ())
-        self._update_ghosts()
-
-    def set_in_flight(self, job_id: int, pending) -> None:
-        """The placeholders of a job making several scenes at once: one per `Pending`."""
-        keys = [k for k in self.in_flight if k[0] == job_id]
-        wanted = {(job_id, p.cell): p for p in pending}
-        if set(keys) == set(wanted):
-            return
-        for key in keys:
-            if key not in wanted:
-                self.scene().removeItem(self.in_flight.pop(key))
-        for key, p in wanted.items():
-            if key not in self.in_flight:
-                node = SceneNode(self, None, p.title)
-                node.pending = p
-                self.scene().addItem(node)
-                self.in_flight[key] = node
-        self._layout()
         self._update_ghosts()
 
     # -- navigation --------------------------------------------------------------------------

@@ -53,7 +53,8 @@ def card_towards(cards: dict, sid: str, delta: tuple[int, int]) -> str | None:
 
 
 def watch_jobs(grid, jobs) -> None:
-    """A placeholder on `grid` for every job of `jobs` that carries a `pending`."""
+    """A placeholder on `grid` for every job of `jobs` that carries a `pending`, and for
+    every cell in flight of a job making several at once (`in_flight`: a grow's)."""
     def added(job_id):
         pending = jobs.jobs[job_id].meta.get("pending")
         if pending is not None:
@@ -63,11 +64,32 @@ def watch_jobs(grid, jobs) -> None:
         job = jobs.jobs.get(job_id)
         if job is None:
             return
-        if "in_flight" in job.meta:   # a grow: a placeholder for every cell in flight
-            grid.set_in_flight(job_id, job.meta["in_flight"])
+        if "in_flight" in job.meta:
+            show_in_flight(grid, job_id, job.meta["in_flight"])
         if job_id in grid.placeholders and job.total:
             grid.set_placeholder_progress(job_id, job.done / job.total)
 
+    def ended(job_id):
+        show_in_flight(grid, job_id, ())
+        grid.remove_placeholder(job_id)
+
     jobs.jobAdded.connect(added)
     jobs.jobChanged.connect(changed)
-    jobs.jobEnded.connect(grid.remove_placeholder)
+    jobs.jobEnded.connect(ended)
+
+
+def show_in_flight(grid, job_id: int, pending) -> None:
+    """The placeholders of a job's cells in flight, by (job id, cell): one per `Pending`."""
+    wanted = {(job_id, p.cell): p for p in pending}
+    for key in [k for k in grid.placeholders if isinstance(k, tuple) and k[0] == job_id]:
+        if key not in wanted:
+            grid.remove_placeholder(key)
+    for key, p in wanted.items():
+        if key not in grid.placeholders:
+            grid.add_placeholder(key, p)
+
+
+def placeholder_order(item) -> tuple:
+    """Placeholders in job order (a grow's cells within their job's place)."""
+    key = item[0]
+    return (key, ()) if isinstance(key, int) else key

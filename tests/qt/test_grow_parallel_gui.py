@@ -13,6 +13,11 @@ from editor.qt.jobs import JobState  # noqa: E402
 from tests.qt.test_gui import wait_jobs, window  # noqa: E402,F401 — the fixture
 
 
+def in_flight(w):
+    return {key: node for key, node in w.grid.placeholders.items()
+            if isinstance(key, tuple)}
+
+
 @pytest.fixture
 def two_workers():
     settings = QSettings("Unroll", "Unroll")
@@ -33,22 +38,22 @@ def test_the_setting_and_its_default():
 
 def test_a_parallel_grow_shows_every_cell_in_flight(qtbot, window, two_workers):  # noqa: F811
     seen = []
-    window.jobs.jobChanged.connect(lambda _: seen.append(len(window.grid.in_flight)))
+    window.jobs.jobChanged.connect(lambda _: seen.append(len(in_flight(window))))
     job = window.spawner.grow("s1", 1)
-    qtbot.waitUntil(lambda: len(window.grid.in_flight) == 2, timeout=30000)
-    cells = {key[1] for key in window.grid.in_flight}
+    qtbot.waitUntil(lambda: len(in_flight(window)) == 2, timeout=30000)
+    cells = {key[1] for key in in_flight(window)}
     assert cells <= {(0, -1), (1, 0), (0, 1), (-1, 0)}
     wait_jobs(qtbot, window, 60000)
-    assert job.state == JobState.FINISHED and not window.grid.in_flight
+    assert job.state == JobState.FINISHED and not in_flight(window)
     assert len(window.world.scenes) == 5 and window.undo_stack.count() == 1
     assert max(seen) == 2   # never more than the workers
 
 
 def test_cancelling_a_parallel_grow_stops_every_worker(qtbot, window, two_workers):  # noqa: F811
     job = window.spawner.grow("s1", 2)
-    qtbot.waitUntil(lambda: len(window.grid.in_flight) == 2, timeout=30000)
+    qtbot.waitUntil(lambda: len(in_flight(window)) == 2, timeout=30000)
     window.jobs.cancel(job.id)
     wait_jobs(qtbot, window, 30000)
     assert job.state == JobState.CANCELLED
-    assert set(window.world.scenes) == {"s1"} and not window.grid.in_flight
+    assert set(window.world.scenes) == {"s1"} and not in_flight(window)
     qtbot.waitUntil(lambda: not multiprocessing.active_children(), timeout=10000)
