@@ -167,3 +167,20 @@ def test_without_ray_the_error_names_the_install_command(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(grow_ray.RayMissing, match=r"pip install -e '\.\[ray\]'"):
         grow_ray.import_ray()
+
+
+def dies_once(marks: str, cell: tuple, task):
+    """A worker process that ends abruptly (as the kernel's out-of-memory killer ends it)
+    the first time it spawns `cell`."""
+    mark = Path(marks) / "died"
+    if task.cell == cell and not mark.exists():
+        mark.touch()
+        os._exit(9)
+    return grow_plan.run_task(task)
+
+
+def test_a_worker_that_dies_is_replaced_and_its_cell_tried_again(demo, sequential, tmp_path):
+    fn = functools.partial(dies_once, str(tmp_path), (0, 1))
+    world, report = grown_world(demo, grow_runner.ProcessExecutor(2, fn))
+    assert (tmp_path / "died").exists() and not report.failed
+    same_world(world, sequential[0])
