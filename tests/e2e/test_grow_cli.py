@@ -18,7 +18,7 @@ def unroll(*args):
 
 def test_ctrl_c_during_a_parallel_grow_exits_130_with_the_finished_scenes_saved(tmp_path):
     w = tmp_path / "g.world"
-    assert unroll("new", w, "--demo", "--width", 512).returncode == 0
+    assert unroll("new", w, "--demo", "--width", 256).returncode == 0
     p = subprocess.Popen([sys.executable, "-m", "editor", "grow", str(w), "--rings", "3",
                           "--backend", "classical", "--workers", "2"], env=ENV,
                          stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
