@@ -822,8 +822,9 @@ def cmd_grow(args) -> int:
             world.scene_at(grown.step.parent_cell).panorama.release()
             bar.update()
 
-        executor = grow_runner.executor_for(
-            args.workers or (0 if args.ray else 1), args.ray, settings=settings,
+        executor = grow_runner.executor_for(   # (nothing to grow: no workers, no Ray)
+            args.workers or (0 if args.ray else 1) if schedule.total else 1,
+            args.ray if schedule.total else None, settings=settings,
             spawn_progress=step_progress if settings.backend == "diffusion" else None)
         try:
             report = grow_runner.run_grow(schedule, executor, place, progress)
