@@ -13,7 +13,7 @@ from concurrent.futures import Future
 from dataclasses import replace
 from typing import Any, Callable
 
-from ..base.errors import UnrollError
+from ..base.errors import BadInput
 from ..restoration.restore import RestoreSettings, resolve_backend
 from .grow_plan import SpawnTask, run_task
 from .model_files import models_for
@@ -21,8 +21,8 @@ from .model_files import models_for
 INSTALL = "pip install -e '.[ray]'"
 
 
-class RayMissing(UnrollError):
-    """Ray (the optional extra) is not installed."""
+class RayMissing(BadInput):
+    """`--ray` without Ray (the optional extra) installed."""
 
 
 def import_ray() -> Any:

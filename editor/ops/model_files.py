@@ -16,11 +16,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-from ..base.errors import UnrollError
+from ..base.errors import RestoreError
 from ..restoration.restore import RestoreSettings, resolve_backend
 
 
-class ModelMismatch(UnrollError):
+class ModelMismatch(RestoreError):
     """A worker's model file is not the one the grow was started with."""
 
 

@@ -52,16 +52,18 @@ def test_the_specific_classes_sit_under_their_kind():
     from editor.world import depth, images, outputs, world_lock
     from editor.restoration import depth_model, diffusion, onnx_session, restore
     from editor.geometry import equirect
-    from editor.ops import spawn
+    from editor.ops import grow_ray, model_files, spawn
     from editor import tours, warp
     from editor.world import model
     tree = {BadInput: [cli.CliError, images.ImageLoadError, equirect.PanoramaFormatError,
-                       depth.DepthFileError, warp.WarpParameterError, outputs.OutputError],
+                       depth.DepthFileError, warp.WarpParameterError, outputs.OutputError,
+                       grow_ray.RayMissing],
             WorldError: [model.WorldError, spawn.PlaceTaken],
             WorldFileError: [document.WorldFileError, document.WorldLockedError,
                              document.WorldFileDamage, world_lock.LockFileError],
             RestoreError: [restore.RestoreError, depth_model.DepthModelError,
-                           diffusion.ModelFolderError, onnx_session.ModelContractError],
+                           diffusion.ModelFolderError, onnx_session.ModelContractError,
+                           model_files.ModelMismatch],
             TourError: [tours.ExportError, tours.TourImportError],
             ServeError: [serve.ServeError, serve.DamagedError]}
     for kind, classes in tree.items():
