@@ -29,7 +29,8 @@ from PySide6.QtWidgets import (QGraphicsItem, QGraphicsLineItem, QGraphicsObject
 
 from .qt.bridge import WorldBridge
 from .qt.grid_menus import empty_cell_menu, ghost_menu, scene_menu
-from .qt.grid_detail import cache_as_thumbnail, card_towards, covering_rect, watch_jobs
+from .qt.grid_detail import (cache_as_thumbnail, card_towards, covering_rect,
+                             placeholder_order, watch_jobs)
 from .qt.offgrid_aim import OffGridAim
 from .qt.status import card_tooltip, depth_warning
 from .world.model import CARDINALS, Scene, grid_step, yaw_of_cell_offset
@@ -515,7 +516,7 @@ class GridView(QGraphicsView):
         self.setFocusPolicy(Qt.StrongFocus)
         self.nodes: dict[str, SceneNode] = {}
         self.links: dict[frozenset, LinkItem] = {}
-        self.placeholders: dict[int, SceneNode] = {}
+        self.placeholders: dict = {}   # by job id; a grow's by (job id, cell)
         self.ghosts: list[GhostCell] = []
         self._content: QRectF | None = None  # content_rect, until the layout changes
         self.content_version = 0
@@ -604,7 +605,7 @@ class GridView(QGraphicsView):
             else:
                 taken.append(cell_to_pos(scene.cell))
                 moved |= self._place(node, taken[-1])
-        for _, node in sorted(self.placeholders.items()):
+        for _, node in sorted(self.placeholders.items(), key=placeholder_order):
             if node.pending.cell is None:
                 # Relative to its parent's card, which is placed by now.
                 floating.append((node, lambda node=node: self._pending_pos(node.pending)))
@@ -789,7 +790,7 @@ class GridView(QGraphicsView):
         """Show a placeholder for every job that carries a `pending=Pending(...)`."""
         watch_jobs(self, jobs)
 
-    def add_placeholder(self, job_id: int, pending: Pending) -> None:
+    def add_placeholder(self, job_id, pending: Pending) -> None:
         node = SceneNode(self, None, pending.title)
         node.pending = pending
         self.scene().addItem(node)
@@ -803,7 +804,7 @@ class GridView(QGraphicsView):
             node.progress = fraction
             node.update()
 
-    def remove_placeholder(self, job_id: int) -> None:
+    def remove_placeholder(self, job_id) -> None:
         node = self.placeholders.pop(job_id, None)
         if node is not None:
             self.scene().removeItem(node)
