@@ -4,8 +4,8 @@ side, and what a single writer costs on a big world.
 - quality: PSNR of every grown scene against the demo's true view from its place, for the
   plan's rule (a cell fuses scenes of earlier rings: any number of workers) against the
   one-at-a-time rule it replaced (a cell fuses every scene made before it);
-- speed: `unroll grow --rings 2` in this process with --workers 1 and 2 (and --ray local),
-  wall time, speed-up, peak memory of the owner and of a worker; Ray's overhead per task;
+- speed: `unroll grow --rings 2` as a fresh process with --workers 1 and 2 (and --ray
+  local), wall time, speed-up, peak memory of its largest process; Ray's overhead per task;
 - the writer: placing + saving one 1024-wide scene on worlds of 500 and 5,000 scenes.
 
     python benchmarks/bench_grow.py [--width 1024] [--backend auto] [--skip quality,ray,save]
@@ -13,7 +13,6 @@ side, and what a single writer costs on a big world.
 
 import argparse
 import math
-import resource
 import shutil
 import statistics
 import sys
@@ -25,7 +24,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
-from editor.cli import commands  # noqa: E402
 from editor.geometry import synth  # noqa: E402
 from editor.ops import grow, grow_plan, spawn  # noqa: E402
 from editor.ops.worlds import demo_world  # noqa: E402
@@ -68,11 +66,21 @@ def quality(width: int, settings: RestoreSettings) -> None:
     print(f"  earlier rings only: {means['rings'] - means['made']:+.2f} dB (limit -0.30)")
 
 
-def grow_once(path: Path, *extra) -> float:
+def grow_once(path: Path, *extra) -> tuple[float, float]:
+    """`unroll grow` as a user runs it, in a fresh process (imports and model loads paid
+    by every way alike): its wall time and the peak memory of its largest process (the
+    owner, or a worker it waited for) in MB."""
+    import os
+    import subprocess
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
     t0 = time.perf_counter()
-    code = commands.run(["grow", str(path), "--rings", "2", *extra])
-    assert code == 0, code
-    return time.perf_counter() - t0
+    child = subprocess.Popen([sys.executable, "-m", "editor", "grow", str(path), "--rings", "2",
+                              *extra], env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
+    assert child.returncode == 0, child.returncode
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024
 
 
 def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
@@ -87,11 +95,14 @@ def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
         if ray:
             runs.append(("--ray local", ["--ray", "local", "--workers", "2"]))
         times: dict = {label: [] for label, _ in runs}
+        peaks: dict = {label: 0.0 for label, _ in runs}
         for k in range(repeat):
             for label, extra in runs:
                 path = Path(tmp) / f"{label.split()[-1]}-{k}.world"
                 shutil.copy(base, path)
-                times[label].append(grow_once(path, "--backend", backend, *extra))
+                seconds, peak = grow_once(path, "--backend", backend, *extra)
+                times[label].append(seconds)
+                peaks[label] = max(peaks[label], peak)
                 print(f"  {label:12s} {times[label][-1]:6.1f} s (load after: {load()})",
                       flush=True)
         one = statistics.median(times["--workers 1"])
@@ -100,10 +111,9 @@ def speed(width: int, backend: str, ray: bool, repeat: int) -> None:
         for label, seconds in times.items():
             print(f"  {label:12s} median {statistics.median(seconds):6.1f} s   "
                   f"{one / statistics.median(seconds):.2f}×")
-    self_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(f"  peak memory: the owner {self_mb:.0f} MB (every run in this process), "
-          f"the largest worker {child_mb:.0f} MB")
+    print("  peak memory of the largest process: " + ", ".join(
+        f"{label} {mb:.0f} MB" for label, mb in peaks.items())
+        + " (with --workers 1 the owner alone)")
 
 
 def plan_bound(before: World, grown_path: Path, workers: int) -> float:
