@@ -870,8 +870,8 @@ def cmd_grow(args) -> int:
             last = f", last {p.seconds:.1f} s" if p.seconds is not None else ""
             bar.set_postfix_str(f"{len(p.in_flight)} in flight{last}")
 
-        def place(grown):
-            _check_depth(world, spawn.add_placed(world, *grown.placed(world)))
+        def place(grown):   # (its depth was checked in the worker)
+            spawn.add_placed(world, *grown.placed(world))
             # Saved after every scene: an interrupted grow resumes where it stopped.
             _saved(document.save_world, world, doc.path, doc)
             world.scene_at(grown.step.parent_cell).panorama.release()

@@ -70,8 +70,12 @@ class Grown:
         sources = tuple((ids.get(i, i), g, sh) for i, g, sh in self.result.sources)
         sources = ((parent.id, *sources[0][1:]), *sources[1:]) if sources else ()
         request = replace(self.result.request, parent=parent.id)
-        return place_spawn(world, replace(self.result, request=request, sources=sources),
-                           grid_neighbours=True)
+        check = dict(self.result.depth_check)
+        if check.get("references"):   # named as its sources are
+            named = {**ids, self.result.request.parent: parent.id}
+            check["references"] = [named.get(i, i) for i in check["references"]]
+        return place_spawn(world, replace(self.result, request=request, sources=sources,
+                                          depth_check=check), grid_neighbours=True)
 
 
 def grow_scenes(world: World, centre: str, rings: int, step: float, proxy: str = "sphere",

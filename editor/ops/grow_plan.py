@@ -32,6 +32,7 @@ from ..restoration.restore import RestoreSettings
 from .grow import GrowStep, Grown, cell_label, plan_grow
 from .model_files import ModelFile, verified
 from .spawn import SpawnRequest, SpawnResult, spawn_scene
+from .world_depth import measure_views
 
 FUSES = ("rings", "made")
 
@@ -93,8 +94,17 @@ class SpawnTask:
         others = tuple(fusion.SourceView(i, p, ImageRef(a),
                                          ImageRef(d) if d is not None else None)
                        for i, p, a, d in self.others)
-        return spawn_scene(self.panorama, request, progress, cancel, self.depth, others,
-                           self.origin)
+        result = spawn_scene(self.panorama, request, progress, cancel, self.depth, others,
+                             self.origin)
+        if result.depth is None:
+            return result
+        # Its depth checked against its sources' here, in the worker, not by the one
+        # process that places every scene (the grow's bottleneck).
+        parent = fusion.SourceView(request.parent, self.origin, ImageRef(self.panorama),
+                                   ImageRef(self.depth) if self.depth is not None else None)
+        check = measure_views(result.depth, offset(self.origin, request.yaw, request.step),
+                              (parent, *others), cancel)
+        return replace(result, depth_check=check)
 
 
 def run_task(task: SpawnTask) -> SpawnResult:

@@ -75,6 +75,7 @@ class SpawnResult:
     replaces: str | None = None       # the scene this is a new version of
     recorded: dict = field(default_factory=dict)   # the lineage's settings (lineage_settings)
     source_map: np.ndarray | None = None   # fused: which source each pixel came from
+    depth_check: dict = field(default_factory=dict)  # measured where it ran (a grow's worker)
 
 
 def spawn_scene(parent_panorama: np.ndarray, request: SpawnRequest, progress=None,
@@ -345,7 +346,8 @@ def make_spawned_scene(world: World, result: SpawnResult, scene_id: str | None =
                       seed=req.settings.seed if "seed" in settings_used(result.backend) else None,
                       seconds=round(result.seconds, 3), source="spawn",
                       sources=tuple({"id": i, "geometry": g, "share": sh}
-                                    for i, g, sh in result.sources))
+                                    for i, g, sh in result.sources),
+                      depth_check=dict(result.depth_check))
     return Scene(
         id=sid, title=req.title or f"{parent.title} → {_compass(req.yaw)}",
         position=offset(parent.position, req.yaw, req.step),

@@ -172,21 +172,30 @@ def neighbour_depths(world: World, sid: str, shape,
     (from sources shrunk to `width` first, if given: a warp costs its source's size)."""
     estimated = estimated or {}
     scene = world.scene(sid)
-    refs = [s for _, s in nearest_first(
-        [s for s in world.scenes.values() if s.id != sid and s.panorama is not None
-         and (s.id in estimated or s.depth is not None)], scene.position)
-        if _ < fusion.MAX_DISTANCE][:NEIGHBOURS]
-    seen_by: list[tuple[str, np.ndarray]] = []
-    for ref in refs:
-        check_cancel(cancel)
+    views = []
+    for ref in world.scenes.values():
+        if ref.id == sid or ref.panorama is None or (ref.id not in estimated
+                                                     and ref.depth is None):
+            continue
         depth = estimated.get(ref.id)
-        source = fusion.SourceView(ref.id, ref.position, ref.panorama,
-                                   ImageRef(depth) if depth is not None else ref.depth)
+        views.append(fusion.SourceView(ref.id, ref.position, ref.panorama,
+                                       ImageRef(depth) if depth is not None else ref.depth))
+    return warped_depths(views, scene.position, shape, cancel, width)
+
+
+def warped_depths(views, position, shape, cancel=None,
+                  width: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """(id, depth) of the NEIGHBOURS nearest of `views` (source views with depth) within
+    fusion's reach of `position`, each warped there at `shape` (shrunk to `width` first)."""
+    refs = [v for d, v in nearest_first(views, position) if d < fusion.MAX_DISTANCE]
+    seen_by: list[tuple[str, np.ndarray]] = []
+    for source in refs[:NEIGHBOURS]:
+        check_cancel(cancel)
         if width is not None:
             source = fusion.shrunk(source, width)
-        warped = fusion.reproject(source, scene.position, shape, WarpSettings("depth"))
+        warped = fusion.reproject(source, position, shape, WarpSettings("depth"))
         if warped.depth is not None:
-            seen_by.append((ref.id, warped.depth))
+            seen_by.append((source.id, warped.depth))
     return seen_by
 
 
@@ -248,8 +257,22 @@ def measure(world: World, sid: str, cancel=None) -> dict:
         raise WorldError(f"scene {sid!r} has no depth to check")
     own = fusion.smaller(depth, CHECK_WIDTH, nearest=True)
     assert own is not None
+    return _agreement(own, neighbour_depths(world, sid, own.shape, cancel=cancel,
+                                            width=CHECK_WIDTH))
+
+
+def measure_views(depth: np.ndarray, position, views, cancel=None) -> dict:
+    """`measure` of a depth map at `position` against source views (a grow's worker has
+    its spawn's sources, not the world)."""
+    own = fusion.smaller(ImageRef(depth), CHECK_WIDTH, nearest=True)
+    assert own is not None
+    return _agreement(own, warped_depths([v for v in views if v.depth is not None], position,
+                                         own.shape, cancel, CHECK_WIDTH))
+
+
+def _agreement(own: np.ndarray, seen_by) -> dict:
     found = {}
-    for rid, seen in neighbour_depths(world, sid, own.shape, cancel=cancel, width=CHECK_WIDTH):
+    for rid, seen in seen_by:
         target, weight = _witnesses(own, [(rid, seen)])
         value = disagreement(own, target, weight > 0) if weight.mean() >= MIN_SHARED else None
         if value is not None:

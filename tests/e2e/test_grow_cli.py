@@ -40,3 +40,22 @@ def test_ctrl_c_during_a_parallel_grow_exits_130_with_the_finished_scenes_saved(
     after = json.loads(unroll("info", w, "--json").stdout)["scenes"]
     assert after[:len(saved)] == saved and len(after) > len(saved)
     assert unroll("grow", w, "--rings", 3, "--backend", "classical").stdout.startswith("0 new")
+
+
+def test_each_grown_scene_is_checked_against_its_neighbours_in_its_worker(tmp_path):
+    """The depth check runs where the spawn ran (not in the one process that places), and
+    names its references by the world's ids, scenes of the same grow included."""
+    w = tmp_path / "g.world"
+    assert unroll("new", w, "--demo", "--width", 256).returncode == 0
+    r = unroll("grow", w, "--rings", 2, "--backend", "classical", "--workers", 2)
+    assert r.returncode == 0, r.stderr
+    scenes = json.loads(unroll("info", w, "--json").stdout)["scenes"]
+    ids = {s["id"] for s in scenes}
+    grown = [s for s in scenes if s["id"] != "s1"]
+    assert len(grown) >= 8
+    for s in grown:
+        check = s["depth_check"]
+        assert check["references"] and set(check["references"]) <= ids - {s["id"]}, s
+        assert check["disagreement"] is not None and not s["depth_disagrees"]
+    # A ring-2 scene is checked against more than its parent: its ring-1 neighbours too.
+    assert any(len(s["depth_check"]["references"]) >= 2 for s in grown)

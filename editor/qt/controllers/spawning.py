@@ -186,8 +186,7 @@ class SpawnController(QObject):
             None if values.proxy == "auto" else self.world.scene(sid))
         settings = self._settings(values)
         try:
-            snapshot = self.world.copy_structure()
-            schedule = grow_plan.GrowSchedule(snapshot, sid, rings, step,
+            schedule = grow_plan.GrowSchedule(self.world.copy_structure(), sid, rings, step,
                                               geometry.proxy, geometry.camera_height,
                                               settings, values.sources)
         except UnrollError as exc:
@@ -201,26 +200,23 @@ class SpawnController(QObject):
             executor = grow_runner.executor_for(workers, cancel=cancel)
             grown: list = []
 
-            # The bar's first 80 % the spawns, the rest their depth checks.
-            def tell(p):
-                progress(4 * p.settled, 5 * p.total, [Pending("", 0.0, 1.0, c, "Growing…")
-                                                      for c in p.in_flight])
-            report = grow_runner.run_grow(schedule, executor, grown.append, tell, cancel)
-            return grown, report, grown_checks(snapshot, grown, cancel, lambda k, n: progress(
-                4 * n + k, 5 * n))
+            def tell(p):   # (each scene's depth is checked in the worker that made it)
+                progress(p.settled, p.total, [Pending("", 0.0, 1.0, c, "Growing…")
+                                              for c in p.in_flight])
+            return grown, grow_runner.run_grow(schedule, executor, grown.append, tell, cancel)
 
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
                                 f"({planned} scenes)", run, kind="grow", on_done=self._grown)
 
     def _grown(self, done) -> None:
-        grown, report, checks = done
+        grown, report = done
         stack = self.session.undo_stack
         stack.beginMacro(f"Grow {len(grown)} scenes")
         try:
             for g in grown:
                 placed = g.placed(self.world)  # None where the grid changed while it ran
                 if placed is not None:
-                    scene, pairs = with_check(*placed, checks)
+                    scene, pairs = placed
                     self.session.push(AddSceneCommand(self.world, scene, pairs,
                                                       f"Spawn {scene.title}"))
         finally:
@@ -362,13 +358,3 @@ def with_check(scene, pairs, checks: dict):
         return scene, pairs
     return replace(scene, lineage=world_depth.checked(scene.lineage, check)), pairs
 
-
-def grown_checks(snapshot, grown: list, cancel=None, progress=None) -> dict:
-    """The depth checks of a grow's scenes (`checks_by_place`), placed in turn on a copy of
-    the grow's snapshot as the editor will place them."""
-    copy, scenes = snapshot.copy_structure(), []
-    for g in grown:
-        placed = g.placed(copy)
-        if placed is not None:
-            scenes.append(spawn.add_placed(copy, *placed))
-    return checks_by_place(snapshot, scenes, cancel, progress)
