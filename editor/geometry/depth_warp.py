@@ -153,11 +153,19 @@ HALVES = ((0, 1, 2), (1, 3, 2))   # a quad's triangles a-b-c and b-d-c, by corne
 BIG = (16, 4)      # a quad with a box over this many columns × rows is drawn per triangle
 
 
+def wrapped_cut_edges(logd: np.ndarray, far: float = np.inf) -> np.ndarray:
+    """`cut_edges` along the rows of a panorama's grid, round the seam: edge x joins
+    column x and x + 1 (the last the first), each judged against the steps beside it on
+    both sides, across the seam too (padded with the columns it wraps to)."""
+    padded = np.concatenate([logd[:, -2:], logd, logd[:, :3]], axis=1)
+    return cut_edges(padded, 1, far)[:, 2:2 + logd.shape[1]]
+
+
 def kept_quads(logd: np.ndarray, far: float = np.inf) -> np.ndarray:
     """The quads (y, x)–(y+1, x+1) of an H×W log-depth grid, the right column wrapping
     round to the first, none of whose four edges `cut_edges` cuts: (H−1)×W, True = kept."""
     cut_v = cut_edges(logd, 0, far)                                        # (h-1) × w
-    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1, far)  # h × w
+    cut_h = wrapped_cut_edges(logd, far)                                   # h × w
     return ~(cut_v | np.roll(cut_v, -1, axis=1) | cut_h[:-1] | cut_h[1:])
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .depth_warp import check_depth, cut_edges, kept_quads
+from .depth_warp import check_depth, cut_edges, kept_quads, wrapped_cut_edges
 from .equirect import column_yaws, directions, row_pitches
 from .reprojection import proxy_hits
 from ..warp import Proxy
@@ -133,7 +133,7 @@ def kept_halves(depth: np.ndarray) -> np.ndarray:
     logd = np.log(depth)
     finite = np.isfinite(depth)
     cut_v = cut_edges(logd, 0)                                              # left sides
-    cut_h = cut_edges(np.concatenate([logd, logd[:, :1]], axis=1), 1)       # top sides
+    cut_h = wrapped_cut_edges(logd)                                         # top sides
     top, bottom, left, right = cut_h[:-1], cut_h[1:], cut_v, np.roll(cut_v, -1, axis=1)
     fr = np.roll(finite, -1, axis=1)
     a, b, c, d = finite[:-1], fr[:-1], finite[1:], fr[1:]

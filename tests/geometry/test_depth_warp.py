@@ -114,3 +114,18 @@ def test_images_the_warp_cannot_take_are_refused_in_one_line(shape, dtype):
     from editor.warp import WarpParameterError
     with pytest.raises(WarpParameterError):
         depth_warp(np.zeros(shape, dtype), np.ones(shape[:2], np.float32), 0.0, 0.2)
+
+
+def test_the_depth_test_cuts_the_same_at_the_seam_as_anywhere():
+    """The panorama has no edge: turning it (rolling its columns) turns the cut with it,
+    also for a silhouette that lands on the seam."""
+    from editor.geometry.depth_warp import kept_quads
+    from editor.geometry.mesh import Grid, kept_halves
+    depth = Grid.sample(synth.render_demo(0.0, 0.0, 512).depth, 128).depth
+    logd = np.log(depth)
+    cut, halves = kept_quads(logd), kept_halves(depth)
+    for shift in (1, 2, 37, 128, 255):
+        assert np.array_equal(kept_quads(np.roll(logd, shift, axis=1)),
+                              np.roll(cut, shift, axis=1)), shift
+        assert np.array_equal(kept_halves(np.roll(depth, shift, axis=1)),
+                              np.roll(halves, shift, axis=1)), shift
