@@ -75,7 +75,7 @@
              canvas.getContext("experimental-webgl", attributes);
     if (!gl) return null;
     var programs = {}, shared = {}, textures = table(), meshes = table();
-    var positions = table();
+    var positions = table(), inXR = false;
     world.scenes.forEach(function (s) { if (s.position) positions[s.id] = s.position; });
     var r = {webgl: true, canvas: canvas, gl: gl, near: NEAR, far: FAR, lost: false,
              source: null, maxTexture: gl.getParameter(gl.MAX_TEXTURE_SIZE), meshes: false};
@@ -252,7 +252,8 @@
      * scene drawn whole is drawn with its neighbours' surfaces. */
     function drawScene(id, camera, at, alpha, place) {
       var mvp = G.multiply(camera, G.translation(-at[0], -at[1], 0));
-      var others = alpha < 1 || !r.meshes ? [] : neighbours(id);
+      // (not in VR: two views a frame at the headset's rate leave no time for them)
+      var others = alpha < 1 || !r.meshes || inXR ? [] : neighbours(id);
       if (alpha === 1) r.neighboursDrawn = others.length;
       gl.useProgram(programs.surface.prog);
       gl.enableVertexAttribArray(programs.surface.p);
@@ -337,6 +338,7 @@
     /* A VR frame into `framebuffer`: per view {viewport, camera} the scene, the discs
      * (`markers`, none while walking) and the rays; each eye clears its own half only. */
     r.drawEyes = function (framebuffer, views, place, markers) {
+      inXR = true;
       gl.bindFramebuffer(gl.FRAMEBUFFER, framebuffer);
       gl.enable(gl.SCISSOR_TEST);
       views.forEach(function (v) {
@@ -348,6 +350,7 @@
         drawRays(v.camera, place.eye);
       });
       gl.disable(gl.SCISSOR_TEST);
+      inXR = false;
     };
 
     try {
