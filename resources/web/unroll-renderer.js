@@ -252,8 +252,8 @@
      * scene drawn whole is drawn with its neighbours' surfaces. */
     function drawScene(id, camera, at, alpha, place) {
       var mvp = G.multiply(camera, G.translation(-at[0], -at[1], 0));
-      // (not in VR: two views a frame at the headset's rate leave no time for them)
-      var others = alpha < 1 || !r.meshes || inXR ? [] : neighbours(id);
+      // (not in VR, nor during a walk, whose frames must keep up with its clock)
+      var others = alpha < 1 || !r.meshes || inXR || place.walk ? [] : neighbours(id);
       if (alpha === 1) r.neighboursDrawn = others.length;
       gl.useProgram(programs.surface.prog);
       gl.enableVertexAttribArray(programs.surface.p);
