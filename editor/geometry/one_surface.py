@@ -68,11 +68,11 @@ class Viewer:
         return (np.linalg.norm(rel, axis=1), corners.min(axis=0), corners.max(axis=0),
                 self.drawn[y, x])
 
-    def sees(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(whether this scene's mesh draws each point's place, the point's distance)."""
-        r, nearest, farthest, drawn = self.looked_up(points)
+    @staticmethod
+    def draws(r, nearest, farthest, drawn) -> np.ndarray:
+        """From `looked_up`: whether this scene's mesh draws each point's place."""
         return (drawn & (r >= nearest * (1 - SEEN_TOLERANCE))
-                & (r <= farthest * (1 + SEEN_TOLERANCE))), r
+                & (r <= farthest * (1 + SEEN_TOLERANCE)))
 
 
 @dataclass(frozen=True)
@@ -150,8 +150,9 @@ def kept_faces(corners: np.ndarray, own: int, viewers: list[Viewer], backdrop: B
             break
         witness = viewers[int(other)]
         places = centroid[test]
-        seen, r = witness.sees(places)
-        nearest = witness.looked_up(places)[1]
+        looked = witness.looked_up(places)
+        r, nearest = looked[0], looked[1]
+        seen = witness.draws(*looked)
         # A silhouette's closing patch stands in space another scene sees through: a fin.
         through = np.zeros(len(r), bool) if filled is None else (
             filled[test] & np.isfinite(nearest) & (nearest > r * (1 + FIN_TOLERANCE)))
