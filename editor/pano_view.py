@@ -25,6 +25,8 @@ from .geometry.equirect import directions
 from .world.model import Hotspot
 from .geometry.perspective import ViewSampler, opaque_bgra, perspective_coords, view_directions
 from .restoration.restore import missing_detail
+from .qt import gpu_view
+from .qt.gpu_view import GpuSurface
 
 MAX_RENDER_WIDTH = 1600
 WALK_RENDER_WIDTH = 800
@@ -147,6 +149,8 @@ class PanoView(QWidget):
         self._timer.setInterval(15)
         self._timer.timeout.connect(self._walk_tick)
         self.last_frame_ms = 0.0
+        self.gpu_failure = ""
+        self._gpu = GpuSurface(self) if gpu_view.chosen() else None
 
     # -- content -----------------------------------------------------------------------------
     def set_panorama(self, pano: np.ndarray | None, hotspots: list[Hotspot] = (),
@@ -287,7 +291,18 @@ class PanoView(QWidget):
         return QRectF(0, 0, self.width(), self.height())
 
     def paintEvent(self, event):
+        if self._gpu is not None:
+            return  # the GPU surface, a child filling the view, draws it all
         p = QPainter(self)
+        self.paint_frame(p)
+
+    def resizeEvent(self, event):
+        super().resizeEvent(event)
+        if self._gpu is not None:
+            self._gpu.setGeometry(self.rect())
+
+    def paint_frame(self, p: QPainter) -> None:
+        """Everything the view shows, drawn on the CPU."""
         p.fillRect(self.rect(), QColor(18, 19, 22))
         if self._walk is not None and self._walk.get("frame") is not None:
             p.setRenderHint(QPainter.SmoothPixmapTransform)
@@ -312,6 +327,10 @@ class PanoView(QWidget):
             self._frame_key = key
         p.setRenderHint(QPainter.SmoothPixmapTransform)
         p.drawImage(self._image_rect(), self._frame)
+        self.paint_decorations(p)
+
+    def paint_decorations(self, p: QPainter) -> None:
+        """What is drawn over a frame: hotspots, compass, banner, the depth legend."""
         p.setRenderHint(QPainter.Antialiasing)
         self._paint_hotspots(p)
         if not self.flat:
@@ -320,6 +339,33 @@ class PanoView(QWidget):
             self._paint_banner(p)
         if self.show_depth and self._depth_levels:
             self._paint_depth_legend(p)
+
+    # -- the GPU path (qt/gpu_view.py) ---------------------------------------------------------
+    @property
+    def drawn_by_gpu(self) -> bool:
+        return self._gpu is not None
+
+    def gpu_frame_level(self) -> tuple[np.ndarray, list[np.ndarray]] | None:
+        """The mip level and overlay levels the GPU draws a perspective frame from, or None
+        where the CPU's painting is wanted (no scene, the flat view, a walk)."""
+        if not self._levels or self.flat or self._walk is not None:
+            return None
+        w = max(16, int(self.width() * self.devicePixelRatioF()))
+        i = self._level_index(w, self.hfov)
+        limit = self._gpu.max_texture if self._gpu is not None else 0
+        while limit and i + 1 < len(self._levels) and self._levels[i].shape[1] > limit:
+            i += 1
+        return self._levels[i], [levels[min(i, len(levels) - 1)] for levels in self._overlays()]
+
+    def gpu_failed(self, why: str) -> None:
+        """The GPU path gave up (gpu_view says why in the log): draw on the CPU from now."""
+        self.gpu_failure = why
+        if self._gpu is not None:
+            self._gpu.hide()
+            self._gpu.deleteLater()
+            self._gpu = None
+        self._frame_key = None
+        self.update()
 
     def _paint_depth_legend(self, p: QPainter) -> None:
         """The depth overlay's colour scale: near (red) to far (blue), in sphere radii."""
