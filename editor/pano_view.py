@@ -290,6 +290,14 @@ class PanoView(QWidget):
             return QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h)
         return QRectF(0, 0, self.width(), self.height())
 
+    def update(self, *args) -> None:
+        """Ask for a repaint: of the GPU surface when it draws the view (Qt recomposes a
+        QOpenGLWidget under a repainted parent from its last frame, without drawing anew)."""
+        if getattr(self, "_gpu", None) is not None:
+            self._gpu.update()
+        else:
+            super().update(*args)
+
     def paintEvent(self, event):
         if self._gpu is not None:
             return  # the GPU surface, a child filling the view, draws it all

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install what the tests need and run them (the README's test command; .ci/run runs it).
-#  - Debian's chromium and firefox-esr for the web-bundle tests, when apt-get is there and
+#  - Qt's libraries, Xvfb and Mesa for the viewer's GPU test, Debian's chromium and
+#    firefox-esr for the web-bundle tests, when apt-get is there and
 #    they are missing (without them those tests are skipped, everything else still runs);
 #  - the project with its test extra (pytest, pytest-qt, hypothesis, onnx, mypy, playwright —
 #    used only to drive the system chromium; it downloads no browser —, build and twine for
@@ -12,6 +13,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 # What Qt's offscreen platform needs on a minimal Debian/Ubuntu (README, "Two commands").
 QT_LIBS="libglib2.0-0 libxkbcommon0 libegl1 libfontconfig1 libdbus-1-3 libgl1"
+# The viewer's GPU test (tests/qt/test_gpu_view.py): an X server with Mesa's OpenGL and what
+# Qt's xcb platform links (without them that test is skipped).
+QT_LIBS="$QT_LIBS xvfb libgl1-mesa-dri libxcb-cursor0 libxcb-icccm4 libxcb-keysyms1 \
+libxcb-image0 libxcb-render-util0 libxcb-shape0 libxcb-randr0 libxcb-xkb1 libxkbcommon-x11-0"
 missing_libs() { for p in $QT_LIBS; do dpkg -s "$p" >/dev/null 2>&1 \
     || dpkg -s "${p}t64" >/dev/null 2>&1 || echo "$p"; done; }
 if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then

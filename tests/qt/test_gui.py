@@ -322,7 +322,7 @@ def test_off_grid_tag_is_readable_on_a_white_sky(qtbot, small_demo_pano, one_spa
         painter.end()
         gray = np.frombuffer(image.constBits(), np.uint8).reshape(
             image.height(), image.bytesPerLine())
-        return gray[14:26, 14:44]  # a few px inside the thumbnail's corner (at 8, 8)
+        return gray[14:26, 14:44].copy()  # (the image frees its memory) a few px inside the thumbnail's corner (at 8, 8)
 
     assert tag_corner("s2").min() > 200  # on the grid: no tag, the white sky
     corner = tag_corner("s3")
