@@ -111,6 +111,7 @@ class Levels:
 
 
 class PanoView(QWidget):
+    USES_GPU = True  # where gpu_view.chosen(); False in views that make their frames otherwise
     viewChanged = Signal(float, float, float)  # yaw, pitch, hfov
     hotspotActivated = Signal(str)
     walkFinished = Signal(str)
@@ -150,7 +151,7 @@ class PanoView(QWidget):
         self._timer.timeout.connect(self._walk_tick)
         self.last_frame_ms = 0.0
         self.gpu_failure = ""
-        self._gpu = GpuSurface(self) if gpu_view.chosen() else None
+        self._gpu = GpuSurface(self) if self.USES_GPU and gpu_view.chosen() else None
 
     # -- content -----------------------------------------------------------------------------
     def set_panorama(self, pano: np.ndarray | None, hotspots: list[Hotspot] = (),

@@ -67,6 +67,8 @@ def compare_levels(distorted: np.ndarray, restored: np.ndarray, stretch: np.ndar
 class WipeView(PanoView):
     """One view of two panoramas: `first` left of the wipe line, `second` right of it."""
 
+    USES_GPU = False  # its frames are two renders cut together, on the CPU
+
     def __init__(self, parent=None):
         super().__init__(parent)
         self.split = 0.5

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import time
 from functools import lru_cache
 
 import numpy as np
@@ -194,11 +195,13 @@ class GpuSurface(QOpenGLWidget):
             if self._program is None or level is None:
                 view.paint_frame(p)  # placeholder, flat view, walk: the CPU's painting
                 return
+            start = time.perf_counter()
             p.beginNativePainting()
             try:
                 self._draw(view, *level)
             finally:
                 p.endNativePainting()
+            view.last_frame_ms = (time.perf_counter() - start) * 1000  # issued, not finished
             view.paint_decorations(p)
             self.frames += 1
         finally:

@@ -72,6 +72,7 @@ def run_smoke_test(out: str, width: int = 1024) -> int:
             if len(window.world.scenes) != 1:
                 raise RuntimeError("the demo world did not open")
             step(f"demo world open ({width}×{width // 2})")
+            step(_viewer_path(window.pano))
             job = window.spawner.spawn(window.world.start, 90.0, 0.35)
             wait("the spawn")
             if job is None or job.state.value != "finished" or len(window.world.scenes) != 2:
@@ -105,3 +106,20 @@ def run_smoke_test(out: str, width: int = 1024) -> int:
             app.processEvents()
     print(f"unroll --smoke-test: passed, {out}", file=sys.stderr)
     return 0
+
+
+def _viewer_path(view) -> str:
+    """Which path draws the 360° viewer, and why (README, The viewer on the GPU)."""
+    from PySide6.QtGui import QGuiApplication
+
+    from . import gpu_view
+    name = gpu_view.renderer()
+    if view.drawn_by_gpu:
+        return f"the viewer draws on the GPU ({name})"
+    if name is None:
+        return (f"the viewer draws on the CPU (no OpenGL 3.3 context for widgets on Qt's "
+                f"{QGuiApplication.platformName()} platform)")
+    why = view.gpu_failure or ("UNROLL_VIEWER=cpu" if not gpu_view.chosen() and
+                               os.environ.get("UNROLL_VIEWER", "").lower() == "cpu"
+                               else "a software renderer; UNROLL_VIEWER=gpu to use it")
+    return f"the viewer draws on the CPU ({name}: {why})"
