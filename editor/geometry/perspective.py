@@ -73,7 +73,7 @@ def _traced(xs, ys, pitch_deg: float, focal: float, width: int, height: int,
     """Exact source coordinates (u, v) at view pixel positions xs (columns) × ys (rows),
     yaw 0. Rows past the pole (looking backwards) take longitude in (π/2, 3π/2), u in
     (W/2, 3W/2): their wrap, straight behind, is then not in them and they interpolate;
-    _yaw0_coords wraps them. Per row the forward component has one sign, so arctan of a
+    _yaw0_maps wraps them. Per row the forward component has one sign, so arctan of a
     ratio does (numpy's arctan2 costs three times as much)."""
     f32 = np.float32
     right = ((np.asarray(xs, f32) + f32(0.5 - width / 2.0)) / f32(focal))[None, :]
@@ -92,6 +92,9 @@ def _traced(xs, ys, pitch_deg: float, focal: float, width: int, height: int,
     v = np.arctan(flat, out=flat)
     v *= f32(-pano_h / math.pi)
     v += f32(pano_h / 2.0 - 0.5)
+    # Clamped here, so rows never wrap pole to pole (bilinear between clamped samples stays
+    # in range: the interpolated map needs no pass of its own).
+    np.clip(v, f32(0.0), f32(pano_h - 1), out=v)
     return u, v
 
 
@@ -156,19 +159,44 @@ def _interpolates(width: int, height: int) -> bool:
 
 
 def _yaw0_maps(pitch_deg, hfov_deg, width, height, pano_w, pano_h, interpolated, out=None):
-    """The source coordinates of a view at yaw 0 (`out`: arrays u, v and a bool scratch
+    """The source coordinates of a view at yaw 0 (`out`: arrays u, v and a float32 scratch
     array, all height×width, to write into when interpolated)."""
     if interpolated and _interpolates(width, height):
         u, v = _interpolated_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h,
                                     out[:2] if out is not None else None)
+        # Rows past the pole ran to [W, 2W): only rows whose forward component is negative
+        # (it does not change along a row), so only they are wrapped; v was clamped as traced.
+        behind = _rows_behind(pitch_deg, hfov_deg, width, height)
+        if behind.stop > behind.start:
+            rows = u[behind]
+            _wrapped(rows, 0.0, pano_w, rows, out[2][behind] if out is not None else None)
     else:
         u, v = _exact_coords(pitch_deg, hfov_deg, width, height, pano_w, pano_h)
-    # Rows past the pole ran to [W, 2W) (np.remainder costs more than the whole trace).
-    w = np.float32(pano_w)
-    behind = np.greater_equal(u, w, out=out[2] if out is not None else None)
-    np.subtract(u, w, out=u, where=behind)
-    np.clip(v, 0.0, np.float32(pano_h - 1), out=v)
+        np.subtract(u, np.float32(pano_w), out=u, where=u >= np.float32(pano_w))
+        np.clip(v, 0.0, np.float32(pano_h - 1), out=v)
     return u, v
+
+
+def _rows_behind(pitch_deg: float, hfov_deg: float, width: int, height: int) -> slice:
+    """The rows of a view whose rays look backwards (past the pole): a run at the top when
+    looking up, at the bottom when looking down, none when the pole is out of view."""
+    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    p = math.radians(pitch_deg)
+    up = (height / 2.0 - np.arange(height) - 0.5) / focal
+    behind = np.flatnonzero(np.float32(math.cos(p)) - up.astype(np.float32)
+                            * np.float32(math.sin(p)) < 0)
+    return slice(int(behind[0]), int(behind[-1]) + 1) if behind.size else slice(0, 0)
+
+
+def _wrapped(u: np.ndarray, shift: float, pano_w: int, out=None, scratch=None) -> np.ndarray:
+    """u + shift (u in [0, 2W − shift)) wrapped back into [0, W] (into `out`, which may be u,
+    with a float32 array `scratch`, when given; u = W, where rounding puts it, BORDER_WRAP
+    reads as 0). The W to take off is made by a threshold: OpenCV's two vector passes,
+    where numpy's masked subtract costs two to four times as much."""
+    w = np.float32(pano_w)
+    minus = cv2.threshold(u, float(w - np.float32(shift)), -float(w), cv2.THRESH_BINARY,
+                          dst=scratch)[1]
+    return cv2.addWeighted(u, 1.0, minus, 1.0, float(shift), dst=out)
 
 
 @lru_cache(maxsize=8)
@@ -180,14 +208,10 @@ def _yaw0_coords(pitch_deg: float, hfov_deg: float, width: int, height: int,
     return u, v
 
 
-def _turned(u0: np.ndarray, yaw_deg: float, pano_w: int, out=None, wrapped=None) -> np.ndarray:
-    """Yaw-0 longitudes u0 turned by `yaw_deg`, in [0, W) (into `out`, with the bool array
-    `wrapped` for scratch, when given)."""
-    u = np.add(u0, np.float32((yaw_deg % 360.0) * pano_w / 360.0), out=out)  # in [0, 2W)
-    w = np.float32(pano_w)
-    wrapped = np.greater_equal(u, w, out=wrapped)
-    np.subtract(u, w, out=u, where=wrapped)
-    return u
+def _turned(u0: np.ndarray, yaw_deg: float, pano_w: int, out=None, scratch=None) -> np.ndarray:
+    """Yaw-0 longitudes u0 (in [0, W)) turned by `yaw_deg` (see _wrapped)."""
+    return _wrapped(u0, float(np.float32((yaw_deg % 360.0) * pano_w / 360.0)), pano_w, out,
+                    scratch)
 
 
 def _key(pano_shape, pitch_deg, hfov_deg, width, height,
@@ -216,7 +240,7 @@ class ViewSampler:
 
     def __init__(self) -> None:
         self._key: tuple | None = None
-        self._maps: list[np.ndarray] = []    # yaw-0 u, v; u turned; bool scratch
+        self._maps: list[np.ndarray] = []    # yaw-0 u, v; u turned; scratch
         self._frames: list[np.ndarray] = []
 
     def coords(self, pano_shape, yaw_deg: float, pitch_deg: float, hfov_deg: float,
@@ -225,7 +249,7 @@ class ViewSampler:
         key = _key(pano_shape, pitch_deg, hfov_deg, width, height, True)
         shape = (key[3], key[2])
         if not self._maps or self._maps[0].shape != shape:
-            self._maps = [np.empty(shape, np.float32) for _ in range(3)] + [np.empty(shape, bool)]
+            self._maps = [np.empty(shape, np.float32) for _ in range(4)]
             self._key = None
         u0, v, u, scratch = self._maps
         if key != self._key:

@@ -343,11 +343,28 @@ def test_a_new_pitch_s_interpolated_coordinates_match_the_exact_trace(pitch, hfo
     du = np.abs((u - ue + 2048) % 4096 - 2048) * np.sin(np.pi * (ve + 0.5) / 2048)
     dv = np.abs(v - ve)
     assert max(du.max(), dv.max()) < 0.6
-    assert u.min() >= -0.5 and u.max() < 4096 and v.min() >= 0 and v.max() <= 2047
+    assert u.min() >= -0.5 and u.max() <= 4096 and v.min() >= 0 and v.max() <= 2047
     sampler = perspective.ViewSampler()
     sampler.coords((2048, 4096), 120.0, -pitch / 2, hfov, w, h)  # its arrays, reused
     su, sv = sampler.coords((2048, 4096), 0.0, pitch, hfov, w, h)
     assert np.array_equal(su, u) and np.array_equal(sv, v)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.01, 90.0, 179.99, 180.0, 271.3, 359.99, -45.0, 725.0])
+def test_a_turn_wraps_every_longitude_back_onto_the_panorama(yaw):
+    """_turned (a threshold and one weighted add) is u0 + the yaw's shift modulo W, in
+    [0, W] (W itself only where float rounding lands on it: BORDER_WRAP reads it as 0)."""
+    from editor.geometry import perspective
+    w = 4096
+    u0 = np.random.default_rng(1).uniform(0, w, (90, 160)).astype(np.float32)
+    u0[0, :3] = (0.0, np.nextafter(np.float32(w), 0), w / 2)
+    scratch, out = np.empty_like(u0), np.empty_like(u0)
+    turned = perspective._turned(u0, yaw, w, out, scratch)
+    assert turned is out and turned.min() >= 0 and turned.max() <= w
+    shift = (yaw % 360.0) * w / 360.0
+    expected = (u0.astype(np.float64) + shift) % w
+    gap = np.abs(turned - expected)
+    assert np.minimum(gap, w - gap).max() < 1e-3
 
 
 @pytest.fixture(scope="module")
