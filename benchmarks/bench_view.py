@@ -7,6 +7,8 @@ on the BGR panorama, the same maps into fresh arrays, is timed too, and with PyS
 whole repaint of a 1280×720 PanoView (frame, QImage, painting; offscreen).
 
 Run: QT_QPA_PLATFORM=offscreen python benchmarks/bench_view.py   (needs py360convert)
+     python benchmarks/bench_view.py --gpu   the GPU path (qt/gpu_view.py) on $DISPLAY, or
+     on an Xvfb it starts (Mesa's software renderer there: why software GL is not chosen)
 """
 
 import os
@@ -95,7 +97,64 @@ def widget_drags(pano):
     return figures
 
 
+def gpu_drags():
+    """drags() of the GPU path in this process (QT_QPA_PLATFORM=xcb, UNROLL_VIEWER=gpu):
+    each frame a GPU surface repaint and glFinish, so the GPU's work is in it."""
+    from PySide6.QtWidgets import QApplication
+    from editor.pano_view import PanoView
+    from editor.qt import gpu_view
+    app = QApplication.instance() or QApplication([])
+    view = PanoView()
+    view.resize(1280, 720)
+    view.set_panorama(np.random.default_rng(0).integers(0, 256, (2048, 4096, 3), np.uint8))
+    view.show()
+    app.processEvents()
+    if not view.drawn_by_gpu:
+        raise SystemExit(f"no GPU path here: {view.gpu_failure or gpu_view.renderer()}")
+    surface = view._gpu
+
+    def render(yaw, pitch):
+        view.set_view(yaw, pitch, 90.0)
+        surface.repaint()
+        surface.makeCurrent()
+        surface.context().functions().glFinish()
+        surface.doneCurrent()
+
+    figures = drags(render)
+    print(f"  PanoView 1280×720 on the GPU ({gpu_view.renderer()}), a repaint and glFinish"
+          f"  {figures[0]:6.2f} / {figures[1]:6.2f} / {figures[2]:6.2f}")
+
+
+def run_gpu() -> None:
+    """gpu_drags() in a child process on $DISPLAY or on an Xvfb started for it."""
+    import shutil
+    import subprocess
+    server, display = None, os.environ.get("DISPLAY")
+    if not display:
+        if shutil.which("Xvfb") is None:
+            raise SystemExit("--gpu needs a display ($DISPLAY) or Xvfb")
+        read, write = os.pipe()
+        server = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0",
+                                   "1920x1080x24", "-nolisten", "tcp"], pass_fds=(write,),
+                                  stderr=subprocess.DEVNULL)
+        os.close(write)
+        with os.fdopen(read) as pipe:
+            display = ":" + pipe.readline().strip()
+    try:
+        env = dict(os.environ, DISPLAY=display, QT_QPA_PLATFORM="xcb", UNROLL_VIEWER="gpu")
+        print(f"perspective view 1280×720 of 4096×2048, hfov 90° — {machine()}")
+        print("  ms a frame: turning / tilting / tilting and turning")
+        subprocess.run([sys.executable, __file__, "--gpu-child"], env=env, check=True)
+    finally:
+        if server is not None:
+            server.terminate()
+
+
 def main():
+    if "--gpu" in sys.argv:
+        return run_gpu()
+    if "--gpu-child" in sys.argv:
+        return gpu_drags()
     load = os.getloadavg()[0]
     rng = np.random.default_rng(0)
     pano = rng.integers(0, 256, (2048, 4096, 3), dtype=np.uint8)
