@@ -366,6 +366,10 @@ class PanoView(QWidget):
             i += 1
         return self._levels[i], [levels[min(i, len(levels) - 1)] for levels in self._overlays()]
 
+    def shown_levels(self) -> list[np.ndarray]:
+        """Every mip level of what is shown: the panorama and its overlays that are on."""
+        return [level for levels in [self._levels, *self._overlays()] for level in levels]
+
     def gpu_failed(self, why: str) -> None:
         """The GPU path gave up (gpu_view says why in the log): draw on the CPU from now."""
         self.gpu_failure = why

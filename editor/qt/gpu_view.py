@@ -209,6 +209,7 @@ class GpuSurface(QOpenGLWidget):
 
     def _draw(self, view, pano: np.ndarray, overlays: list[np.ndarray]) -> None:
         gl = self.context().functions()
+        self._forget_all_but(view.shown_levels())
         textures = [self._texture(a) for a in [pano, *overlays[:OVERLAYS]]]
         if any(t is None for t in textures):
             return
@@ -237,6 +238,16 @@ class GpuSurface(QOpenGLWidget):
         self._vao.release()
         program.release()
 
+    def _forget_all_but(self, levels: list[np.ndarray]) -> None:
+        """Delete the textures of levels no longer shown (another scene's, or its overlays'
+        once turned off); the shown panorama's other levels stay for the next zoom."""
+        shown = {id(level) for level in levels}
+        old = [key for key, (level, _) in self._textures.items()
+               if key not in shown or not any(level is a for a in levels)]
+        if old:
+            names = np.array([self._textures.pop(key)[1] for key in old], np.uint32)
+            self.context().functions().glDeleteTextures(len(names), names)
+
     def _texture(self, image: np.ndarray) -> int | None:
         """The texture of a BGRA mip level: uploaded on first use, kept while it lives (raw
         GL names, not QOpenGLTexture: those warn when Python frees them after their context)."""
@@ -253,9 +264,6 @@ class GpuSurface(QOpenGLWidget):
                           f"GPU's textures ({self.max_texture})")
             return None
         gl = self.context().functions()
-        if len(self._textures) >= 8:  # levels of panoramas no longer shown
-            old = [self._textures.pop(key)[1] for key in list(self._textures)[:4]]
-            gl.glDeleteTextures(len(old), np.array(old, np.uint32))
         name = np.zeros(1, np.uint32)
         gl.glGenTextures(1, name)
         pixels = np.ascontiguousarray(image)

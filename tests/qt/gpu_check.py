@@ -80,6 +80,14 @@ view.set_view(20.0, -10.0, 90.0)
 view.set_overlays(grid=True)
 out["views"]["grid overlay"] = difference(view)
 view.set_overlays(grid=False)
+# Another scene: the textures held are only its levels (the last one's are deleted).
+view.set_panorama(panorama(512))
+view.set_view(10.0, 0.0, 90.0)
+view.grab()
+out["textures_after_a_new_scene"] = {"held": len(view._gpu._textures),
+                                     "all_its_own": all(any(level is a for a in view.shown_levels())
+                                                        for level, _ in view._gpu._textures.values())}
+view.set_panorama(panorama(), hotspots=[Hotspot("b", 90.0, -30.0, "East")])
 # The hotspot is drawn over the GPU's frame where the CPU's painting draws it.
 view.set_view(90.0, -20.0, 90.0)
 point = view.project(90.0, -30.0)

@@ -77,6 +77,8 @@ def test_the_gpu_draws_what_the_cpu_draws(gl_display, tmp_path):
     # a wide and a narrow field of view, an overlay.
     for name, difference in seen["views"].items():
         assert difference["mean"] < 0.2 and difference["max"] <= 6, (name, difference)
+    held = seen["textures_after_a_new_scene"]
+    assert held["all_its_own"] and 1 <= held["held"] <= 2  # the last scene's are deleted
     assert seen["hotspot_pixel"] == [255, 255, 255]  # its arrow, painted over the frame
     assert seen["flat"]["margin"] == [22, 19, 18] and seen["flat"]["inside_std"] > 20
     # A drag reaches the view through the GPU surface, and every move draws a frame.
