@@ -52,7 +52,7 @@ uniform sampler2D overlay0, overlay1, overlay2;
 uniform int overlays;       // how many of them are drawn, in order
 uniform vec2 size;          // the framebuffer's pixels
 uniform float focal;        // pixels
-uniform float yaw, pitch;   // radians
+uniform vec4 turn;          // cos, sin of the pitch; cos, sin of the yaw
 out vec4 colour;
 const float PI = 3.14159265358979;
 
@@ -60,10 +60,10 @@ void main() {
     // geometry.perspective's camera: right, up from the pixel; pitch about the right axis.
     float right = (gl_FragCoord.x - 0.5 * size.x) / focal;
     float up = (gl_FragCoord.y - 0.5 * size.y) / focal;
-    float fwd = cos(pitch) - up * sin(pitch);
-    float vert = sin(pitch) + up * cos(pitch);
-    float x = fwd * cos(yaw) - right * sin(yaw);
-    float y = fwd * sin(yaw) + right * cos(yaw);
+    float fwd = turn.x - up * turn.y;
+    float vert = turn.y + up * turn.x;
+    float x = fwd * turn.z - right * turn.w;
+    float y = fwd * turn.w + right * turn.z;
     // Texture s = (yaw + 180°) / 360°, t = (90° − pitch) / 180° of the ray: pixel centres at
     // (u + ½) / W as the CPU's remap has them; s repeats (longitude), t clamps (the poles).
     vec2 st = vec2(atan(y, x) / (2.0 * PI) + 0.5, 0.5 - atan(vert, length(vec2(x, y))) / PI);
@@ -229,8 +229,9 @@ class GpuSurface(QOpenGLWidget):
         program.setUniformValue(program.uniformLocation("size"), float(width), float(height))
         focal = (width / 2.0) / math.tan(math.radians(view.hfov) / 2.0)
         program.setUniformValue1f(program.uniformLocation("focal"), float(focal))
-        program.setUniformValue1f(program.uniformLocation("yaw"), math.radians(view.yaw))
-        program.setUniformValue1f(program.uniformLocation("pitch"), math.radians(view.pitch))
+        pitch, yaw = math.radians(view.pitch), math.radians(view.yaw)  # once, not per pixel
+        program.setUniformValue(program.uniformLocation("turn"), math.cos(pitch),
+                                math.sin(pitch), math.cos(yaw), math.sin(yaw))
         gl.glDrawArrays(GL_TRIANGLES, 0, 3)
         for unit in reversed(range(len(textures))):  # unit 0 active again, as QPainter has it
             gl.glActiveTexture(GL_TEXTURE0 + unit)
