@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, QTimer, Signal
-from PySide6.QtGui import QColor, QFont, QImage, QLinearGradient, QPainter, QPainterPath, QPen
+from PySide6.QtGui import QColor, QImage, QPainter
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
 from .geometry import walk
@@ -25,7 +25,7 @@ from .geometry.equirect import directions
 from .world.model import Hotspot
 from .geometry.perspective import ViewSampler, opaque_bgra, perspective_coords, view_directions
 from .restoration.restore import missing_detail
-from .qt import gpu_view
+from .qt import gpu_view, view_decorations as decorations
 from .qt.gpu_view import GpuSurface
 
 MAX_RENDER_WIDTH = 1600
@@ -341,13 +341,13 @@ class PanoView(QWidget):
     def paint_decorations(self, p: QPainter) -> None:
         """What is drawn over a frame: hotspots, compass, banner, the depth legend."""
         p.setRenderHint(QPainter.Antialiasing)
-        self._paint_hotspots(p)
+        decorations.paint_hotspots(self, p)
         if not self.flat:
-            self._paint_compass(p)
+            decorations.paint_compass(self, p)
         if self.banner:
-            self._paint_banner(p)
+            decorations.paint_banner(self, p)
         if self.show_depth and self._depth_levels:
-            self._paint_depth_legend(p)
+            decorations.paint_depth_legend(self, p)
 
     # -- the GPU path (qt/gpu_view.py) ---------------------------------------------------------
     @property
@@ -380,42 +380,6 @@ class PanoView(QWidget):
         self._frame_key = None
         self.update()
 
-    def _paint_depth_legend(self, p: QPainter) -> None:
-        """The depth overlay's colour scale: near (red) to far (blue), in sphere radii."""
-        near, far = self.depth_range
-        bar = QRectF(12, self.height() - 44, 200, 12)
-        gradient = QLinearGradient(bar.topLeft(), bar.topRight())
-        for t in np.linspace(0, 1, 9):
-            b, g, r = cv2.applyColorMap(np.array([[int(255 * (1 - t))]], np.uint8),
-                                        cv2.COLORMAP_TURBO)[0, 0]
-            gradient.setColorAt(float(t), QColor(int(r), int(g), int(b)))
-        p.setPen(QPen(QColor(255, 255, 255, 200), 1))
-        p.setBrush(gradient)
-        p.drawRect(bar)
-        p.setPen(QColor(255, 255, 255))
-        font = QFont(p.font())
-        font.setPointSizeF(8.5)
-        p.setFont(font)
-        p.drawText(QRectF(bar.left(), bar.top() - 16, 260, 14), Qt.AlignLeft,
-                   "depth, sphere radii (sky left clear)")
-        p.drawText(QRectF(bar.left(), bar.bottom() + 2, bar.width(), 14), Qt.AlignLeft,
-                   f"{near:.2g}")
-        p.drawText(QRectF(bar.left(), bar.bottom() + 2, bar.width(), 14), Qt.AlignRight,
-                   f"{far:.2g}")
-
-    def _paint_banner(self, p: QPainter) -> None:
-        font = QFont(p.font())
-        font.setPointSizeF(10)
-        font.setBold(True)
-        p.setFont(font)
-        width = p.fontMetrics().horizontalAdvance(self.banner) + 24
-        box = QRectF((self.width() - width) / 2, 10, width, 26)
-        p.setPen(QPen(QColor(255, 255, 255, 220), 1.5))
-        p.setBrush(QColor(200, 110, 0, 215))
-        p.drawRoundedRect(box, 8, 8)
-        p.setPen(QColor(255, 255, 255))
-        p.drawText(box, Qt.AlignCenter, self.banner)
-
     def project(self, yaw: float, pitch: float) -> QPointF | None:
         """Widget position of a direction, or None when it is behind the camera."""
         if self.flat:
@@ -434,54 +398,12 @@ class PanoView(QWidget):
         return QPointF(self.width() / 2 + focal * (d @ right) / z,
                        self.height() / 2 - focal * (d @ up) / z)
 
-    def _paint_hotspots(self, p: QPainter) -> None:
-        font = QFont(p.font())
-        font.setPointSizeF(9)
-        font.setBold(True)
-        p.setFont(font)
-        for hs in self.hotspots:
-            pt = self.project(hs.yaw, hs.pitch)
-            if pt is None:
-                continue
-            hover = hs.target == self._hover
-            r = 17 if hover else 14
-            p.setPen(QPen(QColor(255, 255, 255, 230), 2.5))
-            p.setBrush(QColor(64, 156, 255, 220 if hover else 160))
-            p.drawEllipse(pt, r, r)
-            # An arrow pointing along the direction of the link.
-            a = math.radians(hs.yaw - self.yaw) if not self.flat else 0.0
-            tip = pt + QPointF(math.sin(a) * r * 0.6, -math.cos(a) * r * 0.6)
-            base_l = pt + QPointF(math.sin(a - 2.4) * r * 0.5, -math.cos(a - 2.4) * r * 0.5)
-            base_r = pt + QPointF(math.sin(a + 2.4) * r * 0.5, -math.cos(a + 2.4) * r * 0.5)
-            p.setBrush(QColor(255, 255, 255))
-            p.setPen(Qt.NoPen)
-            p.drawPolygon([tip, base_l, base_r])
-            label_rect = QRectF(pt.x() - 90, pt.y() + r + 3, 180, 20)
-            p.setPen(QColor(0, 0, 0, 160))
-            p.drawText(label_rect.translated(1, 1), Qt.AlignHCenter | Qt.AlignTop, hs.label)
-            p.setPen(QColor(255, 255, 255))
-            p.drawText(label_rect, Qt.AlignHCenter | Qt.AlignTop, hs.label)
-
-    def _paint_compass(self, p: QPainter) -> None:
-        c = QPointF(self.width() - 38, 38)
-        p.setPen(QPen(QColor(255, 255, 255, 180), 1.5))
-        p.setBrush(QColor(0, 0, 0, 110))
-        p.drawEllipse(c, 26, 26)
-        # The field of view as a wedge, the view direction up; north where it is.
-        path = QPainterPath(c)
-        path.arcTo(QRectF(c.x() - 24, c.y() - 24, 48, 48), 90 - self.hfov / 2, self.hfov)
-        path.closeSubpath()
-        p.setBrush(QColor(64, 156, 255, 110))
-        p.setPen(Qt.NoPen)
-        p.drawPath(path)
-        a = math.radians(-self.yaw)
-        n = c + QPointF(math.sin(a) * 20, -math.cos(a) * 20)
-        p.setPen(QPen(QColor(255, 80, 80), 2.5))
-        p.drawLine(c, n)
-        p.setPen(QColor(255, 255, 255))
-        p.drawText(QRectF(n.x() - 8, n.y() - 9, 16, 18), Qt.AlignCenter, "N")
-
     # -- interaction -------------------------------------------------------------------------
+    @property
+    def hovered(self) -> str | None:
+        """The target of the hotspot under the mouse."""
+        return self._hover
+
     def hotspot_at(self, pos: QPointF) -> str | None:
         for hs in self.hotspots:
             pt = self.project(hs.yaw, hs.pitch)
