@@ -161,19 +161,18 @@ class MainWindow(QMainWindow):
         self.inspector.keepVersionRequested.connect(sp.keep_version)
         self.world_panel.changeRequested.connect(
             lambda values: push(SetWorldCommand(self.world, **values)))
+        for jobs in (self.previews, self.view_jobs):  # before the views ask for new jobs
+            s.worldReplaced.connect(jobs.rescope)   # (the session rescopes its own)
         s.worldReplaced.connect(self._world_replaced)
         s.titleChanged.connect(self._title_changed)
-        s.message.connect(lambda text: self.statusBar().showMessage(text, 6000))
-        sp.message.connect(lambda text: self.statusBar().showMessage(text, 4000))
-        self.depth.message.connect(lambda text: self.statusBar().showMessage(text, 6000))
+        for messenger, ms in ((s, 6000), (sp, 4000), (self.depth, 6000)):
+            messenger.message.connect(lambda text, ms=ms: self.statusBar().showMessage(text, ms))
         sp.previewReady.connect(self._show_preview)
         sp.previewEnded.connect(lambda: self.show_scene(g.current() or ""))
         sp.candidateChanged.connect(
             lambda sid: self.show_scene(sid) if g.current() == sid else None)
-        self.jobs.jobFailed.connect(
-            lambda job_id, error: self.dialogs.error(
-                "Job failed", f"{self.jobs.jobs[job_id].title}\n\n{error}\n\nThe world is "
-                              "unchanged."))
+        self.jobs.jobFailed.connect(lambda job_id, error: self.dialogs.error(
+            "Job failed", f"{self.jobs.jobs[job_id].title}\n\n{error}\n\nThe world is unchanged."))
 
     # -- the session's state, for the views and tests ----------------------------------------
     @property

@@ -8,7 +8,12 @@ finished, failed or cancelled. What to do with the result travels with the job:
 `submit(..., on_done=...)` is called on the GUI thread with it (napari's
 `thread_worker(...).returned.connect` in spirit); an `on_done` that raises turns
 the job into a failed one, so the error is shown like any other. Cancel is cooperative: queued jobs are dropped,
-running ones see `cancel()` turn true and stop at their next check.
+running ones see `cancel()` turn true and stop at their next check; `on_cancel`, when given,
+is called on the GUI thread once a cancelled job has stopped (a grow keeps the scenes it
+finished). Jobs are `scoped` to the world they were started in (`scope`, set by the
+session): when another world opens, `rescope` cancels them and drops their callbacks, so
+what a spawn made in one world never lands in the next; world loads, exports and model
+downloads are submitted unscoped.
 """
 
 from __future__ import annotations
@@ -59,6 +64,8 @@ class Job:
     ended_at: float | None = None
     meta: dict = field(default_factory=dict)
     on_done: Callable[[Any], None] | None = None
+    on_cancel: Callable[[], None] | None = None
+    scope: object = None           # the world it works on (None: none in particular)
     cancel_event: threading.Event = field(default_factory=threading.Event)
     future: Future | None = None
 
@@ -83,11 +90,15 @@ class JobManager(QObject):
         self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="unroll-job")
         self._ids = itertools.count(1)
         self.jobs: dict[int, Job] = {}
+        self.scope: object = None  # the world new scoped jobs belong to
         self._report.connect(self._on_report, Qt.QueuedConnection)
 
     def submit(self, title: str, fn: Callable, kind: str = "job",
-               on_done: Callable[[Any], None] | None = None, **meta) -> Job:
-        job = Job(next(self._ids), title, kind, fn, meta=meta, on_done=on_done)
+               on_done: Callable[[Any], None] | None = None,
+               on_cancel: Callable[[], None] | None = None, scoped: bool = True,
+               **meta) -> Job:
+        job = Job(next(self._ids), title, kind, fn, meta=meta, on_done=on_done,
+                  on_cancel=on_cancel, scope=self.scope if scoped else None)
         self.jobs[job.id] = job
         job.future = self._pool.submit(self._run, job)
         self.jobAdded.emit(job.id)
@@ -146,6 +157,12 @@ class JobManager(QObject):
                 job.state, job.error = JobState.FAILED, payload
             else:
                 job.state = JobState.CANCELLED
+                if job.on_cancel is not None:  # the job has stopped: what it made is still
+                    try:
+                        job.on_cancel()
+                    except Exception:  # noqa: BLE001 — the job stays cancelled; logged
+                        log.error("keeping what %s made failed:\n%s", job.title,
+                                  traceback.format_exc())
         self.jobChanged.emit(job_id)
         if job.state == JobState.FINISHED:
             self.jobFinished.emit(job_id, job.result)
@@ -154,7 +171,7 @@ class JobManager(QObject):
         elif job.state == JobState.CANCELLED:
             self.jobCancelled.emit(job_id)
         if job.state.ended:
-            job.fn = job.on_done = None  # drop the snapshot and the callback it held
+            job.fn = job.on_done = job.on_cancel = None  # drop the snapshot and callbacks
             self.jobEnded.emit(job_id)
 
     def cancel(self, job_id: int) -> None:
@@ -172,6 +189,22 @@ class JobManager(QObject):
 
     def active(self) -> list[Job]:
         return [j for j in self.jobs.values() if not j.state.ended]
+
+    def scoped_active(self) -> list[Job]:
+        """The unfinished jobs working on the current scope's world."""
+        return [j for j in self.active() if j.scope is not None and j.scope is self.scope]
+
+    def rescope(self, scope: object) -> list[Job]:
+        """Another world is open: cancel the unfinished jobs of any other, dropping what
+        they would do with their results; returns them."""
+        left = [j for j in self.jobs.values()
+                if not j.state.ended and j.scope is not None and j.scope is not scope]
+        for job in left:
+            job.on_done = job.on_cancel = None
+            job.meta["abandoned"] = True
+            self.cancel(job.id)
+        self.scope = scope
+        return left
 
     def clear_ended(self) -> None:
         for job_id in [j.id for j in self.jobs.values() if j.state.ended]:

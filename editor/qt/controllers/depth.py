@@ -93,7 +93,8 @@ class DepthController(QObject):
             if then is not None:
                 then(model.name)
 
-        return self.jobs.submit(f"Get {name}", run, kind="download", on_done=done)
+        return self.jobs.submit(f"Get {name}", run, kind="download", on_done=done,
+                                scoped=False)
 
     def _hashes_for(self, name: str) -> dict[str, str] | None:
         """The SHA-256 the catalogue does not pin, asked for (one-file models only)."""

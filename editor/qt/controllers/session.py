@@ -70,6 +70,7 @@ class WorldSession(QObject):
     def set_world(self, world: World, document: Document | None = None,
                   path: Path | None = None, modified: bool = False) -> None:
         old = self.document
+        self.jobs.rescope(world)  # what runs on the last world stops and lands nowhere
         self.world, self.document = world, document
         self.path = Path(document.path) if document else (Path(path) if path else None)
         self.undo_stack.clear()
@@ -106,6 +107,18 @@ class WorldSession(QObject):
         return True
 
     # -- new worlds --------------------------------------------------------------------------
+    def may_leave(self) -> bool:
+        """Before another world opens: stop this one's running jobs (asked) and ask about
+        unsaved changes; False if the user cancelled either."""
+        running = self.jobs.scoped_active()
+        if running and not self.dialogs.confirm(
+                "Jobs are running",
+                f"{len(running)} job(s) are still working on this world ({running[0].title}"
+                f"{' …' if len(running) > 1 else ''}). Stop them and open another world? "
+                "What they have not finished is not added."):
+            return False
+        return self.maybe_save()
+
     def maybe_save(self) -> bool:
         """Ask about unsaved changes; False if the user cancelled."""
         if not self.is_modified():
@@ -117,10 +130,10 @@ class WorldSession(QObject):
         return answer == "discard"
 
     def new_demo_world(self, width: int = 2048):
-        if not self.maybe_save():
+        if not self.may_leave():
             return None
         return self.jobs.submit("Render the demo world", lambda p, c: worlds.demo_world(width),
-                                kind="world", on_done=self._replace_with_new)
+                                kind="world", on_done=self._replace_with_new, scoped=False)
 
     def _replace_with_new(self, world: World) -> None:
         self.set_world(world, modified=True)
@@ -128,7 +141,7 @@ class WorldSession(QObject):
     def new_from_image_dialog(self) -> None:
         # Unsaved changes are asked about first: a question after the picker reads as if
         # the chosen file were at stake.
-        if not self.maybe_save():
+        if not self.may_leave():
             return
         path = self.dialogs.open_path("New world from a panorama", IMAGE_FILTER)
         if path:
@@ -143,7 +156,7 @@ class WorldSession(QObject):
         return True
 
     def new_from_prompt(self, prompt: str, folder, settings, width: int = 1024):
-        if not self.maybe_save():
+        if not self.may_leave():
             return None
 
         def run(progress, cancel):
@@ -151,11 +164,11 @@ class WorldSession(QObject):
                                            cancel)
 
         return self.jobs.submit(f"Generate “{prompt[:30]}”", run, kind="world",
-                                on_done=self._replace_with_new)
+                                on_done=self._replace_with_new, scoped=False)
 
     # -- files -------------------------------------------------------------------------------
     def open_dialog(self) -> None:
-        if not self.maybe_save():
+        if not self.may_leave():
             return
         path = self.dialogs.open_path("Open world", WORLD_FILTER)
         if path:
@@ -163,7 +176,7 @@ class WorldSession(QObject):
 
     def open(self, path, asked: bool = False) -> bool:
         """Open a world file; `asked`: the unsaved changes were already asked about."""
-        if not asked and not self.maybe_save():
+        if not asked and not self.may_leave():
             return False
         try:
             try:
@@ -297,10 +310,10 @@ class WorldSession(QObject):
                 self.tours.offer(Path(path), fmt)
 
         return self.jobs.submit(f"Export {fmt}{' .zip' if as_zip else ''} to {Path(out).name}",
-                                run, kind="export", on_done=done)
+                                run, kind="export", on_done=done, scoped=False)
 
     def import_tour_dialog(self) -> None:
-        if not self.maybe_save():
+        if not self.may_leave():
             return
         path = self.dialogs.open_path("Import tour", "Tours (*.json *.html *.htm *.js *.zip);;"
                                       "All files (*)")
@@ -309,7 +322,7 @@ class WorldSession(QObject):
 
     def import_tour(self, path, asked: bool = False) -> bool:
         from ...tours import TourImportError, import_tour
-        if not asked and not self.maybe_save():
+        if not asked and not self.may_leave():
             return False
         try:
             world = import_tour(path)

@@ -170,7 +170,8 @@ class SpawnController(QObject):
 
     def grow(self, sid: str, rings: int):
         """Spawn every missing cell within `rings` moves, side by side (`grow_workers`), in
-        one job and one undo step; each cell in flight shows as a placeholder."""
+        one job and one undo step; each cell in flight shows as a placeholder. Cancelled,
+        the scenes it finished are kept (one undo step too)."""
         try:
             planned = len(grow.plan_grow(self.world, sid, rings))
         except Exception as exc:  # noqa: BLE001 — e.g. an off-grid centre
@@ -193,23 +194,39 @@ class SpawnController(QObject):
             self.dialogs.error("Grow", failure(exc))
             return None
         workers = grow_workers(settings.backend)
+        grown: list = []   # filled in the job's thread; read here once the job has ended
 
         def run(progress, cancel):
             if workers > 1:
                 schedule.models = models_for(settings)
             executor = grow_runner.executor_for(workers, cancel=cancel)
-            grown: list = []
 
             def tell(p):   # (each scene's depth is checked in the worker that made it)
                 progress(p.settled, p.total, [Pending("", 0.0, 1.0, c, "Growing…")
                                               for c in p.in_flight])
             return grown, grow_runner.run_grow(schedule, executor, grown.append, tell, cancel)
 
+        def kept() -> None:
+            if grown:
+                self._place_grown(grown)
+                self.message.emit(f"Grow cancelled: the {len(grown)} scene(s) it finished "
+                                  f"are kept (Undo removes them)")
+
         return self.jobs.submit(f"Grow {rings} ring(s) around {self.world.scene(sid).title} "
-                                f"({planned} scenes)", run, kind="grow", on_done=self._grown)
+                                f"({planned} scenes)", run, kind="grow", on_done=self._grown,
+                                on_cancel=kept)
 
     def _grown(self, done) -> None:
         grown, report = done
+        self._place_grown(grown)
+        if report.failed:
+            cell, why = report.failed[0]
+            more = f" (and {len(report.failed) - 1} more)" if len(report.failed) > 1 else ""
+            self.message.emit(f"The cell at {cell[0]}, {cell[1]} could not be grown{more}: "
+                              f"{why}")
+
+    def _place_grown(self, grown: list) -> None:
+        """The grown scenes placed in the world, in the plan's order, as one undo step."""
         stack = self.session.undo_stack
         stack.beginMacro(f"Grow {len(grown)} scenes")
         try:
@@ -221,11 +238,6 @@ class SpawnController(QObject):
                                                       f"Spawn {scene.title}"))
         finally:
             stack.endMacro()
-        if report.failed:
-            cell, why = report.failed[0]
-            more = f" (and {len(report.failed) - 1} more)" if len(report.failed) > 1 else ""
-            self.message.emit(f"The cell at {cell[0]}, {cell[1]} could not be grown{more}: "
-                              f"{why}")
 
     # -- re-running restoration --------------------------------------------------------------
     def rerun_restoration(self, sid: str):
