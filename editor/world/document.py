@@ -309,6 +309,7 @@ class Document:
         self._saved_meta: dict | None = None
         self._lazy: dict[tuple[str, str], weakref.ref] = {}
         self._thumbnails: dict[str, tuple[int, ImageRef]] = {}  # for scenes made without
+        self._lineages: dict[int, tuple] = {}  # id: (lineage, its JSON), see _lineage_text
         self.lock: WorldLock | None = None
         self.locking = False  # hold the writer lock of whatever file this document is on
         self.program: str | None = None
@@ -496,11 +497,14 @@ class Document:
         return (row[1], row[0]) if row and row[0] else None
 
     # -- saving ------------------------------------------------------------------------------
-    def _remember(self, world: World) -> None:
-        """Record the world as saved (after reading or a committed save)."""
-        self._saved_rows = {sid: self._scene_row(i, s) for i, (sid, s) in
-                            enumerate(world.scenes.items())}
-        self._saved_tokens = {key: ref.token for key, ref in _images_of(world, self._thumbnails).items()}
+    def _remember(self, world: World, rows: dict | None = None,
+                  images: dict | None = None) -> None:
+        """Record the world as saved (after reading or a committed save; `rows` and
+        `images`: the save's own, so a big world's are not made twice)."""
+        self._saved_rows = rows if rows is not None else self._rows(world)
+        if images is None:
+            images = _images_of(world, self._thumbnails)
+        self._saved_tokens = {key: ref.token for key, ref in images.items()}
         self._saved_links = dict(world.links)
         self._saved_meta = self._meta(world)
 
@@ -511,20 +515,33 @@ class Document:
                 "lossless": "1" if world.lossless else "0",
                 "grid_spacing": "" if world.grid_spacing is None else repr(world.grid_spacing)}
 
-    @staticmethod
-    def _scene_row(order: int, s: Scene) -> tuple:
+    def _rows(self, world: World) -> dict[str, tuple]:
+        return {sid: self._scene_row(i, s) for i, (sid, s) in enumerate(world.scenes.items())}
+
+    def _scene_row(self, order: int, s: Scene) -> tuple:
         w, h = s.size
         col, row = s.cell if s.cell is not None else (None, None)
         return (s.id, order, s.title, s.prompt, float(s.position[0]), float(s.position[1]),
-                col, row, w, h, json.dumps(s.lineage.to_dict(), allow_nan=False, sort_keys=True),
+                col, row, w, h, self._lineage_text(s.lineage),
                 s.depth_origin if s.depth is not None else None)
+
+    def _lineage_text(self, lineage) -> str:
+        """A lineage's JSON, kept per lineage object: lineages are frozen and replaced, never
+        changed, and every save of a big world asks for every scene's (most of its time)."""
+        held = self._lineages.get(id(lineage))
+        if held is None or held[0] is not lineage:
+            held = (lineage, json.dumps(lineage.to_dict(), allow_nan=False, sort_keys=True))
+            if len(self._lineages) > 4 * 65536:   # the lineages of scenes long gone
+                self._lineages.clear()
+            self._lineages[id(lineage)] = held
+        return held[1]
 
     def is_saved(self, world: World) -> bool:
         return not self._changes(world)[0] and self._saved_links == world.links \
             and self._saved_meta == self._meta(world)
 
     def _changes(self, world: World):
-        rows = {sid: self._scene_row(i, s) for i, (sid, s) in enumerate(world.scenes.items())}
+        rows = self._rows(world)
         changed_rows = [r for sid, r in rows.items() if self._saved_rows.get(sid) != r]
         removed = [sid for sid in self._saved_rows if sid not in world.scenes]
         return changed_rows, removed, rows
@@ -643,12 +660,17 @@ class Document:
                              [k for k in deletes if k[0] not in removed])
             conn.executemany("INSERT OR REPLACE INTO images (scene, kind, format, width, height, "
                              "data) VALUES (?,?,?,?,?,?)", encoded)
-            if self._saved_links != world.links:
+            saved = self._saved_links
+            if saved is None:   # nothing known of the file's links: all of them again
                 conn.execute("DELETE FROM links")
-                conn.executemany("INSERT INTO links (source, target, yaw, distance) "
+                saved = {}
+            if saved != world.links:   # what changed only (a big world has many)
+                conn.executemany("DELETE FROM links WHERE source = ? AND target = ?",
+                                 [key for key in saved if key not in world.links])
+                conn.executemany("INSERT OR REPLACE INTO links (source, target, yaw, distance) "
                                  "VALUES (?,?,?,?)",
                                  [(l.source, l.target, l.yaw, l.distance)
-                                  for l in world.links.values()])
+                                  for key, l in world.links.items() if saved.get(key) != l])
             conn.execute("COMMIT")
         except BaseException:
             if conn.in_transaction:
@@ -659,7 +681,7 @@ class Document:
             for (sid, kind), ref in writes:
                 ref.back_with(lambda sid=sid, kind=kind: self.read_image(sid, kind))
                 self._lazy[(sid, kind)] = weakref.ref(ref)
-        self._remember(world)
+        self._remember(world, rows, wanted)
         if conn is self._conn:
             self.version = file_version(self.path)
 

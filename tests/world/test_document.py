@@ -83,6 +83,31 @@ def test_incremental_save_rewrites_only_what_changed(tmp_path, small_world, monk
     doc.close()
 
 
+def test_a_save_writes_only_the_links_and_rows_that_changed(tmp_path, small_world):
+    """Links removed, added and moved, a lineage replaced: the file ends as the world is, and
+    the statements carry only those (a big world's save was every row and link each time)."""
+    from dataclasses import replace
+    path = tmp_path / "w.world"
+    doc = document.save_world(small_world, path)
+    statements = []
+    doc._conn.set_trace_callback(statements.append)
+    (a, b), (c, d) = list(small_world.links)[:2]
+    small_world.remove_link(a, b)
+    small_world.links[(c, d)] = replace(small_world.links[(c, d)], yaw=12.5)
+    small_world.add_link("s2", "s3")
+    small_world.update_scene("s2", lineage=replace(small_world.scene("s2").lineage, seed=7))
+    doc.save(small_world)
+    doc._conn.set_trace_callback(None)
+    links = [t for t in statements if "links" in t]
+    assert not any("DELETE FROM links WHERE" not in t for t in links if "DELETE" in t)
+    assert sum("INSERT OR REPLACE INTO links" in t for t in links) == 2   # moved, added
+    assert sum("INSERT OR REPLACE INTO scenes" in t for t in statements) == 1  # s2 only
+    doc.close()
+    world, doc = document.open_world(path)
+    assert world.links == small_world.links and world.scene("s2").lineage.seed == 7
+    doc.close()
+
+
 def test_removing_a_scene_after_save_keeps_undo_refs_loadable(tmp_path, small_world):
     path = tmp_path / "w.world"
     document.save_world(small_world, path).close()
