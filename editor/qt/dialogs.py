@@ -101,6 +101,13 @@ class Dialogs:
         return dialog.proxies.isChecked() if dialog.exec() else None
 
     @_unless_quitting(None)
+    def grow(self, rings: int, workers: int, automatic: int) -> tuple[int, int] | None:
+        """Rings and spawns at once (0: automatic) for a grow, or None (cancelled)."""
+        from .grow_dialog import GrowDialog
+        dialog = GrowDialog(rings, workers, automatic, self.parent)
+        return dialog.answer() if dialog.exec() else None
+
+    @_unless_quitting(None)
     def text(self, title: str, label: str, value: str) -> str | None:
         text, ok = QInputDialog.getText(self.parent, title, label, text=value)
         return text if ok else None

@@ -57,3 +57,22 @@ def test_cancelling_a_parallel_grow_stops_every_worker(qtbot, window, two_worker
     assert job.state == JobState.CANCELLED
     assert set(window.world.scenes) == {"s1"} and not in_flight(window)
     qtbot.waitUntil(lambda: not multiprocessing.active_children(), timeout=10000)
+
+
+def test_the_grow_dialog_asks_rings_and_spawns_at_once_and_keeps_them(qtbot, window):  # noqa: F811
+    from editor.qt.grow_dialog import GrowDialog
+    dialog = GrowDialog(1, 0, 2)
+    qtbot.addWidget(dialog)
+    assert dialog.workers.text() == "automatic (2)" and dialog.answer() == (1, 0)
+    dialog.rings.setValue(2)
+    dialog.workers.setValue(1)
+    assert dialog.answer() == (2, 1)
+    settings = QSettings("Unroll", "Unroll")
+    try:
+        window.dialogs_script.paths = [(1, 1)]
+        window.spawner.grow_dialog("s1")
+        assert settings.value(GROW_WORKERS, 0, int) == 1 and grow_workers("classical") == 1
+        wait_jobs(qtbot, window, 60000)
+        assert len(window.world.scenes) > 1
+    finally:
+        settings.remove(GROW_WORKERS)

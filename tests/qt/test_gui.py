@@ -57,6 +57,10 @@ class ScriptedDialogs:
     def integer(self, title, label, value, lo, hi):
         return self.paths.pop(0) if self.paths else value
 
+    def grow(self, rings, workers, automatic):
+        """(rings, workers) from `paths` when a test puts them there, else as offered."""
+        return self.paths.pop(0) if self.paths else (rings, workers)
+
     def information(self, title, text):
         self.infos.append((title, text))
 

@@ -164,8 +164,12 @@ class SpawnController(QObject):
         if not sid:
             self.dialogs.error("Grow", "Select the scene to grow around first.")
             return
-        rings = self.dialogs.integer("Grow", "Rings of neighbours (4-neighbour moves):", 1, 1, 6)
-        if rings:
+        settings = QSettings("Unroll", "Unroll")
+        automatic = grow_runner.default_workers(resolve_backend(self.values().settings.backend))
+        answer = self.dialogs.grow(1, settings.value(GROW_WORKERS, 0, int), automatic)
+        if answer:
+            rings, workers = answer
+            settings.setValue(GROW_WORKERS, workers)
             self.grow(sid, rings)
 
     def grow(self, sid: str, rings: int):
