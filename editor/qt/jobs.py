@@ -211,8 +211,11 @@ class JobManager(QObject):
             del self.jobs[job_id]
 
     def shutdown(self, timeout: float = 5.0) -> bool:
-        """Cancel everything and wait for the workers; True if they all stopped."""
+        """Cancel everything and wait for the workers; True if they all stopped. Nothing a
+        job would do with its result runs after this (the window it would touch is going)."""
         self.cancel_all()
+        for job in self.jobs.values():
+            job.on_done = job.on_cancel = None
         deadline = time.monotonic() + timeout
         for job in list(self.jobs.values()):
             if job.future is not None:

@@ -309,7 +309,7 @@ class Document:
         self._saved_meta: dict | None = None
         self._lazy: dict[tuple[str, str], weakref.ref] = {}
         self._thumbnails: dict[str, tuple[int, ImageRef]] = {}  # for scenes made without
-        self._lineages: dict[int, tuple] = {}  # id: (lineage, its JSON), see _lineage_text
+        self._lineages = LineageTexts()
         self.lock: WorldLock | None = None
         self.locking = False  # hold the writer lock of whatever file this document is on
         self.program: str | None = None
@@ -506,39 +506,15 @@ class Document:
             images = _images_of(world, self._thumbnails)
         self._saved_tokens = {key: ref.token for key, ref in images.items()}
         self._saved_links = dict(world.links)
-        self._saved_meta = self._meta(world)
-
-    @staticmethod
-    def _meta(world: World) -> dict:
-        return {"title": world.title, "prompt": world.prompt, "start": world.start or "",
-                "camera_height": repr(float(world.camera_height)),
-                "lossless": "1" if world.lossless else "0",
-                "grid_spacing": "" if world.grid_spacing is None else repr(world.grid_spacing)}
+        self._saved_meta = _meta(world)
 
     def _rows(self, world: World) -> dict[str, tuple]:
-        return {sid: self._scene_row(i, s) for i, (sid, s) in enumerate(world.scenes.items())}
-
-    def _scene_row(self, order: int, s: Scene) -> tuple:
-        w, h = s.size
-        col, row = s.cell if s.cell is not None else (None, None)
-        return (s.id, order, s.title, s.prompt, float(s.position[0]), float(s.position[1]),
-                col, row, w, h, self._lineage_text(s.lineage),
-                s.depth_origin if s.depth is not None else None)
-
-    def _lineage_text(self, lineage) -> str:
-        """A lineage's JSON, kept per lineage object: lineages are frozen and replaced, never
-        changed, and every save of a big world asks for every scene's (most of its time)."""
-        held = self._lineages.get(id(lineage))
-        if held is None or held[0] is not lineage:
-            held = (lineage, json.dumps(lineage.to_dict(), allow_nan=False, sort_keys=True))
-            if len(self._lineages) > 4 * 65536:   # the lineages of scenes long gone
-                self._lineages.clear()
-            self._lineages[id(lineage)] = held
-        return held[1]
+        return {sid: _scene_row(i, s, self._lineages) for i, (sid, s) in
+                enumerate(world.scenes.items())}
 
     def is_saved(self, world: World) -> bool:
         return not self._changes(world)[0] and self._saved_links == world.links \
-            and self._saved_meta == self._meta(world)
+            and self._saved_meta == _meta(world)
 
     def _changes(self, world: World):
         rows = self._rows(world)
@@ -640,7 +616,7 @@ class Document:
             loaded = old() if old else None
             if loaded is not None and wanted.get(key) is not loaded:
                 loaded.materialize()
-        meta = self._meta(world)
+        meta = _meta(world)
         conn.execute("BEGIN IMMEDIATE")
         try:
             if conn is self._conn and self._data_version is not None and \
@@ -828,6 +804,40 @@ def _images_of(world: World, thumbnails: dict) -> dict[tuple[str, str], ImageRef
                 thumbnails[sid] = (s.panorama.token, made)
             found[(sid, "thumbnail")] = made
     return found
+
+
+def _meta(world: World) -> dict:
+    return {"title": world.title, "prompt": world.prompt, "start": world.start or "",
+            "camera_height": repr(float(world.camera_height)),
+            "lossless": "1" if world.lossless else "0",
+            "grid_spacing": "" if world.grid_spacing is None else repr(world.grid_spacing)}
+
+
+def _scene_row(order: int, s: Scene, lineage_text) -> tuple:
+    w, h = s.size
+    col, row = s.cell if s.cell is not None else (None, None)
+    return (s.id, order, s.title, s.prompt, float(s.position[0]), float(s.position[1]),
+            col, row, w, h, lineage_text(s.lineage),
+            s.depth_origin if s.depth is not None else None)
+
+
+class LineageTexts:
+    """Lineages' JSON, kept per lineage object: lineages are frozen and replaced, never
+    changed, and every save of a big world asks for every scene's (most of its time)."""
+
+    LIMIT = 1 << 18   # past it, the lineages of scenes long gone are forgotten
+
+    def __init__(self) -> None:
+        self._held: dict[int, tuple] = {}   # id: (lineage, its JSON)
+
+    def __call__(self, lineage) -> str:
+        held = self._held.get(id(lineage))
+        if held is None or held[0] is not lineage:
+            held = (lineage, json.dumps(lineage.to_dict(), allow_nan=False, sort_keys=True))
+            if len(self._held) > self.LIMIT:
+                self._held.clear()
+            self._held[id(lineage)] = held
+        return held[1]
 
 
 def _temp_path(path: Path) -> Path:

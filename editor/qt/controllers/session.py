@@ -418,6 +418,9 @@ class WorldSession(QObject):
     def shutdown(self) -> None:
         """Closing: stop autosaving, drop the recovery file, release the world file."""
         self.closed = True
+        # The stack's destructor clears it, telling views already gone (the window's
+        # widgets go first): from here on it tells nobody.
+        self.undo_stack.blockSignals(True)
         self.tours.shutdown()
         self.autosave_timer.stop()
         self.autosaver.shutdown()
