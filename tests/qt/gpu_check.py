@@ -50,7 +50,10 @@ def grabbed(view) -> np.ndarray:
 
 def difference(view) -> dict:
     """GPU grab against the CPU's render_frame, the compass's corner left out."""
-    a, b = grabbed(view).astype(int), view.render_frame().astype(int)
+    a, b = grabbed(view), view.render_frame()
+    if a.shape != b.shape:   # a high-DPI screen: the GPU draws every device pixel
+        a = cv2.resize(a, b.shape[1::-1], interpolation=cv2.INTER_AREA)
+    a, b = a.astype(int), b.astype(int)
     d = np.abs(a - b)
     d[:80, -80:] = 0
     return {"mean": float(d.mean()), "p99": float(np.percentile(d, 99)),
@@ -65,7 +68,8 @@ def shown(view) -> PanoView:
     return view
 
 
-out: dict = {"renderer": gpu_view.renderer(), "chosen": gpu_view.chosen()}
+out: dict = {"renderer": gpu_view.renderer(), "chosen": gpu_view.chosen(),
+             "ratio": app.devicePixelRatio()}
 view = shown(PanoView())
 view.set_panorama(panorama(), hotspots=[Hotspot("b", 90.0, -30.0, "East")])
 out["drawn_by_gpu"] = view.drawn_by_gpu
@@ -91,14 +95,15 @@ view.set_panorama(panorama(), hotspots=[Hotspot("b", 90.0, -30.0, "East")])
 # The hotspot is drawn over the GPU's frame where the CPU's painting draws it.
 view.set_view(90.0, -20.0, 90.0)
 point = view.project(90.0, -30.0)
-pixel = grabbed(view)[int(point.y()), int(point.x())]
+ratio = view.devicePixelRatioF()
+pixel = grabbed(view)[int(point.y() * ratio), int(point.x() * ratio)]
 out["hotspot_pixel"] = [int(c) for c in pixel]
 # The flat view is the CPU's painting, inside the GPU surface.
 view.set_flat(True)
 flat = grabbed(view)
 view.set_flat(False)
-out["flat"] = {"margin": [int(c) for c in flat[5, 320]],  # above the 2:1 image
-               "inside_std": float(flat[40:320].std())}
+out["flat"] = {"margin": [int(c) for c in flat[int(5 * ratio), int(320 * ratio)]],  # above
+               "inside_std": float(flat[int(40 * ratio):int(320 * ratio)].std())}  # the image
 # A drag goes through the GPU surface to the view, and each move is a GPU frame.
 frames = view._gpu.frames
 yaw0, pitch0 = view.yaw, view.pitch

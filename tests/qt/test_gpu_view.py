@@ -63,9 +63,11 @@ def gl_display():
     server.wait(10)
 
 
-def test_the_gpu_draws_what_the_cpu_draws(gl_display, tmp_path):
+@pytest.mark.parametrize("scale", ["1", "2"])   # 2: a high-DPI screen, every device pixel
+def test_the_gpu_draws_what_the_cpu_draws(gl_display, tmp_path, scale):
     out = tmp_path / "gpu.json"
-    env = dict(os.environ, DISPLAY=gl_display, QT_QPA_PLATFORM="xcb", UNROLL_VIEWER="gpu")
+    env = dict(os.environ, DISPLAY=gl_display, QT_QPA_PLATFORM="xcb", UNROLL_VIEWER="gpu",
+               QT_SCALE_FACTOR=scale)
     run = subprocess.run([sys.executable, str(CHECK), str(out)], env=env, capture_output=True,
                          text=True, timeout=300)
     if run.returncode != 0 and "platform plugin" in run.stderr:
@@ -73,10 +75,13 @@ def test_the_gpu_draws_what_the_cpu_draws(gl_display, tmp_path):
     assert run.returncode == 0, run.stderr
     seen = json.loads(out.read_text())
     assert seen["renderer"] and seen["chosen"] and seen["drawn_by_gpu"]
+    assert seen["ratio"] == float(scale)
     # Every view as the CPU draws it (smooth test panorama): the seam behind, the poles,
-    # a wide and a narrow field of view, an overlay.
+    # a wide and a narrow field of view, an overlay. On a high-DPI screen the GPU draws
+    # twice as finely (compared area-averaged), so a pole's few pixels differ more.
     for name, difference in seen["views"].items():
-        assert difference["mean"] < 0.2 and difference["max"] <= 6, (name, difference)
+        assert difference["mean"] < (0.2 if scale == "1" else 0.4), (name, difference)
+        assert difference["max"] <= (6 if scale == "1" else 30), (name, difference)
     held = seen["textures_after_a_new_scene"]
     assert held["all_its_own"] and 1 <= held["held"] <= 2  # the last scene's are deleted
     assert seen["hotspot_pixel"] == [255, 255, 255]  # its arrow, painted over the frame
