@@ -11,6 +11,7 @@ stops every task in flight.
 from __future__ import annotations
 
 import os
+import sys
 import signal
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -115,22 +116,51 @@ class ProcessExecutor:
         try:
             return self._pool.submit(self.task_fn, task)
         except BrokenProcessPool:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            _let_go(self._pool)
             self._pool = self._new_pool()
             return self._pool.submit(self.task_fn, task)
 
     def cancel_all(self) -> None:
         """Drop the queued tasks and end the running ones (their work is lost anyway)."""
-        processes = list(getattr(self._pool, "_processes", {}).values())
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            if process.is_alive():
-                process.terminate()
-        for process in processes:
-            process.join(5)
+        _let_go(self._pool)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True)
+        if getattr(self._pool, "_broken", False):   # a crashed worker's: nothing to wait for
+            _let_go(self._pool)
+        else:
+            self._pool.shutdown(wait=True)
+
+
+def _let_go(pool: ProcessPoolExecutor) -> None:
+    """End a pool now: its queued tasks dropped, its workers ended (what they were making is
+    lost anyway). Before Python 3.11.5 (Debian 12 has 3.11.2) a task being written to the
+    workers' pipe when they end blocks its feeder thread for good, and the interpreter then
+    hangs at exit (CPython gh-94777); with the pipe's reading end closed here, as the fixed
+    versions do themselves, the write fails instead. The queue and the workers are taken
+    before shutdown, which lets go of them; the workers are listed after it, when no more
+    can start (a pool starts them as tasks come)."""
+    reader = getattr(getattr(pool, "_call_queue", None), "_reader", None)
+    workers = getattr(pool, "_processes", None) or {}
+    processes = _values(workers)
+    pool.shutdown(wait=False, cancel_futures=True)
+    if reader is not None and sys.version_info < (3, 11, 5) and not reader.closed:
+        reader.close()   # (the fixed versions close it themselves: not twice)
+    processes += [p for p in _values(workers) if p not in processes]
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(5)
+
+
+def _values(workers: dict) -> list:
+    """The pool's processes (its manager thread may drop one while they are listed)."""
+    for _ in range(10):
+        try:
+            return list(workers.values())
+        except RuntimeError:   # dictionary changed size during iteration
+            continue
+    return []
 
 
 def executor_for(workers: int, ray: str | None = None, task_fn: Callable = run_task,
