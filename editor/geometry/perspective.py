@@ -179,12 +179,10 @@ def _yaw0_maps(pitch_deg, hfov_deg, width, height, pano_w, pano_h, interpolated,
 
 def _rows_behind(pitch_deg: float, hfov_deg: float, width: int, height: int) -> slice:
     """The rows of a view whose rays look backwards (past the pole): a run at the top when
-    looking up, at the bottom when looking down, none when the pole is out of view."""
-    focal = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    p = math.radians(pitch_deg)
-    up = (height / 2.0 - np.arange(height) - 0.5) / focal
-    behind = np.flatnonzero(np.float32(math.cos(p)) - up.astype(np.float32)
-                            * np.float32(math.sin(p)) < 0)
+    looking up, at the bottom when looking down, none when the pole is out of view. (A row
+    at the turn judged either way is wrapped right: the wrap takes W off only past W.)"""
+    fwd = _camera_plane(pitch_deg, hfov_deg, width, height)[1][:, 0]  # one value per row
+    behind = np.flatnonzero(fwd < 0)
     return slice(int(behind[0]), int(behind[-1]) + 1) if behind.size else slice(0, 0)
 
 

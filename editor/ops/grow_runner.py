@@ -141,26 +141,16 @@ def _let_go(pool: ProcessPoolExecutor) -> None:
     can start (a pool starts them as tasks come)."""
     reader = getattr(getattr(pool, "_call_queue", None), "_reader", None)
     workers = getattr(pool, "_processes", None) or {}
-    processes = _values(workers)
+    processes = list(workers.values())   # (one C call: the manager thread waits)
     pool.shutdown(wait=False, cancel_futures=True)
     if reader is not None and sys.version_info < (3, 11, 5) and not reader.closed:
         reader.close()   # (the fixed versions close it themselves: not twice)
-    processes += [p for p in _values(workers) if p not in processes]
+    processes += [p for p in list(workers.values()) if p not in processes]
     for process in processes:
         if process.is_alive():
             process.terminate()
     for process in processes:
         process.join(5)
-
-
-def _values(workers: dict) -> list:
-    """The pool's processes (its manager thread may drop one while they are listed)."""
-    for _ in range(10):
-        try:
-            return list(workers.values())
-        except RuntimeError:   # dictionary changed size during iteration
-            continue
-    return []
 
 
 def executor_for(workers: int, ray: str | None = None, task_fn: Callable = run_task,

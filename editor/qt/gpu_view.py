@@ -142,7 +142,6 @@ class GpuSurface(QOpenGLWidget):
         self._program: QOpenGLShaderProgram | None = None
         self._vao: QOpenGLVertexArrayObject | None = None
         self._textures: dict[int, tuple[np.ndarray, int]] = {}  # id(level): (level, GL name)
-        self.failed = ""  # why the GPU path gave up ("" while it works)
         self.max_texture = 0
         self.frames = 0
 
@@ -171,13 +170,11 @@ class GpuSurface(QOpenGLWidget):
         """Free the panoramas' textures (again uploaded when next drawn)."""
         if self._textures and self.context() is not None:
             self.makeCurrent()
-            names = [name for _, name in self._textures.values()]
-            self.context().functions().glDeleteTextures(len(names), np.array(names, np.uint32))
+            self._forget_all_but([])
             self.doneCurrent()
         self._textures.clear()
 
     def _give_up(self, why: str) -> None:
-        self.failed = why
         log.warning("%s; the viewer draws on the CPU", why)
         self._view.gpu_failed(why)
 
@@ -242,9 +239,8 @@ class GpuSurface(QOpenGLWidget):
     def _forget_all_but(self, levels: list[np.ndarray]) -> None:
         """Delete the textures of levels no longer shown (another scene's, or its overlays'
         once turned off); the shown panorama's other levels stay for the next zoom."""
-        shown = {id(level) for level in levels}
-        old = [key for key, (level, _) in self._textures.items()
-               if key not in shown or not any(level is a for a in levels)]
+        shown = {id(level): level for level in levels}
+        old = [key for key, (level, _) in self._textures.items() if shown.get(key) is not level]
         if old:
             names = np.array([self._textures.pop(key)[1] for key in old], np.uint32)
             self.context().functions().glDeleteTextures(len(names), names)

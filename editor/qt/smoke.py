@@ -119,7 +119,7 @@ def _viewer_path(view) -> str:
     if name is None:
         return (f"the viewer draws on the CPU (no OpenGL 3.3 context for widgets on Qt's "
                 f"{QGuiApplication.platformName()} platform)")
-    why = view.gpu_failure or ("UNROLL_VIEWER=cpu" if not gpu_view.chosen() and
-                               os.environ.get("UNROLL_VIEWER", "").lower() == "cpu"
+    why = view.gpu_failure or ("UNROLL_VIEWER=cpu"
+                               if os.environ.get("UNROLL_VIEWER", "").strip().lower() == "cpu"
                                else "a software renderer; UNROLL_VIEWER=gpu to use it")
     return f"the viewer draws on the CPU ({name}: {why})"

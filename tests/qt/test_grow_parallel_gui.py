@@ -18,12 +18,22 @@ def in_flight(w):
             if isinstance(key, tuple)}
 
 
-@pytest.fixture
-def two_workers():
+def grow_workers_set(n: int):
+    """The editor's grow/workers setting at `n` while a test runs (a fixture's body)."""
     settings = QSettings("Unroll", "Unroll")
-    settings.setValue(GROW_WORKERS, 2)
+    settings.setValue(GROW_WORKERS, n)
     yield
     settings.remove(GROW_WORKERS)
+
+
+@pytest.fixture
+def two_workers():
+    yield from grow_workers_set(2)
+
+
+@pytest.fixture
+def one_worker():
+    yield from grow_workers_set(1)
 
 
 def test_the_setting_and_its_default():

@@ -6,6 +6,7 @@ import pytest
 pytest.importorskip("PySide6")
 
 from editor.ops import worlds  # noqa: E402
+from tests.qt.test_grow_parallel_gui import one_worker  # noqa: E402,F401 — a fixture
 from tests.qt.test_gui import wait_jobs, window  # noqa: E402,F401 — the fixture
 
 
@@ -29,16 +30,6 @@ def test_opening_another_world_while_jobs_run_asks_first(qtbot, window):  # noqa
     assert len(window.world.scenes) == 2   # it ran to the end, in its own world
 
 
-@pytest.fixture
-def one_worker():
-    from PySide6.QtCore import QSettings
-    from editor.qt.controllers.spawning import GROW_WORKERS
-    settings = QSettings("Unroll", "Unroll")
-    settings.setValue(GROW_WORKERS, 1)
-    yield
-    settings.remove(GROW_WORKERS)
-
-
 def test_a_cancelled_grow_keeps_the_scenes_it_finished(qtbot, window, one_worker):  # noqa: F811
     from editor.qt.jobs import JobState
     messages = []
@@ -55,8 +46,8 @@ def test_a_cancelled_grow_keeps_the_scenes_it_finished(qtbot, window, one_worker
     assert list(window.world.scenes) == [window.world.start]
 
 
-def test_a_grow_abandoned_by_opening_another_world_lands_nowhere(qtbot, window,  # noqa: F811
-                                                                  one_worker):
+def test_a_grow_abandoned_by_opening_another_world_lands_nowhere(
+        qtbot, window, one_worker):  # noqa: F811
     job = window.spawner.grow(window.world.start, 1)
     qtbot.waitUntil(lambda: job.done >= 1, timeout=60000)
     other = worlds.world_from_panorama(np.full((128, 256, 3), 90, np.uint8), "Other", "", "")
